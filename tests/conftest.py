@@ -1,0 +1,40 @@
+"""Session-wide test setup.
+
+DDS isolation: every pytest session gets its own ``ROS_DOMAIN_ID`` and discovery stays on this host
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, the Jazzy name), so parallel runs on one machine never see each
+other's topics. Child processes started by the tests inherit these variables.
+"""
+from __future__ import annotations
+
+import os
+import pathlib
+
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+DATA = (REPO.parent / "shared" / "data" / "pcl").resolve()
+
+
+def _pick_domain_id() -> int:
+    # Domains 0..101 are safe for Fast DDS port mapping on Linux; keep clear of the default 0.
+    return 1 + (os.getpid() % 100)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    os.environ.setdefault("ROS_DOMAIN_ID", str(_pick_domain_id()))
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> pathlib.Path:
+    """The real PCL scans in ``../shared/data/pcl`` (read-only)."""
+    if not DATA.is_dir():
+        raise FileNotFoundError(f"real scans not found at {DATA}; see README (CI keeps them at ../shared/data/pcl)")
+    return DATA
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> pathlib.Path:
+    return REPO
