@@ -1,0 +1,406 @@
+"""Point files (PCD, PLY, CSV) <-> numpy structured arrays, and the one xyz extraction everyone shares.
+
+No ROS imports here: the registration core and its CLI read files through this module.
+
+Every reader returns a numpy *structured* array with one named field per point attribute (``x``, ``y``, ``z``,
+``rgba``, ``intensity``, ...), in native byte order. A field that holds several values per point (PCD
+``COUNT > 1``) is a sub-array field: ``arr["normal"]`` has shape ``(N, 3)``.
+
+Organized clouds (PCD ``HEIGHT > 1``, e.g. the 640x480 Kinect frames) come back shaped ``(height, width)``, the
+same shape :func:`rbot_msgs_py.pointcloud2.cloud_to_array` gives for an organized PointCloud2; everything else
+is ``(N,)``. :func:`structured_to_xyz` accepts either shape and flattens row-major.
+
+Writers take the same arrays back (1-D or 2-D; a 2-D array is written as an organized PCD).
+
+Units: whatever the file holds; the scans in ``../shared/data/pcl`` are metres.
+"""
+from __future__ import annotations
+
+import io
+import os
+import pathlib
+import re
+from typing import Union
+
+import numpy as np
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+__all__ = [
+    "PointFileError",
+    "PointFieldError",
+    "read_points",
+    "write_points",
+    "read_pcd",
+    "write_pcd",
+    "read_ply",
+    "write_ply",
+    "read_csv_points",
+    "write_csv_points",
+    "structured_to_xyz",
+]
+
+
+class PointFileError(ValueError):
+    """A point file is missing, of an unknown kind, malformed, or cannot hold the given array."""
+
+
+class PointFieldError(ValueError):
+    """A structured point array lacks the fields an operation needs (for example x, y, z)."""
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# xyz extraction (shared with rbot_msgs_py.pointcloud2.cloud_to_xyz)
+# ---------------------------------------------------------------------------------------------------------------
+
+def structured_to_xyz(arr: np.ndarray, *, remove_nonfinite: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The x, y, z fields of a structured point array as float64 rows, and which points are finite.
+
+    arr: structured array of any shape (``(N,)`` or organized ``(H, W)``) with scalar fields ``x``, ``y``, ``z``
+    of any numeric type and byte order; it is read, never written.
+
+    Returns ``(xyz, finite_mask)``:
+      - ``finite_mask``: ``(arr.size,)`` bool, True where x, y and z are all finite, over every point in
+        row-major order;
+      - ``xyz``: ``(M, 3)`` float64 of the finite points in that order (``remove_nonfinite=True``), or
+        ``(arr.size, 3)`` of all points, NaN/inf kept (``remove_nonfinite=False``).
+
+    Fast path: when x, y, z share one dtype and sit at consecutive offsets (every Kinect/PCL layout), the mask
+    is computed on strided views and the finite points are gathered as whole 12-byte records before one cast to
+    float64, so nothing but the result is allocated.
+
+    Raises PointFieldError if arr is not structured, or x/y/z are missing or not scalar fields.
+    """
+    if not isinstance(arr, np.ndarray) or arr.dtype.names is None:
+        raise PointFieldError(
+            f"expected a structured point array with fields x, y, z; got {type(arr).__name__}"
+            f" with dtype {getattr(arr, 'dtype', None)}"
+        )
+    fields = arr.dtype.fields
+    missing = [n for n in ("x", "y", "z") if n not in fields]
+    if missing:
+        raise PointFieldError(f"point array has no field(s) {missing}; its fields are {list(arr.dtype.names)}")
+    for n in ("x", "y", "z"):
+        ft = fields[n][0]
+        if ft.shape != () or ft.kind not in "fiu":
+            raise PointFieldError(f"field {n!r} must be a scalar number per point, got dtype {ft}")
+
+    n_points = arr.size
+    (tx, ox), (ty, oy), (tz, oz) = (fields[n][:2] for n in ("x", "y", "z"))
+    s = tx.itemsize
+    itemsize = arr.dtype.itemsize
+    if tx == ty == tz and oy == ox + s and oz == ox + 2 * s:
+        # Same-typed, adjacent x, y, z: view them as one (…, 3) sub-array field and as one 3*s-byte record.
+        as_triplet = np.dtype({"names": ["p"], "formats": [(tx, (3,))], "offsets": [ox], "itemsize": itemsize})
+        as_record = np.dtype({"names": ["p"], "formats": [f"V{3 * s}"], "offsets": [ox], "itemsize": itemsize})
+        trip = arr.view(as_triplet)["p"]  # arr.shape + (3,), shares arr's memory
+        mask = np.isfinite(trip[..., 0])
+        mask &= np.isfinite(trip[..., 1])
+        mask &= np.isfinite(trip[..., 2])
+        mask = mask.reshape(-1)
+        if remove_nonfinite:
+            records = arr.view(as_record)["p"][mask.reshape(arr.shape)]  # (M,) of 3*s-byte records, one copy
+            xyz = records.view(tx).reshape(-1, 3).astype(np.float64)
+        else:
+            xyz = np.empty((n_points, 3), dtype=np.float64)
+            xyz.reshape(arr.shape + (3,))[...] = trip
+        return xyz, mask
+
+    # General layout: one column at a time.
+    xyz = np.empty((n_points, 3), dtype=np.float64)
+    for j, n in enumerate(("x", "y", "z")):
+        xyz[:, j] = arr[n].reshape(-1)
+    mask = np.isfinite(xyz).all(axis=1)
+    if remove_nonfinite:
+        xyz = xyz[mask]
+    return xyz, mask
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# dispatch
+# ---------------------------------------------------------------------------------------------------------------
+
+def read_points(path: PathLike) -> np.ndarray:
+    """Read a point file into a structured array, choosing the reader by suffix: .pcd, .ply or .csv."""
+    p = pathlib.Path(path)
+    suffix = p.suffix.lower()
+    if suffix == ".pcd":
+        return read_pcd(p)
+    if suffix == ".ply":
+        return read_ply(p)
+    if suffix == ".csv":
+        return read_csv_points(p)
+    raise PointFileError(f"unknown point file type {suffix!r} for {p}: expected .pcd, .ply or .csv")
+
+
+def write_points(path: PathLike, arr: np.ndarray) -> None:
+    """Write a structured point array, choosing the writer by suffix (.pcd binary_compressed, .ply binary, .csv)."""
+    p = pathlib.Path(path)
+    suffix = p.suffix.lower()
+    if suffix == ".pcd":
+        return write_pcd(p, arr)
+    if suffix == ".ply":
+        return write_ply(p, arr)
+    if suffix == ".csv":
+        return write_csv_points(p, arr)
+    raise PointFileError(f"unknown point file type {suffix!r} for {p}: expected .pcd, .ply or .csv")
+
+
+def _check_readable(p: pathlib.Path) -> None:
+    if not p.is_file():
+        raise PointFileError(f"no such point file: {p}")
+
+
+def _check_structured(arr: np.ndarray, what: str) -> None:
+    if not isinstance(arr, np.ndarray) or arr.dtype.names is None:
+        raise PointFileError(
+            f"{what} needs a structured point array (named fields); got {type(arr).__name__}"
+            f" with dtype {getattr(arr, 'dtype', None)}"
+        )
+    for name in arr.dtype.names:
+        ft = arr.dtype.fields[name][0]
+        if ft.base.kind not in "fiu" or ft.base.names is not None:
+            raise PointFileError(f"{what}: field {name!r} has dtype {ft}; only numeric fields can be written")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# PCD (pypcd4)
+# ---------------------------------------------------------------------------------------------------------------
+
+_PCD_VERSION_LINE = re.compile(rb"^VERSION[ \t]+\S*[ \t]*$", re.MULTILINE)
+_PCD_ENCODINGS = ("ascii", "binary", "binary_compressed")
+
+
+def read_pcd(path: PathLike) -> np.ndarray:
+    """Read a PCD file (ascii, binary or binary_compressed) with pypcd4.
+
+    Returns a native-byte-order structured array shaped ``(height, width)`` when the header's HEIGHT > 1 (an
+    organized cloud, e.g. the Kinect frames give ``(480, 640)``), else ``(N,)``. Fields with COUNT > 1 are
+    sub-array fields (pypcd4 splits them into ``name__0000``…; they are joined back here).
+
+    Old headers are accepted: pypcd4 only takes ``VERSION 0.7``, so a ``VERSION .5``/``0.6`` line (the v0.5
+    format lacks only the VIEWPOINT line, which defaults to the identity) is rewritten before parsing.
+    """
+    import pypcd4
+
+    p = pathlib.Path(path)
+    _check_readable(p)
+    raw = p.read_bytes()
+    end = raw.find(b"\nDATA")
+    if end < 0 and not raw.startswith(b"DATA"):
+        raise PointFileError(f"{p}: not a PCD file (no DATA line in the header)")
+    header_end = raw.find(b"\n", end + 1)
+    header_end = len(raw) if header_end < 0 else header_end
+    header = _PCD_VERSION_LINE.sub(b"VERSION 0.7", raw[:header_end])
+    try:
+        pc = pypcd4.PointCloud.from_fileobj(io.BytesIO(header + raw[header_end:]))
+    except Exception as exc:  # pydantic / lzf / numpy errors: say which file and why
+        raise PointFileError(f"{p}: cannot parse PCD: {type(exc).__name__}: {exc}") from exc
+    meta = pc.metadata
+    data = _join_pypcd4_counts(pc.pc_data, meta)
+    if data.shape[0] != meta.points:
+        raise PointFileError(f"{p}: header says POINTS {meta.points} but the data holds {data.shape[0]} points")
+    if meta.width * meta.height != meta.points:
+        raise PointFileError(
+            f"{p}: WIDTH {meta.width} x HEIGHT {meta.height} = {meta.width * meta.height} != POINTS {meta.points}"
+        )
+    if not data.flags.writeable:  # pypcd4's binary reader hands back a view of a bytes object
+        data = data.copy()
+    if meta.height > 1:
+        data = data.reshape(meta.height, meta.width)
+    return data
+
+
+def _join_pypcd4_counts(data: np.ndarray, meta) -> np.ndarray:
+    """pypcd4 names the elements of a COUNT k field ``f__0000``…; view them as one ``(k,)`` sub-array field."""
+    if all(c == 1 for c in meta.count):
+        return data.astype(data.dtype.newbyteorder("="), copy=False)
+    names, formats, offsets = [], [], []
+    for name, count in zip(meta.fields, meta.count):
+        first = name if count == 1 else f"{name}__0000"
+        ft, off = data.dtype.fields[first][:2]
+        names.append(name)
+        formats.append(ft if count == 1 else (ft, (count,)))
+        offsets.append(off)
+    joined = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": data.dtype.itemsize})
+    return data.view(joined).astype(joined.newbyteorder("="), copy=False)
+
+
+_NUMPY_TO_PCD = {"f": "F", "i": "I", "u": "U"}
+
+
+def write_pcd(path: PathLike, arr: np.ndarray, encoding: str = "binary_compressed") -> None:
+    """Write a structured point array as PCD v0.7; encoding is 'ascii', 'binary' or 'binary_compressed'.
+
+    arr: ``(N,)`` or organized ``(H, W)`` structured array of numeric scalar or sub-array fields. ascii writes
+    floats with enough digits (``%.9g`` / ``%.17g``) to read back bit-identical.
+    """
+    import pypcd4
+
+    if encoding not in _PCD_ENCODINGS:
+        raise PointFileError(f"unknown PCD encoding {encoding!r}; expected one of {_PCD_ENCODINGS}")
+    _check_structured(arr, "write_pcd")
+    if arr.ndim not in (1, 2):
+        raise PointFileError(f"write_pcd needs a (N,) or (H, W) array, got shape {arr.shape}")
+    height, width = (arr.shape if arr.ndim == 2 else (1, arr.shape[0]))
+    flat = arr.reshape(-1)
+
+    # pypcd4 keeps one packed, little-endian column per element; count > 1 fields become name__0000...
+    fields, sizes, types, counts, columns = [], [], [], [], []
+    for name in arr.dtype.names:
+        ft = arr.dtype.fields[name][0]
+        base, count = ft.base, int(np.prod(ft.shape)) if ft.shape else 1
+        if base.kind == "f" and base.itemsize not in (4, 8):
+            raise PointFileError(f"write_pcd: field {name!r} is {base}; PCD floats are 4 or 8 bytes")
+        fields.append(name)
+        sizes.append(base.itemsize)
+        types.append(_NUMPY_TO_PCD[base.kind])
+        counts.append(count)
+        col = flat[name].reshape(flat.shape[0], count).astype(base.newbyteorder("<"))
+        columns.extend((name if count == 1 else f"{name}__{i:04d}", col[:, i]) for i in range(count))
+    meta = pypcd4.pypcd4._validate_metadata(
+        {"fields": tuple(fields), "size": tuple(sizes), "type": tuple(types), "count": tuple(counts),
+         "width": width, "height": height, "points": flat.shape[0]}
+    )
+    packed = np.empty(flat.shape[0], dtype=[(n, c.dtype) for n, c in columns])
+    for n, c in columns:
+        packed[n] = c
+    pc = pypcd4.PointCloud(meta, packed)
+    p = pathlib.Path(path)
+    if encoding == "ascii":
+        with open(p, "wb") as fp:
+            fp.write(meta.compose_header(data=pypcd4.Encoding.ASCII).encode())
+            if flat.shape[0]:
+                np.savetxt(fp, packed, fmt=[_txt_format(c.dtype) for _, c in columns], delimiter=" ")
+        return
+    pc.save(p, encoding=pypcd4.Encoding(encoding))
+
+
+def _txt_format(dt: np.dtype) -> str:
+    """A printf format that reads back to the same value (shortest round-trip digit counts)."""
+    if dt.kind == "f":
+        return "%.9g" if dt.itemsize == 4 else "%.17g"
+    return "%d"
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# PLY (plyfile)
+# ---------------------------------------------------------------------------------------------------------------
+
+def read_ply(path: PathLike) -> np.ndarray:
+    """Read the ``vertex`` element of a PLY file (ascii or binary) with plyfile, as an ``(N,)`` structured array.
+
+    Scalar vertex properties become fields; list properties (faces live in another element and are ignored)
+    are rejected, since a point array has a fixed size per point.
+    """
+    import plyfile
+
+    p = pathlib.Path(path)
+    _check_readable(p)
+    try:
+        ply = plyfile.PlyData.read(str(p))
+    except Exception as exc:
+        raise PointFileError(f"{p}: cannot parse PLY: {type(exc).__name__}: {exc}") from exc
+    if "vertex" not in ply:
+        raise PointFileError(f"{p}: PLY has no 'vertex' element (elements: {[e.name for e in ply.elements]})")
+    vertex = ply["vertex"]
+    for prop in vertex.properties:
+        if isinstance(prop, plyfile.PlyListProperty):
+            raise PointFileError(f"{p}: vertex property {prop.name!r} is a list; only scalar properties are points")
+    data = np.asarray(vertex.data)
+    return data.astype(data.dtype.newbyteorder("="), copy=True)
+
+
+_PLY_OK = {"i1", "u1", "i2", "u2", "i4", "u4", "f4", "f8"}
+
+
+def write_ply(path: PathLike, arr: np.ndarray, *, binary: bool = True) -> None:
+    """Write a structured point array as the ``vertex`` element of a PLY file (binary little-endian or ascii).
+
+    A 2-D (organized) array is flattened row-major; a sub-array field ``f`` of k values is written as the
+    scalar properties ``f_0`` … ``f_{k-1}`` (PLY has no fixed-size vectors). 64-bit integers are refused (PLY
+    has none).
+    """
+    import plyfile
+
+    _check_structured(arr, "write_ply")
+    flat = arr.reshape(-1)
+    names, columns = [], []
+    for name in arr.dtype.names:
+        ft = arr.dtype.fields[name][0]
+        base = ft.base.newbyteorder("<")
+        if f"{base.kind}{base.itemsize}" not in _PLY_OK:
+            raise PointFileError(f"write_ply: field {name!r} is {ft.base}; PLY has no such scalar type")
+        if ft.shape:
+            col = flat[name].reshape(flat.shape[0], -1)
+            for i in range(col.shape[1]):
+                names.append(f"{name}_{i}")
+                columns.append(col[:, i].astype(base))
+        else:
+            names.append(name)
+            columns.append(flat[name].astype(base))
+    vertex = np.empty(flat.shape[0], dtype=[(n, c.dtype) for n, c in zip(names, columns)])
+    for n, c in zip(names, columns):
+        vertex[n] = c
+    element = plyfile.PlyElement.describe(vertex, "vertex")
+    plyfile.PlyData([element], text=not binary, byte_order="<").write(str(pathlib.Path(path)))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# CSV (plain numpy)
+# ---------------------------------------------------------------------------------------------------------------
+
+def read_csv_points(path: PathLike) -> np.ndarray:
+    """Read a CSV of points: a header row of field names (must include x, y, z), then one row per point.
+
+    Every column is read as float64 (CSV has no types); returns an ``(N,)`` structured array. Empty cells and
+    ``nan`` read as NaN.
+    """
+    p = pathlib.Path(path)
+    _check_readable(p)
+    with open(p, encoding="utf-8") as fp:
+        header = fp.readline()
+        names = [h.strip() for h in header.strip().split(",")]
+        if not header.strip() or any(not n for n in names):
+            raise PointFileError(f"{p}: the first row must name every column (e.g. 'x,y,z'), got {header!r}")
+        if len(set(names)) != len(names):
+            raise PointFileError(f"{p}: duplicate column names in header {names}")
+        missing = [n for n in ("x", "y", "z") if n not in names]
+        if missing:
+            raise PointFileError(f"{p}: header {names} lacks column(s) {missing}")
+        try:
+            values = np.loadtxt(fp, delimiter=",", dtype=np.float64, ndmin=2,
+                                converters=lambda s: float(s) if s.strip() else np.nan)
+        except ValueError as exc:
+            raise PointFileError(f"{p}: bad CSV row: {exc}") from exc
+    if values.size and values.shape[1] != len(names):
+        raise PointFileError(f"{p}: header has {len(names)} columns but rows have {values.shape[1]}")
+    out = np.empty(values.shape[0], dtype=[(n, np.float64) for n in names])
+    for j, n in enumerate(names):
+        out[n] = values[:, j] if values.size else []
+    return out
+
+
+def write_csv_points(path: PathLike, arr: np.ndarray) -> None:
+    """Write a structured point array as CSV: a header row of field names, then one row per point.
+
+    Values are written with round-trip precision (``%.9g`` for float32, ``%.17g`` for float64, integers as
+    integers). A 2-D array is flattened row-major; a sub-array field ``f`` becomes columns ``f_0``….
+    """
+    _check_structured(arr, "write_csv_points")
+    flat = arr.reshape(-1)
+    names, columns, fmts = [], [], []
+    for name in arr.dtype.names:
+        ft = arr.dtype.fields[name][0]
+        col = flat[name].reshape(flat.shape[0], -1) if ft.shape else flat[name].reshape(-1, 1)
+        for i in range(col.shape[1]):
+            names.append(name if not ft.shape else f"{name}_{i}")
+            columns.append(col[:, i])
+            fmts.append(_txt_format(ft.base))
+    table = np.empty(flat.shape[0], dtype=[(f"c{i}", c.dtype) for i, c in enumerate(columns)])
+    for i, c in enumerate(columns):
+        table[f"c{i}"] = c
+    with open(pathlib.Path(path), "w", encoding="utf-8", newline="\n") as fp:
+        fp.write(",".join(names) + "\n")
+        if flat.shape[0]:
+            np.savetxt(fp, table, fmt=fmts, delimiter=",")
