@@ -1,0 +1,76 @@
+"""``rbot-bag info``: topics, types, counts, duration and time range of a bag (closed or killed)."""
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import pathlib
+
+from rbot_msgs_py.bag.storage import open_bag
+
+
+@dataclasses.dataclass(frozen=True)
+class TopicSummary:
+    topic: str
+    msgtype: str
+    count: int
+    latched: bool
+    reliable: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class BagInfo:
+    """Counts come from scanning the mcap (not from metadata.yaml), so a killed bag reports what it holds."""
+
+    path: pathlib.Path
+    topics: tuple[TopicSummary, ...]
+    message_count: int
+    start_ns: int
+    end_ns: int
+    size_bytes: int
+    recovery_note: str
+
+    @property
+    def duration_s(self) -> float:
+        return (self.end_ns - self.start_ns) / 1e9
+
+    def counts(self) -> dict[str, int]:
+        return {t.topic: t.count for t in self.topics}
+
+
+def bag_info(path: pathlib.Path | str) -> BagInfo:
+    with open_bag(path) as bag:
+        topics = tuple(
+            TopicSummary(
+                t.topic, t.msgtype, t.count,
+                bool(t.qos) and all(q["durability"] == "transient_local" for q in t.qos),
+                bool(t.qos) and all(q["reliability"] == "reliable" for q in t.qos),
+            )
+            for t in sorted(bag.topics.values(), key=lambda t: t.topic)
+        )
+        return BagInfo(bag.path, topics, bag.message_count, bag.start_ns, bag.end_ns,
+                       bag.mcap_path.stat().st_size, bag.recovery.report())
+
+
+def _stamp(ns: int) -> str:
+    when = datetime.datetime.fromtimestamp(ns / 1e9, tz=datetime.timezone.utc)
+    return f"{when:%Y-%m-%d %H:%M:%S.%f} UTC ({ns / 1e9:.9f})"
+
+
+def format_info(info: BagInfo) -> str:
+    width = max([len(t.topic) for t in info.topics] + [5])
+    lines = [
+        f"Files:             {info.path}",
+        f"Bag size:          {info.size_bytes / 2**20:.2f} MiB",
+        "Storage id:        mcap",
+        f"Duration:          {info.duration_s:.9f} s",
+        f"Start:             {_stamp(info.start_ns)}",
+        f"End:               {_stamp(info.end_ns)}",
+        f"Messages:          {info.message_count}",
+        "Topic information:",
+    ]
+    for t in info.topics:
+        flags = ", ".join(f for f, on in (("latched", t.latched), ("reliable", t.reliable)) if on) or "best effort"
+        lines.append(f"  {t.topic:<{width}}  {t.msgtype:<32} count: {t.count:<8} ({flags})")
+    if info.recovery_note:
+        lines.append("Note: " + info.recovery_note.replace("\n", "\n      "))
+    return "\n".join(lines)

@@ -1,0 +1,207 @@
+"""``rbot-bag record``: discover topics, subscribe with ``raw=True``, write the CDR bytes into a rosbag2 bag.
+
+Nothing is deserialized: each message goes from the DDS reader to the mcap file as the bytes the publisher
+sent. The subscription callback only queues ``(connection, receive time, publish time, bytes)``; a writer
+thread appends them to a :class:`~rbot_msgs_py.bag.storage.StreamingWriter`, whose small chunks reach the OS
+within ``flush_interval`` seconds, so a ``kill -9`` keeps everything older than that.
+
+Times: the log time of a message is its receive time on the recorder's host (the middleware's
+``received_timestamp``, system clock, ns); the publish time is the publisher's ``source_timestamp``.
+
+QoS: each topic's offered profiles (from ``get_publishers_info_by_topic``) go into the bag. The subscription
+is reliable if every publisher is reliable and transient local if every publisher is (so latched topics are
+received), as ``ros2 bag record`` does, with a deeper history so a slow disk does not drop messages.
+"""
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from rbot_msgs_py.bag.storage import StreamingWriter, qos_to_rosbags
+from rbot_msgs_py.bag.typesupport import UnknownMessageType, message_class, message_definition
+
+#: Topics every ROS 2 process publishes; ``--all`` leaves them out unless listed with ``--topics``.
+HIDDEN_BY_DEFAULT = ("/rosout", "/parameter_events")
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordSummary:
+    """What one recording wrote: ``counts`` per topic; ``skipped`` maps topic → unimportable type."""
+
+    path: pathlib.Path
+    counts: dict[str, int]
+    skipped: dict[str, str]
+    duration_s: float
+
+    def report(self) -> str:
+        lines = [f"recorded {sum(self.counts.values())} messages in {self.duration_s:.1f} s to {self.path}"]
+        lines += [f"  {topic}: {n}" for topic, n in sorted(self.counts.items())]
+        lines += [f"  skipped {topic} ({msgtype}: not importable)" for topic, msgtype in sorted(self.skipped.items())]
+        return "\n".join(lines)
+
+
+def subscription_qos(offered: Sequence[QoSProfile], min_depth: int = 100) -> QoSProfile:
+    """The QoS that receives every offered profile: reliable/transient local only if all publishers are."""
+    reliable = bool(offered) and all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
+    latched = bool(offered) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
+    depth = max([int(p.depth) for p in offered] + [min_depth])
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+class Recorder(Node):
+    """Subscribes to discovered topics and hands their raw messages to a writer thread."""
+
+    def __init__(self, writer: StreamingWriter, *, topics: Sequence[str] = (), all_topics: bool = False,
+                 discovery_period: float = 0.1, progress: bool = False) -> None:
+        super().__init__("rbot_bag_recorder")
+        if not topics and not all_topics:
+            raise ValueError("give topics to record, or all_topics=True")
+        self.writer = writer
+        self.wanted = {self.resolve_topic_name(t) for t in topics}
+        self.all_topics = all_topics
+        self.progress = progress
+        self.counts: dict[str, int] = {}
+        self.skipped: dict[str, str] = {}
+        self._subs: dict[str, Any] = {}
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._lock = threading.Lock()
+        self._running = True
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._write_loop, name="rbot-bag-writer", daemon=True)
+        self._thread.start()
+        self.create_timer(discovery_period, self._discover)
+        self._discover()
+
+    # -- discovery (executor thread)
+    def _selected(self, topic: str) -> bool:
+        if topic in self.wanted:
+            return True
+        return self.all_topics and topic not in HIDDEN_BY_DEFAULT
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subs or topic in self.skipped or not self._selected(topic):
+                continue
+            msgtype = types[0]
+            try:
+                cls = message_class(msgtype)
+                msgdef, rihs01 = message_definition(msgtype)
+            except UnknownMessageType as exc:
+                self.skipped[topic] = msgtype
+                self.get_logger().warning(f"skipping {topic}: {exc}")  # once per topic: it is remembered above
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            offered = [i.qos_profile for i in infos if i.topic_type == msgtype]
+            if not offered:
+                continue  # the publisher went away between the two graph queries: try again next period
+            with self._lock:
+                conn = self.writer.add_connection(
+                    topic, msgtype, msgdef=msgdef, rihs01=rihs01,
+                    offered_qos_profiles=[qos_to_rosbags(p) for p in offered],
+                )
+            self.counts[topic] = 0
+            put = self._queue.put
+
+            def callback(data: bytes, info: dict, conn: Any = conn, topic: str = topic) -> None:
+                recv = info.get("received_timestamp") or time.time_ns()
+                put((conn, recv, info.get("source_timestamp") or recv, data))
+
+            self._subs[topic] = self.create_subscription(cls, topic, callback, subscription_qos(offered), raw=True)
+            self.get_logger().info(f"recording {topic} [{msgtype}] from {len(offered)} publisher(s)")
+
+    # -- writing (writer thread)
+    def _write_loop(self) -> None:
+        get, writer = self._queue.get, self.writer
+        timeout = max(0.005, writer.flush_interval / 2)
+        last_report = time.monotonic()
+        try:
+            while self._running or not self._queue.empty():
+                try:
+                    item = get(timeout=timeout)
+                except queue.Empty:
+                    with self._lock:
+                        writer.maybe_flush()
+                    continue
+                with self._lock:
+                    while True:
+                        conn, recv, pub, data = item
+                        writer.write_message(conn, recv, pub, data)
+                        self.counts[conn.topic] += 1
+                        try:
+                            item = self._queue.get_nowait()
+                        except queue.Empty:
+                            break
+                if self.progress and time.monotonic() - last_report > 0.5:
+                    last_report = time.monotonic()
+                    print(f"[rbot-bag record] flushed {writer.flushed_count}", file=sys.stderr, flush=True)
+        except BaseException as exc:  # noqa: BLE001 - surfaced by stop()
+            self._error = exc
+
+    def stop(self) -> None:
+        """Let the writer thread drain the queue, then return (the caller closes the writer)."""
+        self._running = False
+        self._thread.join()
+        if self._error is not None:
+            raise RuntimeError(f"writing the bag failed: {self._error!r}") from self._error
+
+
+def record(output: pathlib.Path | str, *, topics: Sequence[str] = (), all_topics: bool = False,
+           max_duration: float | None = None, flush_interval: float = 0.05, chunk_bytes: int = 256 * 1024,
+           progress: bool = False, args: list[str] | None = None) -> RecordSummary:
+    """Record until SIGINT/SIGTERM or ``max_duration`` seconds; closes the bag cleanly and returns a summary.
+
+    Initializes and shuts down rclpy itself (call it from a process's main thread, as the CLI does).
+    """
+    output = pathlib.Path(output)
+    writer = StreamingWriter(output, chunk_bytes=chunk_bytes, flush_interval=flush_interval)
+    writer.open()
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    start = time.monotonic()
+    try:
+        node = Recorder(writer, topics=topics, all_topics=all_topics, progress=progress)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set():
+            if max_duration is not None and time.monotonic() - start >= max_duration:
+                break
+            executor.spin_once(timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        counts, skipped = {}, {}
+        if node is not None:
+            try:
+                node.stop()
+            finally:
+                counts, skipped = dict(node.counts), dict(node.skipped)
+                node.destroy_node()
+        writer.close()
+        rclpy.try_shutdown()
+        for s, h in previous.items():
+            signal.signal(s, h)
+    return RecordSummary(output, counts, skipped, time.monotonic() - start)
