@@ -1,0 +1,161 @@
+"""SE(3): rigid transforms as homogeneous (4, 4) matrices and twists in se(3) (seed 5.3, 5.6, 5.7).
+
+Verbs (manif style): ``hat``, ``vee``, ``exp``, ``log``, ``inverse``, ``compose``, ``act``, ``adjoint``, ``ad``.
+
+Names say where a transform maps from and to: ``T_target_source`` maps points expressed in *source* into
+*target*, and ``compose(T_a_b, T_b_c) == T_a_b @ T_b_c == T_a_c`` (seed eq. 5.6.6-5.6.7).
+
+Twists are 6-vectors ``[ω; v]``, angular first (Modern Robotics; seed eq. 5.3.6).  The seed's velocity
+equations 5.7.10, 5.7.12-5.7.15 print twists in the other order ``(v; ω)``; the Adjoint below is the same map
+written for ``[ω; v]``: ``Ad_T = [[R, 0], [[p] R, R]]`` (as in the seed's Fig. 5.2 table).
+
+All functions take leading batch axes: ``(..., 4, 4)`` transforms, ``(..., 6)`` twists.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import so3
+from ._checks import as_array
+
+__all__ = ["hat", "vee", "exp", "log", "inverse", "compose", "act", "adjoint", "ad", "from_rotation_translation"]
+
+_SMALL = 1e-4
+
+
+def from_rotation_translation(R, p) -> np.ndarray:
+    """Homogeneous transform ``[[R, p], [0, 1]]`` (seed eq. 5.6.5).  R: (..., 3, 3), p: (..., 3) -> (..., 4, 4)."""
+    Rm = as_array(R, (3, 3), "R")
+    pv = as_array(p, (3,), "p")
+    batch = np.broadcast_shapes(Rm.shape[:-2], pv.shape[:-1])
+    T = np.zeros(batch + (4, 4))
+    T[..., :3, :3] = Rm
+    T[..., :3, 3] = pv
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def hat(xi) -> np.ndarray:
+    """The se(3) matrix ``[[hat(ω), v], [0, 0]]`` of a twist ``[ω; v]`` (seed eq. 5.3.7).  (..., 6) -> (..., 4, 4)."""
+    x = as_array(xi, (6,), "xi")
+    out = np.zeros(x.shape[:-1] + (4, 4))
+    out[..., :3, :3] = so3.hat(x[..., :3])
+    out[..., :3, 3] = x[..., 3:]
+    return out
+
+
+def vee(X) -> np.ndarray:
+    """Inverse of :func:`hat`: ``[ω; v]`` of an se(3) matrix.  (..., 4, 4) -> (..., 6)."""
+    m = as_array(X, (4, 4), "X")
+    return np.concatenate([so3.vee(m[..., :3, :3]), m[..., :3, 3]], axis=-1)
+
+
+def exp(xi_theta) -> np.ndarray:
+    """Transform ``exp(hat(ξ θ))`` of the exponential coordinates ``ξ θ = [ω θ; v θ]`` (seed eq. 5.3.12).
+
+    For a unit-|ω| screw the seed's eq. 5.3.12 is ``[[e^{[ω]θ}, (I - e^{[ω]θ})(ω × v) + ω ωᵀ v θ], [0, 1]]``
+    (the seed prints ``I`` in the bottom-right corner: it is the scalar 1), and for a pure translation
+    (ω = 0) it is ``[[I, v θ], [0, 1]]``.  Both are the same closed form
+    ``p = (I + ((1 - cos θ)/θ²) K + ((θ - sin θ)/θ³) K²) (v θ)`` with ``K = hat(ω θ)``, which is what is
+    computed here (with Taylor series for θ < 1e-4), for any ξ θ, not only unit ones.
+
+    xi_theta: (..., 6) float64 -> (..., 4, 4) float64.
+    """
+    x = as_array(xi_theta, (6,), "xi_theta")
+    w, v = x[..., :3], x[..., 3:]
+    theta2 = np.einsum("...i,...i->...", w, w)
+    theta = np.sqrt(theta2)
+    small = theta < _SMALL
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+    c = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (safe - np.sin(safe)) / (safe * safe * safe))
+    K = so3.hat(w)
+    K2 = K @ K
+    eye = np.eye(3)
+    R = eye + a[..., None, None] * K + b[..., None, None] * K2
+    V = eye + b[..., None, None] * K + c[..., None, None] * K2
+    return from_rotation_translation(R, np.einsum("...ij,...j->...i", V, v))
+
+
+def log(T) -> np.ndarray:
+    """Exponential coordinates ``ξ θ = [ω θ; v θ]`` of a transform, with ``|ω θ| ∈ [0, π]`` (inverse of :func:`exp`).
+
+    ``ω θ = so3.log(R)`` and ``v θ = V⁻¹ p`` with the closed form
+    ``V⁻¹ = I - K/2 + (1/θ²)(1 - (θ/2) cot(θ/2)) K²`` (Taylor series for small θ), ``K = hat(ω θ)``.
+
+    T: (..., 4, 4) float64 -> (..., 6) float64.
+    """
+    m = as_array(T, (4, 4), "T")
+    w = so3.log(m[..., :3, :3])
+    theta2 = np.einsum("...i,...i->...", w, w)
+    theta = np.sqrt(theta2)
+    small = theta < _SMALL
+    safe = np.where(small, 1.0, theta)
+    half = 0.5 * safe
+    d = np.where(small, 1.0 / 12.0 + theta2 / 720.0, (1.0 - half * np.cos(half) / np.sin(half)) / (safe * safe))
+    K = so3.hat(w)
+    Vinv = np.eye(3) - 0.5 * K + d[..., None, None] * (K @ K)
+    return np.concatenate([w, np.einsum("...ij,...j->...i", Vinv, m[..., :3, 3])], axis=-1)
+
+
+def inverse(T) -> np.ndarray:
+    """``T⁻¹ = [[Rᵀ, -Rᵀ p], [0, 1]]``, so ``inverse(T_a_b) == T_b_a``.
+
+    The seed's eq. 5.6.8 prints ``g⁻¹ = (Rᵀ p, Rᵀ)``; the translation is ``-Rᵀ p``.
+    T: (..., 4, 4) float64 -> (..., 4, 4) float64.
+    """
+    m = as_array(T, (4, 4), "T")
+    Rt = np.swapaxes(m[..., :3, :3], -1, -2)
+    return from_rotation_translation(Rt, -np.einsum("...ij,...j->...i", Rt, m[..., :3, 3]))
+
+
+def compose(T_a_b, T_b_c) -> np.ndarray:
+    """``T_a_c = T_a_b @ T_b_c`` (seed eq. 5.6.7).  (..., 4, 4) x (..., 4, 4) -> (..., 4, 4), broadcasting."""
+    return as_array(T_a_b, (4, 4), "T_a_b") @ as_array(T_b_c, (4, 4), "T_b_c")
+
+
+def act(T_a_b, x_b, w: float = 1.0) -> np.ndarray:
+    """Map coordinates in frame b into frame a: points with ``w = 1``, free vectors with ``w = 0`` (seed 5.6.1-5.6.5).
+
+    A point moves as ``R x + p`` (homogeneous ``[x; 1]``); a vector, the difference of two points, as ``R x``
+    (homogeneous ``[x; 0]``).
+    T_a_b: (..., 4, 4); x_b: (..., 3) -> (..., 3).
+    """
+    m = as_array(T_a_b, (4, 4), "T_a_b")
+    x = as_array(x_b, (3,), "x_b")
+    if w not in (0, 1, 0.0, 1.0):
+        raise ValueError(f"w must be 1 (points) or 0 (vectors), got {w!r}")
+    y = np.einsum("...ij,...j->...i", m[..., :3, :3], x)
+    return y + m[..., :3, 3] if w else y
+
+
+def adjoint(T) -> np.ndarray:
+    """Adjoint of ``T = (R, p)`` on twists ``[ω; v]``: ``[[R, 0], [[p] R, R]]`` (seed eq. 5.7.14 reordered).
+
+    ``V_a = adjoint(T_a_b) @ V_b`` changes the frame a twist is expressed in.  The seed's eq. 5.7.14,
+    ``[[R, [p] R], [0, R]]``, is the same map for twists ordered ``(v; ω)``.  The inverse (seed eq. 5.7.15)
+    is ``adjoint(inverse(T)) = [[Rᵀ, 0], [-Rᵀ [p], Rᵀ]]``.
+    T: (..., 4, 4) -> (..., 6, 6).
+    """
+    m = as_array(T, (4, 4), "T")
+    R = m[..., :3, :3]
+    out = np.zeros(m.shape[:-2] + (6, 6))
+    out[..., :3, :3] = R
+    out[..., 3:, 3:] = R
+    out[..., 3:, :3] = so3.hat(m[..., :3, 3]) @ R
+    return out
+
+
+def ad(xi) -> np.ndarray:
+    """Small adjoint (Lie bracket) of a twist ``[ω; v]``: ``[[hat(ω), 0], [hat(v), hat(ω)]]`` (seed Fig. 5.2).
+
+    ``ad(a) @ b == vee(hat(a) @ hat(b) - hat(b) @ hat(a))``.  xi: (..., 6) -> (..., 6, 6).
+    """
+    x = as_array(xi, (6,), "xi")
+    W = so3.hat(x[..., :3])
+    out = np.zeros(x.shape[:-1] + (6, 6))
+    out[..., :3, :3] = W
+    out[..., 3:, 3:] = W
+    out[..., 3:, :3] = so3.hat(x[..., 3:])
+    return out
