@@ -1,0 +1,273 @@
+"""The plumbing rbot's three nodes share, so that each node file reads like a short story.
+
+- :class:`Parameters` declares a node's parameters, each with a ``ParameterDescriptor`` (description, range,
+  ``read_only`` where a change needs a restart, allowed choices), and validates every later change in one
+  on-set callback that answers ``SetParametersResult(successful=False, reason=...)``.
+- :class:`Diagnostics` publishes one ``DiagnosticStatus`` at a time on ``/diagnostics``, stamped with the input
+  message's stamp, and :meth:`Diagnostics.reject` is the one way a callback reports bad input: a throttled
+  log line (one per error kind per period, with a count of the ones it held back) plus an ERROR status.
+- :func:`run_node` is the standard ``main()``: ``rclpy.init()``, spin, Ctrl-C and external shutdown are a clean
+  exit, a configuration error is one line and exit code 1, and ``destroy_node()`` + ``rclpy.try_shutdown()``
+  always run.
+
+This module imports rclpy, so it is not part of the ROS-free conversion layer; nothing in the cores imports it.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, Executor, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+__all__ = [
+    "LATCHED_QOS",
+    "OK",
+    "WARN",
+    "ERROR",
+    "STALE",
+    "Diagnostics",
+    "NodeConfigError",
+    "Parameters",
+    "describe",
+    "run_node",
+]
+
+OK = DiagnosticStatus.OK
+WARN = DiagnosticStatus.WARN
+ERROR = DiagnosticStatus.ERROR
+STALE = DiagnosticStatus.STALE
+
+#: Latched models (robot_description, model point sets): the last sample reaches late joiners.
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+
+class NodeConfigError(ValueError):
+    """A node cannot start with the parameters it was given (the message names the parameter and value)."""
+
+
+# --------------------------------------------------------------------------------------------------- parameters
+def describe(
+    description: str,
+    *,
+    read_only: bool = False,
+    floating_range: tuple[float, float] | None = None,
+    integer_range: tuple[int, int] | None = None,
+    constraints: str = "",
+) -> ParameterDescriptor:
+    """A ``ParameterDescriptor``; ranges are inclusive ``(from, to)`` and may use ``math.inf``."""
+    d = ParameterDescriptor(description=description, read_only=read_only, additional_constraints=constraints)
+    if floating_range is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(floating_range[0]),
+                                                     to_value=float(floating_range[1]), step=0.0)]
+    if integer_range is not None:
+        d.integer_range = [IntegerRange(from_value=int(integer_range[0]), to_value=int(integer_range[1]), step=0)]
+    return d
+
+
+Check = Callable[[Any], "str | None"]
+
+
+class Parameters:
+    """Declares parameters on ``node`` and validates every change in one on-set callback.
+
+    Each parameter may have ``choices`` (a closed set of strings) and a ``check(value) -> reason | None``.
+    ``cross_check(changes: dict[name, value]) -> reason | None`` sees a whole set request (only after
+    :meth:`ready` is called, i.e. once the node is fully built) for rules that involve several parameters
+    or need the node's state, such as "this URDF has that tip frame".
+
+    After a change is accepted, ``on_change(names: set[str])`` runs (the node rebuilds what depends on them).
+    Defaults that are not valid, or overrides from a params file that are not, raise :class:`NodeConfigError`
+    at declaration, so a misconfigured node stops at startup with the reason.
+    """
+
+    def __init__(self, node: Node, *,
+                 cross_check: Callable[[dict[str, Any]], str | None] | None = None,
+                 on_change: Callable[[set[str]], None] | None = None) -> None:
+        self._node = node
+        self._checks: dict[str, list[Check]] = {}
+        self._cross_check = cross_check
+        self._on_change = on_change
+        self._ready = False
+        node.add_on_set_parameters_callback(self._validate)
+        node.add_post_set_parameters_callback(self._changed)
+
+    def declare(self, name: str, default: Any, description: str, *, read_only: bool = False,
+                floating_range: tuple[float, float] | None = None,
+                integer_range: tuple[int, int] | None = None,
+                choices: Sequence[str] | None = None,
+                check: Check | None = None,
+                constraints: str = "") -> Any:
+        """Declare ``name`` and return its effective value (override or default).
+
+        ``default`` may be a ``Parameter.Type`` for a parameter with no default (its value is then ``None``).
+        """
+        checks: list[Check] = []
+        if choices is not None:
+            allowed = tuple(choices)
+            constraints = (constraints + " " if constraints else "") + "one of: " + ", ".join(allowed)
+            checks.append(lambda v, allowed=allowed: None if v in allowed
+                          else f"must be one of {', '.join(allowed)}; got {v!r}")
+        if check is not None:
+            checks.append(check)
+        self._checks[name] = checks
+        descriptor = describe(description, read_only=read_only, floating_range=floating_range,
+                              integer_range=integer_range, constraints=constraints)
+        try:
+            return self._node.declare_parameter(name, default, descriptor).value
+        except InvalidParameterValueException as exc:
+            raise NodeConfigError(f"parameter {name!r}: {exc}") from None
+        except TypeError as exc:  # a params-file value of the wrong type
+            raise NodeConfigError(f"parameter {name!r}: {exc}") from None
+
+    def ready(self) -> None:
+        """Enable ``cross_check`` and ``on_change`` (call at the end of the node's constructor)."""
+        self._ready = True
+
+    def value(self, name: str) -> Any:
+        return self._node.get_parameter(name).value
+
+    def _validate(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            for check in self._checks.get(p.name, ()):
+                if p.type_ == Parameter.Type.NOT_SET:
+                    continue
+                try:
+                    reason = check(p.value)
+                except Exception as exc:  # a check must never raise into the parameter service
+                    reason = f"{type(exc).__name__}: {exc}"
+                if reason:
+                    return SetParametersResult(successful=False, reason=f"{p.name}: {reason}")
+        if self._ready and self._cross_check is not None:
+            try:
+                reason = self._cross_check({p.name: p.value for p in params})
+            except Exception as exc:
+                reason = f"{type(exc).__name__}: {exc}"
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _changed(self, params: list[Parameter]) -> None:
+        if self._ready and self._on_change is not None:
+            try:
+                self._on_change({p.name for p in params})
+            except Exception as exc:  # validated already; log rather than raise into the service
+                self._node.get_logger().error(f"applying parameters {[p.name for p in params]} failed: {exc}")
+
+
+def finite(v: float) -> str | None:
+    """A ``check`` for doubles that must be finite numbers."""
+    return None if math.isfinite(v) else f"must be finite; got {v}"
+
+
+# -------------------------------------------------------------------------------------------------- diagnostics
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.9g}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    try:  # numpy arrays and scalars, without importing numpy here
+        return _fmt(value.tolist())
+    except AttributeError:
+        return str(value)
+
+
+class Diagnostics:
+    """Publishes a node's status on ``/diagnostics`` and logs rejected input, throttled per error kind.
+
+    ``name`` is the status name (``"<node>: <task>"``, as diagnostic_updater names them); ``hardware_id`` is
+    left as the node's fully qualified name unless given.
+    """
+
+    def __init__(self, node: Node, task: str, *, hardware_id: str | None = None,
+                 throttle_sec: float = 5.0) -> None:
+        self._node = node
+        self.name = f"{node.get_name()}: {task}"
+        self.hardware_id = hardware_id if hardware_id is not None else node.get_fully_qualified_name()
+        self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._throttle_ns = int(throttle_sec * 1e9)
+        self._last_logged: dict[str, int] = {}
+        self._held: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self.rejected = 0
+
+    def publish(self, level: bytes | int, message: str, values: Mapping[str, Any] | Iterable[tuple[str, Any]] = (),
+                stamp: Time | None = None) -> None:
+        """One status; ``stamp`` is the input message's stamp (the wall clock only when there is no input)."""
+        items = values.items() if isinstance(values, Mapping) else values
+        status = DiagnosticStatus(
+            level=level if isinstance(level, bytes) else bytes([level]),
+            name=self.name, message=message, hardware_id=self.hardware_id,
+            values=[KeyValue(key=str(k), value=_fmt(v)) for k, v in items])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = stamp if stamp is not None else self._node.get_clock().now().to_msg()
+        self._pub.publish(array)
+
+    def reject(self, kind: str, exc: BaseException | str, stamp: Time | None = None,
+               values: Mapping[str, Any] | None = None) -> None:
+        """Report one bad input: an ERROR status with the reason, and a log line at most once per period per kind.
+
+        The log line says what was rejected and why (``exc``'s message names the field, shape or value), and how
+        many messages of the same kind were held back since the last line.
+        """
+        reason = exc if isinstance(exc, str) else f"{type(exc).__name__}: {exc}"
+        self.rejected += 1
+        now = time.monotonic_ns()
+        with self._lock:
+            last = self._last_logged.get(kind)
+            if last is None or now - last >= self._throttle_ns:
+                held = self._held.pop(kind, 0)
+                self._last_logged[kind] = now
+                log = True
+            else:
+                self._held[kind] = self._held.get(kind, 0) + 1
+                log = False
+        if log:
+            suffix = f" ({held} more like it since the last report)" if held else ""
+            self._node.get_logger().error(f"rejected {kind}: {reason}; waiting for the next message{suffix}")
+        vals = {"rejected": kind, "reason": reason, "rejected_total": self.rejected}
+        if values:
+            vals.update(values)
+        self.publish(ERROR, f"rejected {kind}: {reason}", vals, stamp)
+
+
+# ------------------------------------------------------------------------------------------------------- main()
+def run_node(factory: Callable[[], Node], args: list[str] | None = None,
+             executor_factory: Callable[[], Executor] = SingleThreadedExecutor) -> int:
+    """The standard ``main()``: init, build the node, spin, and always clean up. Returns the exit code."""
+    rclpy.init(args=args)
+    node = None
+    executor = None
+    code = 0
+    try:
+        node = factory()
+        executor = executor_factory()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except NodeConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        code = 1
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
