@@ -93,8 +93,9 @@ def _format_text(r: dict) -> str:
     lines.append(f"frame poses in {r['base_frame']} (T_{r['base_frame']}_frame): xyz [m] | quaternion (w, x, y, z)")
     for f in r["frames"]:
         x, qw = f["xyz"], f["quat_wxyz"]
-        lines.append(f"  {f['name']:<{width}}  " + " ".join(f"{_num(v): .6f}" for v in x) + " | "
-                     " ".join(f"{_num(v): .6f}" for v in qw))
+        xyz = " ".join(f"{_num(v): .6f}" for v in x)
+        quat = " ".join(f"{_num(v): .6f}" for v in qw)
+        lines.append(f"  {f['name']:<{width}}  {xyz} | {quat}")
     for key, title in (("jacobian_space", f"space Jacobian J_s (in {r['base_frame']})"),
                        ("jacobian_body", f"body Jacobian J_b (in {r['tip_frame']})")):
         lines.append(f"{title}, rows wx wy wz vx vy vz:")
