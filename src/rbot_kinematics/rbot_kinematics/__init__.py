@@ -1,1 +1,27 @@
-"""rbot_kinematics: Rigid-body motion, screws and product-of-exponentials forward kinematics; the fk_node."""
+"""rbot_kinematics: rigid-body motion, screws and product-of-exponentials forward kinematics (pure numpy/scipy).
+
+Modules: ``so3``, ``se3`` (verbs hat, vee, exp, log, inverse, compose, act, adjoint, ad), ``rotations``
+(quaternions (w, x, y, z), axis-angle, Euler angles), ``screws``, ``poe`` (FK, Jacobians, twists),
+``model`` (RobotModel, YAML), ``urdf`` (URDF importer), ``mobility`` (Grübler-Kutzbach), ``cli`` (``rbot-fk``).
+The ROS node lives in ``rbot_kinematics.nodes`` and is the only part that imports rclpy.
+"""
+from .errors import JointError, KinematicsError, ModelError, ShapeError, UrdfError
+from .model import RobotModel, load_model
+from .poe import ee_twists, fk_all, fk_body, fk_space, jacobian_body, jacobian_space, manipulability
+
+__all__ = [
+    "RobotModel",
+    "load_model",
+    "fk_all",
+    "fk_space",
+    "fk_body",
+    "jacobian_space",
+    "jacobian_body",
+    "ee_twists",
+    "manipulability",
+    "KinematicsError",
+    "ShapeError",
+    "ModelError",
+    "UrdfError",
+    "JointError",
+]
