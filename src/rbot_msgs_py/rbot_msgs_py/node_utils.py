@@ -6,6 +6,8 @@
 - :class:`Diagnostics` publishes one ``DiagnosticStatus`` at a time on ``/diagnostics``, stamped with the input
   message's stamp, and :meth:`Diagnostics.reject` is the one way a callback reports bad input: a throttled
   log line (one per error kind per period, with a count of the ones it held back) plus an ERROR status.
+- :func:`fiducials_from_pose_array` / :func:`fiducials_from_cloud` read a tracker's measured markers together with
+  their marker ids (the id conventions are below and in docs/NODES.md).
 - :func:`run_node` is the standard ``main()``: ``rclpy.init()``, spin, Ctrl-C and external shutdown are a clean
   exit, a configuration error is one line and exit code 1, and ``destroy_node()`` + ``rclpy.try_shutdown()``
   always run.
@@ -20,15 +22,21 @@ import threading
 import time
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
+import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import PointCloud2
+
+from rbot_msgs_py.files import structured_to_xyz
+from rbot_msgs_py.pointcloud2 import PointCloudError, cloud_to_array
 
 __all__ = [
     "LATCHED_QOS",
@@ -40,6 +48,8 @@ __all__ = [
     "NodeConfigError",
     "Parameters",
     "describe",
+    "fiducials_from_cloud",
+    "fiducials_from_pose_array",
     "run_node",
 ]
 
@@ -220,22 +230,24 @@ class Diagnostics:
 
     def reject(self, kind: str, exc: BaseException | str, stamp: Time | None = None,
                values: Mapping[str, Any] | None = None) -> None:
-        """Report one bad input: an ERROR status with the reason, and a log line at most once per period per kind.
+        """Report one bad input: an ERROR status with the reason, and a log line at most once per period for each
+        kind of input and exception class.
 
         The log line says what was rejected and why (``exc``'s message names the field, shape or value), and how
         many messages of the same kind were held back since the last line.
         """
         reason = exc if isinstance(exc, str) else f"{type(exc).__name__}: {exc}"
+        key = kind if isinstance(exc, str) else f"{kind} ({type(exc).__name__})"
         self.rejected += 1
         now = time.monotonic_ns()
         with self._lock:
-            last = self._last_logged.get(kind)
+            last = self._last_logged.get(key)
             if last is None or now - last >= self._throttle_ns:
-                held = self._held.pop(kind, 0)
-                self._last_logged[kind] = now
+                held = self._held.pop(key, 0)
+                self._last_logged[key] = now
                 log = True
             else:
-                self._held[kind] = self._held.get(kind, 0) + 1
+                self._held[key] = self._held.get(key, 0) + 1
                 log = False
         if log:
             suffix = f" ({held} more like it since the last report)" if held else ""
@@ -244,6 +256,50 @@ class Diagnostics:
         if values:
             vals.update(values)
         self.publish(ERROR, f"rejected {kind}: {reason}", vals, stamp)
+
+
+# ----------------------------------------------------------------------------------------------------- fiducials
+def fiducials_from_pose_array(msg: PoseArray) -> tuple[np.ndarray, np.ndarray]:
+    """Measured markers of a PoseArray: ``(xyz (M, 3) float64, ids (M,) int64)``.
+
+    Id convention: ``poses[i]`` is marker ``i`` (the model's row i). A marker the tracker did not see is sent
+    with a NaN position, which keeps every other marker at its index; those rows are left out here (``ids``
+    says which remain). Orientations are ignored (fiducials are points). The message is not modified.
+    """
+    n = len(msg.poses)
+    xyz = np.empty((n, 3))
+    for i, pose in enumerate(msg.poses):
+        p = pose.position
+        xyz[i] = (p.x, p.y, p.z)
+    finite = np.isfinite(xyz).all(axis=1)
+    return xyz[finite], np.flatnonzero(finite).astype(np.int64)
+
+
+def fiducials_from_cloud(msg: PointCloud2, id_field: str = "id") -> tuple[np.ndarray, np.ndarray, bool]:
+    """Measured markers of a PointCloud2: ``(xyz (M, 3) float64, ids (M,) int64, has_ids)``.
+
+    Id convention: a numeric field named ``id_field`` (any integer type, or a float holding an integer) gives
+    each point's marker id (the model's row); without it point ``i`` is marker ``i`` and a NaN point marks an
+    unseen marker, as for a PoseArray. Non-finite points are left out. Raises PointCloudError for a malformed
+    cloud or ids that are not non-negative integers.
+    """
+    arr = cloud_to_array(msg).reshape(-1)
+    try:
+        xyz, finite = structured_to_xyz(arr, remove_nonfinite=False)
+    except ValueError as exc:
+        raise PointCloudError(f"fiducial cloud: {exc}") from None
+    has_ids = arr.dtype.names is not None and id_field in arr.dtype.names
+    if has_ids:
+        raw = np.asarray(arr[id_field], dtype=np.float64).reshape(-1)
+        if raw.shape[0] != xyz.shape[0]:
+            raise PointCloudError(f"fiducial cloud: field {id_field!r} must be scalar, got shape {arr[id_field].shape}")
+        good = raw[finite]
+        if not (np.isfinite(good).all() and (good >= 0).all() and (good == np.round(good)).all()):
+            raise PointCloudError(f"fiducial cloud: {id_field!r} must hold non-negative integers, got {good.tolist()}")
+        ids = good.astype(np.int64)
+    else:
+        ids = np.flatnonzero(finite).astype(np.int64)
+    return xyz[finite], ids, has_ids
 
 
 # ------------------------------------------------------------------------------------------------------- main()
