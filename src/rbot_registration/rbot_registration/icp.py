@@ -1,0 +1,594 @@
+"""Iterative Closest Point (seed 3.3, Algorithm 1), point-to-point and point-to-plane.
+
+``T_target_source`` maps source points into the target frame: ``x_target = R x_source + t`` and
+``T_a_b @ T_b_c == T_a_c`` (CONVENTIONS.md). The loop is the seed's Algorithm 1:
+
+1. closest points ``Y_k = C(P_k, X)`` (eq. 3.3.2) — a kd-tree for point clouds, the exact closest point on a
+   triangle mesh or segment set (seed 3.1);
+2. the registration ``(q_k, d_k) = Q(P_0, Y_k)`` (eq. 3.3.3): point-to-point solves it in closed form
+   (weighted Kabsch from the *initial* data ``P_0``, so the result is the complete transformation);
+   point-to-plane takes one Gauss–Newton step on ``Σ w_i (n_i · (p_i - y_i))²`` (Chen & Medioni);
+3. apply it, ``P_{k+1} = q_k(P_0)``, and repeat.
+
+Stopping. The seed prints the loop as ``while τ > d_k − d_{k+1}``, which would stop at once; the intended
+test (Besl & McKay 1992) is the other way round: iterate *while* the mean-square error still drops by more
+than ``τ``. We stop when ``|d_k − d_{k+1}| < tolerance`` (the absolute value, because a distance gate,
+trimming or a kernel can change which points count, so the error need not fall monotonically), or when the
+update itself is smaller than ``transform_epsilon`` (norm of its twist ``[ω (rad); v (m)]``, as KISS-ICP
+does), or after ``max_iterations`` (then ``converged`` is False).
+
+Correspondences: a source point is matched when its closest target point lies within
+``max_correspondence_distance``; of those, ``trim_fraction`` keeps the best (smallest residual) fraction
+(trimmed ICP, Chetverikov et al. 2002); a robust kernel (Huber or Tukey) then weights them (IRLS).
+With ``kernel_scale=None`` the kernel scale follows the residuals at each iteration:
+``c = k·1.4826·median|r|`` with the textbook ``k = 1.345`` (Huber) or ``4.685`` (Tukey).
+
+Quality figures at the solution: ``fitness`` = matched (non-zero-weight) source points / source points
+used; ``inlier_rmse`` = RMS point-to-point distance of those matches (Open3D's definition, whatever the
+method); the Gauss–Newton ``hessian`` of the point-to-surface cost, its ``covariance`` ``σ²·H⁻¹`` and a
+:class:`~rbot_registration.degeneracy.DegeneracyReport` (seed chapter 2).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, NamedTuple
+
+import numpy as np
+from .closest import SegmentSet, TriangleMesh
+from .degeneracy import DegeneracyReport, degeneracy_report
+from .errors import ConvergenceError, EmptyInputError, NonFiniteError, RegistrationError
+from .kdtree import KdTree, single_threaded_blas
+from .normals import estimate_normals
+from .preprocess import as_points, remove_nonfinite, voxel_downsample
+
+__all__ = ["IcpSettings", "IcpIteration", "IcpResult", "Target", "prepare_target", "icp", "METHODS", "KERNELS"]
+
+METHODS = ("point_to_point", "point_to_plane")
+KERNELS = ("none", "huber", "tukey")
+_KERNEL_K = {"huber": 1.345, "tukey": 4.685}
+
+
+# --------------------------------------------------------------------------------------------------- settings
+@dataclass(frozen=True)
+class IcpSettings:
+    """How ICP runs. The defaults register two overlapping scans of one object from a rough start.
+
+    Attributes:
+        method: ``"point_to_point"`` (Besl–McKay) or ``"point_to_plane"`` (needs target normals; estimated
+            by kd-tree PCA when the target has none).
+        max_correspondence_distance: matches farther than this (metres) are ignored; ``inf`` keeps all.
+        max_iterations: at most this many updates (>= 1).
+        tolerance: the seed's ``τ``: stop when the mean-square residual changes by less than this (m²); 0 = off.
+        transform_epsilon: stop when the update's twist norm ``|[ω; v]|`` is below this (rad, m); 0 = off.
+        trim_fraction: keep this best fraction of the matches, in (0, 1]; 1.0 = no trimming.
+        kernel: robust kernel on the residual: ``"none"``, ``"huber"`` or ``"tukey"``.
+        kernel_scale: the kernel's threshold ``c`` in metres; ``None`` = adapt it from the residuals (MAD).
+        voxel_size: voxel edge (metres) to downsample the source to before matching; 0 = off.
+        downsample_target: also downsample the target (point clouds only) at ``voxel_size``.
+        normal_k: neighbours for normal estimation (>= 3).
+        normal_radius: only neighbours within this distance (metres) for normals; ``None`` = k nearest only.
+        degeneracy_threshold: relative eigenvalue below which a motion counts as unconstrained, in (0, 1).
+    """
+
+    method: str = "point_to_point"
+    max_correspondence_distance: float = math.inf
+    max_iterations: int = 50
+    tolerance: float = 1e-12
+    transform_epsilon: float = 1e-6
+    trim_fraction: float = 1.0
+    kernel: str = "none"
+    kernel_scale: float | None = None
+    voxel_size: float = 0.0
+    downsample_target: bool = False
+    normal_k: int = 30
+    normal_radius: float | None = None
+    degeneracy_threshold: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise RegistrationError(f"method must be one of {METHODS}, got {self.method!r}")
+        d = self.max_correspondence_distance
+        if not (isinstance(d, (int, float)) and not math.isnan(d) and d > 0):
+            raise RegistrationError(f"max_correspondence_distance must be > 0 metres (inf allowed), got {d!r}")
+        if isinstance(self.max_iterations, bool) or int(self.max_iterations) != self.max_iterations \
+                or self.max_iterations < 1:
+            raise RegistrationError(f"max_iterations must be an integer >= 1, got {self.max_iterations!r}")
+        for name in ("tolerance", "transform_epsilon"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise RegistrationError(f"{name} must be a finite number >= 0, got {v!r}")
+        if not (0.0 < self.trim_fraction <= 1.0):
+            raise RegistrationError(f"trim_fraction must be in (0, 1], got {self.trim_fraction!r}")
+        if self.kernel not in KERNELS:
+            raise RegistrationError(f"kernel must be one of {KERNELS}, got {self.kernel!r}")
+        if self.kernel_scale is not None and not (math.isfinite(self.kernel_scale) and self.kernel_scale > 0):
+            raise RegistrationError(f"kernel_scale must be > 0 metres or None, got {self.kernel_scale!r}")
+        if not (math.isfinite(self.voxel_size) and self.voxel_size >= 0):
+            raise RegistrationError(f"voxel_size must be >= 0 metres (0 = off), got {self.voxel_size!r}")
+        if isinstance(self.normal_k, bool) or int(self.normal_k) != self.normal_k or self.normal_k < 3:
+            raise RegistrationError(f"normal_k must be an integer >= 3, got {self.normal_k!r}")
+        if self.normal_radius is not None and not (math.isfinite(self.normal_radius) and self.normal_radius > 0):
+            raise RegistrationError(f"normal_radius must be > 0 metres or None, got {self.normal_radius!r}")
+        if not (0.0 < self.degeneracy_threshold < 1.0):
+            raise RegistrationError(f"degeneracy_threshold must be in (0, 1), got {self.degeneracy_threshold!r}")
+
+
+# --------------------------------------------------------------------------------------------------- target
+@dataclass(frozen=True, eq=False)
+class Target:
+    """An ICP model built once and reused across calls (e.g. every frame of a tracker). Make it with
+    :func:`prepare_target`.
+
+    Attributes:
+        kind: ``"points"``, ``"mesh"`` or ``"segments"``.
+        points: (M, 3) float64 target points (mesh vertices, segment start points for a segment set).
+        normals: (M, 3) unit normals of the points, (F, 3) face normals of a mesh, or None. NaN rows (too few
+            neighbours) are never matched by point-to-plane.
+        tree: :class:`~rbot_registration.kdtree.KdTree` over ``points`` (point clouds only).
+        surface: the :class:`TriangleMesh` or :class:`SegmentSet` (surface targets only).
+        directions: (S, 3) unit segment directions (segment sets only).
+    """
+
+    kind: str
+    points: np.ndarray
+    normals: np.ndarray | None = None
+    tree: KdTree | None = field(default=None, repr=False)
+    surface: TriangleMesh | SegmentSet | None = field(default=None, repr=False)
+    directions: np.ndarray | None = field(default=None, repr=False)
+    # (M, 6) [points | normals], so one gather fetches both; and whether every normal is usable.
+    stacked: np.ndarray | None = field(default=None, repr=False)
+    normals_all_valid: bool = field(default=False, repr=False)
+
+    @property
+    def has_normals(self) -> bool:
+        return self.normals is not None
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+def prepare_target(model, normals=None, settings: IcpSettings = IcpSettings()) -> Target:
+    """Build the reusable ICP model: drop non-finite points, optionally downsample, estimate normals when
+    point-to-plane needs them, build the kd-tree.
+
+    Args:
+        model: (M, 3) point cloud, a :class:`TriangleMesh` (point-to-plane uses its face normals) or a
+            :class:`SegmentSet` (point-to-point only).
+        normals: (M, 3) normals for a point cloud (row for row; need not be unit), or None to estimate them
+            (only when ``settings.method == "point_to_plane"``; with ``normal_k`` / ``normal_radius``, oriented
+            towards the origin).
+        settings: uses ``method``, ``voxel_size`` with ``downsample_target``, ``normal_k``, ``normal_radius``.
+
+    Raises:
+        EmptyInputError: no finite target points.
+        RegistrationError: bad shapes, normals that do not match the points.
+    """
+    if isinstance(model, TriangleMesh):
+        return Target(kind="mesh", points=model.vertices, normals=model.face_normals, surface=model)
+    if isinstance(model, SegmentSet):
+        d = model.b - model.a
+        ln = np.linalg.norm(d, axis=1, keepdims=True)
+        d = np.divide(d, ln, out=np.zeros_like(d), where=ln > 0)
+        return Target(kind="segments", points=model.a, surface=model, directions=_readonly(d))
+    pts = as_points(model, "target")
+    finite = np.isfinite(pts).all(axis=1)
+    nrm = None
+    if normals is not None:
+        nrm = as_points(normals, "target normals")
+        if nrm.shape != pts.shape:
+            raise RegistrationError(f"target normals must match the points: normals {nrm.shape} vs points {pts.shape}")
+        nrm = nrm[finite]
+    pts = pts[finite]  # a copy: the caller's array is never referenced
+    if pts.shape[0] == 0:
+        raise EmptyInputError(f"target has no finite points (received {finite.size}, all non-finite or none)")
+    if settings.downsample_target and settings.voxel_size > 0:
+        pts, inverse = voxel_downsample(pts, settings.voxel_size, return_inverse=True)
+        if nrm is not None:
+            nrm = np.stack([np.bincount(inverse, weights=nrm[:, j], minlength=pts.shape[0]) for j in range(3)], 1)
+    pts = np.ascontiguousarray(pts)
+    tree = KdTree(pts)
+    if nrm is not None:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    elif settings.method == "point_to_plane":
+        nrm = estimate_normals(pts, k=settings.normal_k, radius=settings.normal_radius, tree=tree)
+    if nrm is None:
+        return Target(kind="points", points=_readonly(pts), tree=tree)
+    stacked = _readonly(np.concatenate([pts, nrm], axis=1))
+    return Target(kind="points", points=_readonly(pts), normals=_readonly(nrm), tree=tree, stacked=stacked,
+                  normals_all_valid=bool(np.isfinite(nrm).all()))
+
+
+# --------------------------------------------------------------------------------------------------- result
+class IcpIteration(NamedTuple):
+    """One ICP iteration, measured after its update: mean-square residual (m², of the method's residual over
+    the matches), fitness (matched fraction of the source) and delta (the update's twist norm, rad/m)."""
+
+    mse: float
+    fitness: float
+    delta: float
+
+
+@dataclass(frozen=True)
+class IcpResult:
+    """What ICP found, and how far to trust it.
+
+    Attributes:
+        T_target_source: (4, 4) float64, maps source points into the target frame.
+        converged: a stopping test (tolerance or transform_epsilon) was met before ``max_iterations``.
+        iterations: number of updates made.
+        stop_reason: ``"tolerance"``, ``"transform_epsilon"`` or ``"max_iterations"``.
+        fitness: matched (non-zero weight) source points / source points used (after dropping non-finite
+            points and voxel downsampling).
+        inlier_rmse: RMS point-to-point distance of the matches at the solution, metres.
+        num_inliers: number of those matches.
+        num_source_points: source points used.
+        history: one :class:`IcpIteration` per update.
+        hessian: (6, 6) Gauss–Newton Hessian ``Σ wᵢ Jᵢᵀ Aᵢ Jᵢ`` at the solution for a left perturbation
+            ``T ← exp(ξ^) T``, ``ξ = [ω; v]`` in the target frame about its origin (units: m² for ω-ω, m for
+            ω-v, dimensionless for v-v). ``Aᵢ`` is the point-to-surface information of each match: ``n nᵀ``
+            when the target has normals (point clouds with normals, meshes), ``I − d dᵀ`` for segments,
+            ``I`` for a point cloud without normals (point-to-point: such a Hessian cannot see sliding).
+        covariance: (6, 6) ``σ² H⁻¹`` in the same ``[ω; v]`` order (rad², rad·m, m²), ``σ²`` the residual
+            variance; the pseudo-inverse over the constrained directions when degenerate (the unconstrained
+            ones, listed in ``degeneracy``, get zero, not infinite, variance: read them there).
+        degeneracy: classification of ``hessian`` (seed chapter 2).
+        sigma2: ``σ²``, the residual variance per degree of freedom (m²).
+    """
+
+    T_target_source: np.ndarray
+    converged: bool
+    iterations: int
+    stop_reason: str
+    fitness: float
+    inlier_rmse: float
+    num_inliers: int
+    num_source_points: int
+    history: tuple[IcpIteration, ...]
+    hessian: np.ndarray
+    covariance: np.ndarray
+    degeneracy: DegeneracyReport
+    sigma2: float
+
+
+# --------------------------------------------------------------------------------------------------- internals
+class _Matches(NamedTuple):
+    sel: np.ndarray | None  # indices into the source of the matches (None = all, in order)
+    q: np.ndarray  # (n, 3) closest target points
+    n: np.ndarray | None  # (n, 3) target normals at the matches (point-to-plane, meshes)
+    r: np.ndarray  # (n,) residual of the method (distance, or signed point-to-plane distance)
+    d2: np.ndarray  # (n,) squared point-to-point distance
+    w: np.ndarray | None  # (n,) kernel weights, None = all ones
+    feature: np.ndarray  # (n,) index of the target point / face / segment
+    mse: float
+    fitness: float
+
+
+def _check_init(init) -> np.ndarray:
+    T = np.asarray(init, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise RegistrationError(f"init must be a (4, 4) homogeneous transform, got shape {T.shape}")
+    if not np.isfinite(T).all():
+        raise NonFiniteError("init holds NaN or infinity")
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0 or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-12:
+        raise RegistrationError("init must be rigid: orthonormal rotation with det +1 and last row [0, 0, 0, 1]")
+    return T.copy()
+
+
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th**2 * (K @ K)
+
+
+def _log_so3_norm(R: np.ndarray) -> float:
+    c = (np.trace(R) - 1.0) / 2.0
+    if c > 1.0 - 1e-10:  # small angle: |ω| ≈ |vee(R - Rᵀ)| / 2, accurate where arccos is not
+        return float(np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2.0)
+    return float(math.acos(max(-1.0, min(1.0, c))))
+
+
+def _cross_rows(p: np.ndarray, n: np.ndarray, out: np.ndarray) -> None:
+    out[:, 0] = p[:, 1] * n[:, 2] - p[:, 2] * n[:, 1]
+    out[:, 1] = p[:, 2] * n[:, 0] - p[:, 0] * n[:, 2]
+    out[:, 2] = p[:, 0] * n[:, 1] - p[:, 1] * n[:, 0]
+
+
+def _kernel_weights(r: np.ndarray, settings: IcpSettings) -> np.ndarray | None:
+    if settings.kernel == "none":
+        return None
+    a = np.abs(r)
+    if settings.kernel_scale is not None:
+        c = settings.kernel_scale
+    else:
+        c = _KERNEL_K[settings.kernel] * 1.4826 * float(np.median(a))
+        c = max(c, 1e-12)
+    if settings.kernel == "huber":
+        return np.minimum(1.0, c / np.maximum(a, 1e-300))
+    u = a / c
+    return np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
+
+
+def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bool) -> _Matches:
+    n_src = P.shape[0]
+    maxd = settings.max_correspondence_distance
+    nrm = None
+    if tgt.kind == "points":
+        d2, idx = tgt.tree.query(P, k=1, max_distance=maxd, squared=True)
+        found = idx < tgt.tree.n
+        if found.all():
+            sel, feature = None, idx
+        else:
+            sel = np.flatnonzero(found)
+            feature = idx[sel]
+            d2 = d2[sel]
+        if point_to_plane:
+            g = np.take(tgt.stacked, feature, axis=0)
+            q, nrm = g[:, :3], g[:, 3:]
+        else:
+            q = np.take(tgt.points, feature, axis=0)
+    else:
+        res = tgt.surface.closest(P, max_distance=maxd)
+        sel = np.flatnonzero(res.index >= 0)
+        feature = res.index[sel]
+        q = res.points[sel]
+        d2 = res.distances[sel] ** 2
+        if point_to_plane:
+            nrm = tgt.normals[feature]
+    if point_to_plane:
+        ok = None if tgt.normals_all_valid else np.isfinite(nrm[:, 0]) & (np.abs(nrm).sum(axis=1) > 0)
+        if ok is not None and not ok.all():
+            keep = np.flatnonzero(ok)
+            sel = keep if sel is None else sel[keep]
+            feature, q, nrm, d2 = feature[keep], q[keep], nrm[keep], d2[keep]
+        Ps = P if sel is None else P[sel]
+        e = Ps - q
+        r = np.einsum("ij,ij->i", e, nrm)
+        r2 = r * r
+    else:
+        r2 = d2
+        r = None
+    if settings.trim_fraction < 1.0 and r2.size:
+        keep_n = max(1, int(math.ceil(settings.trim_fraction * r2.size)))
+        if keep_n < r2.size:
+            keep = np.argpartition(r2, keep_n - 1)[:keep_n]
+            keep.sort()
+            sel = keep if sel is None else sel[keep]
+            feature, q, d2, r2 = feature[keep], q[keep], d2[keep], r2[keep]
+            if nrm is not None:
+                nrm, r = nrm[keep], r[keep]
+    if r is None:
+        r = np.sqrt(r2)
+    w = _kernel_weights(r, settings)
+    if w is not None and not (w > 0).all():
+        keep = np.flatnonzero(w > 0)
+        sel = keep if sel is None else sel[keep]
+        feature, q, d2, r2, r, w = feature[keep], q[keep], d2[keep], r2[keep], r[keep], w[keep]
+        if nrm is not None:
+            nrm = nrm[keep]
+    need = 6 if point_to_plane else 3
+    if r.size < need:
+        raise ConvergenceError(
+            f"ICP found {r.size} correspondences (need >= {need}) among {n_src} source points within "
+            f"max_correspondence_distance={maxd} m: the initial guess is too far off or the distance too small")
+    return _Matches(sel, q, nrm, r, d2, w, feature, float(r2.mean()), r.size / n_src)
+
+
+def _kabsch_step(src: np.ndarray, m: _Matches) -> np.ndarray:
+    """Weighted closed-form (Kabsch/Umeyama, seed 3.2.1) from the initial source points to their matches."""
+    p = src if m.sel is None else src[m.sel]
+    q = m.q
+    if m.w is None:
+        wsum = float(p.shape[0])
+        pc, qc = p.mean(axis=0), q.mean(axis=0)
+        C = p.T @ q - wsum * np.outer(pc, qc)
+    else:
+        wsum = float(m.w.sum())
+        pc, qc = m.w @ p / wsum, m.w @ q / wsum
+        C = (p * m.w[:, None]).T @ q - wsum * np.outer(pc, qc)
+    U, _, Vt = np.linalg.svd(C)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
+    R = Vt.T @ D @ U.T
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = qc - R @ pc
+    return T
+
+
+def _plane_rows(P: np.ndarray, m: _Matches, origin: np.ndarray | None = None) -> np.ndarray:
+    p = P if m.sel is None else P[m.sel]
+    if origin is not None:
+        p = p - origin
+    J = np.empty((p.shape[0], 6))
+    _cross_rows(p, m.n, J[:, :3])
+    J[:, 3:] = m.n
+    return J
+
+
+def _solve_psd(H: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Minimum-norm solution of ``H x = g`` for a symmetric PSD ``H`` (degenerate directions get no step)."""
+    evals, evecs = np.linalg.eigh(H)
+    keep = evals > evals[-1] * 1e-12
+    return evecs[:, keep] @ ((evecs[:, keep].T @ g) / evals[keep])
+
+
+def _gauss_newton_step(P: np.ndarray, m: _Matches) -> np.ndarray:
+    """One Gauss–Newton step of point-to-plane: the left update ``exp(ξ^)`` with ``ξ = [ω; v]``, as a 4x4."""
+    J = _plane_rows(P, m)
+    Jw = J if m.w is None else J * m.w[:, None]
+    H = Jw.T @ J
+    g = Jw.T @ m.r
+    xi = -_solve_psd(H, g)
+    U = np.eye(4)
+    U[:3, :3] = _exp_so3(xi[:3])
+    U[:3, 3] = xi[3:]
+    return U
+
+
+def _skew(c: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]])
+
+
+def _p2p_hessian(p: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``Σ wᵢ Jᵢᵀ Jᵢ`` with ``Jᵢ = [−[pᵢ]×, I]`` (the derivative of ``exp(ξ^) pᵢ`` at ξ = 0)."""
+    ws = float(w.sum())
+    s = w @ p
+    S2 = (p * w[:, None]).T @ p
+    H = np.zeros((6, 6))
+    H[:3, :3] = np.trace(S2) * np.eye(3) - S2
+    H[:3, 3:] = _skew(s)
+    H[3:, :3] = _skew(s).T
+    H[3:, 3:] = ws * np.eye(3)
+    return H
+
+
+def _quality(P: np.ndarray, m: _Matches, tgt: Target, settings: IcpSettings):
+    """Hessian (origin twists), covariance, σ² and the degeneracy report at the solution."""
+    p = P if m.sel is None else P[m.sel]
+    w = np.ones(p.shape[0]) if m.w is None else m.w
+    wsum = float(w.sum())
+    centroid = w @ p / wsum
+    length = math.sqrt(max(float(w @ ((p - centroid) ** 2).sum(axis=1)) / wsum, 1e-24))
+    n_match = p.shape[0]
+    if m.n is not None or (tgt.kind in ("points", "mesh") and tgt.normals is not None):
+        nrm = m.n if m.n is not None else tgt.normals[m.feature]
+        nrm = np.where(np.isfinite(nrm), nrm, 0.0)
+        J = np.empty((n_match, 6))
+        _cross_rows(p, nrm, J[:, :3])
+        J[:, 3:] = nrm
+        H = (J * w[:, None]).T @ J
+        r = np.einsum("ij,ij->i", p - m.q, nrm)
+        dof = n_match - 6
+        basis = "point-to-plane"
+    elif tgt.kind == "segments":
+        d = tgt.directions[m.feature]
+        u = np.empty((n_match, 6))
+        _cross_rows(p, d, u[:, :3])  # Jᵢᵀ d = [p × d; d]
+        u[:, 3:] = d
+        H = _p2p_hessian(p, w) - (u * w[:, None]).T @ u
+        e = p - m.q
+        r = np.sqrt(np.maximum((e * e).sum(axis=1) - np.einsum("ij,ij->i", e, d) ** 2, 0.0))
+        dof = 2 * n_match - 6
+        basis = "point-to-line"
+    else:
+        H = _p2p_hessian(p, w)
+        r = np.sqrt(m.d2)
+        dof = 3 * n_match - 6
+        basis = "point-to-point (target without normals: sliding along a surface is not seen)"
+    H = 0.5 * (H + H.T)
+    sigma2 = float(w @ (r * r)) / max(dof, 1) * (n_match / wsum)
+    report = degeneracy_report(H, centroid, length, wsum, settings.degeneracy_threshold, basis)
+    # Covariance σ² H⁺, inverting only the constrained eigen-directions of the normalised Hessian.
+    keep = report.eigenvalues > settings.degeneracy_threshold * report.eigenvalues[-1]
+    V = report.eigenvectors[:, keep]
+    hn_pinv = (V / report.eigenvalues[keep]) @ V.T
+    a_inv = np.eye(6)
+    a_inv[3:, :3] = _skew(centroid)
+    s = np.diag([1.0 / length] * 3 + [1.0] * 3)
+    M = a_inv @ s
+    cov = sigma2 * (M @ hn_pinv @ M.T) / wsum
+    return H, 0.5 * (cov + cov.T), sigma2, report
+
+
+def _prepare_source(source, settings: IcpSettings) -> np.ndarray:
+    src = remove_nonfinite(source)
+    if src.shape[0] == 0:
+        raise EmptyInputError(f"source has no finite points (received {np.shape(source)})")
+    if settings.voxel_size > 0:
+        src = voxel_downsample(src, settings.voxel_size)
+    return src
+
+
+# --------------------------------------------------------------------------------------------------- icp
+def icp(source, target, settings: IcpSettings = IcpSettings(), init=np.eye(4),
+        progress: Callable[[int, IcpIteration], None] | None = None) -> IcpResult:
+    """Register ``source`` onto ``target`` by ICP (seed 3.3, Algorithm 1).
+
+    Args:
+        source: (N, 3) points; non-finite rows are dropped first, then ``settings.voxel_size`` applies.
+        target: (M, 3) points, a :class:`Target` from :func:`prepare_target` (reuse it across frames), a
+            :class:`TriangleMesh` (exact point-to-triangle matches; point-to-plane uses face normals) or a
+            :class:`SegmentSet` (point-to-point only).
+        settings: :class:`IcpSettings`.
+        init: (4, 4) initial ``T_target_source`` (rigid).
+        progress: called as ``progress(iteration, IcpIteration)`` after each update.
+
+    Returns:
+        :class:`IcpResult` (``converged`` is False if ``max_iterations`` ran out).
+
+    Raises:
+        EmptyInputError: no finite source or target points.
+        ConvergenceError: too few correspondences (< 3, point-to-plane < 6) within the distance at some
+            iteration — no result is invented.
+        RegistrationError: bad shapes, settings or init; point-to-plane against a target without normals.
+    """
+    if not isinstance(settings, IcpSettings):
+        raise RegistrationError(f"settings must be an IcpSettings, got {type(settings).__name__}")
+    with single_threaded_blas():
+        return _icp(source, target, settings, init, progress)
+
+
+def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
+    T = _check_init(init)
+    src = _prepare_source(source, settings)
+    tgt = target if isinstance(target, Target) else prepare_target(target, settings=settings)
+    p2plane = settings.method == "point_to_plane"
+    if p2plane and tgt.normals is None:
+        raise RegistrationError(
+            f"point_to_plane needs target normals; this {tgt.kind} target has none (build it with "
+            "prepare_target(points, normals, IcpSettings(method='point_to_plane')) or use a mesh)")
+    P = np.empty_like(src)
+
+    def move(T_: np.ndarray) -> None:
+        np.matmul(src, T_[:3, :3].T, out=P)
+        np.add(P, T_[:3, 3], out=P)
+
+    move(T)
+    m = _match(P, tgt, settings, p2plane)
+    history: list[IcpIteration] = []
+    stop_reason = "max_iterations"
+    for it in range(1, settings.max_iterations + 1):
+        if p2plane:
+            U = _gauss_newton_step(P, m)
+            T_new = U @ T
+        else:
+            T_new = _kabsch_step(src, m)
+            U = T_new @ np.linalg.inv(T)
+        delta = math.hypot(_log_so3_norm(U[:3, :3]), float(np.linalg.norm(U[:3, 3])))
+        T = T_new
+        move(T)
+        m_new = _match(P, tgt, settings, p2plane)
+        record = IcpIteration(m_new.mse, m_new.fitness, delta)
+        history.append(record)
+        if progress is not None:
+            progress(it, record)
+        if delta < settings.transform_epsilon:
+            stop_reason = "transform_epsilon"
+        elif abs(m.mse - m_new.mse) < settings.tolerance:
+            stop_reason = "tolerance"
+        m = m_new
+        if stop_reason != "max_iterations":
+            break
+    H, cov, sigma2, report = _quality(P, m, tgt, settings)
+    n_in = int(m.r.size)
+    return IcpResult(
+        T_target_source=_readonly(T),
+        converged=stop_reason != "max_iterations",
+        iterations=len(history),
+        stop_reason=stop_reason,
+        fitness=n_in / src.shape[0],
+        inlier_rmse=math.sqrt(float(m.d2.mean())),
+        num_inliers=n_in,
+        num_source_points=int(src.shape[0]),
+        history=tuple(history),
+        hessian=_readonly(H),
+        covariance=_readonly(cov),
+        degeneracy=report,
+        sigma2=sigma2,
+    )
