@@ -581,13 +581,14 @@ def closest_point_on_curve(query, f: Callable, df: Callable, ddf: Callable, t_ra
         tn = _wrap(ta + step, t0, t1, periodic)
         fn, _ = objective(tn)
         for _ in range(30):  # backtracking: never accept an increase of f
-            worse = fn > fcur
+            worse = (fn > fcur) & ~((h > 0) & (np.abs(step) <= 1e-6 * span))
             if not worse.any():
                 break
             alpha[worse] *= 0.5
             tn[worse] = _wrap(ta[worse] + alpha[worse] * step[worse], t0, t1, periodic)
             fn, _ = objective(tn)
-        worse = fn > fcur
+        # In the quadratic regime (h > 0, tiny step) f cannot resolve the decrease: trust Newton there.
+        worse = (fn > fcur) & ~((h > 0) & (np.abs(step) <= 1e-6 * span))
         tn[worse] = ta[worse]
         moved = np.abs(tn - ta)
         t[active] = tn
@@ -677,14 +678,15 @@ def closest_point_on_surface(query, f: Callable, fu: Callable, fv: Callable, fuu
         alpha = np.ones(k)
         xn = wrap(x + step)
         fn = objective(xn, pa)
+        quad = (lam_min > 0) & (np.abs(step) <= 1e-6 * span).all(axis=1)  # trust Newton (see the curve case)
         for _ in range(30):
-            worse = fn > fcur
+            worse = (fn > fcur) & ~quad
             if not worse.any():
                 break
             alpha[worse] *= 0.5
             xn[worse] = wrap(x[worse] + alpha[worse, None] * step[worse])
             fn = objective(xn, pa)
-        worse = fn > fcur
+        worse = (fn > fcur) & ~quad
         xn[worse] = x[worse]
         moved = np.abs(xn - x).max(axis=1)
         uv[active] = xn
@@ -751,7 +753,7 @@ class ImplicitSurface:
         (e.g. the closest point on a tessellation, as the seed suggests) or, by default, from a few
         Newton projections of ``p`` onto ``g = 0`` along the gradient; ``lambda0`` is the least-squares
         multiplier at the start. Newton converges to the stationary point near the start, so the start must be
-        in the basin of the nearest point.
+        in the basin of the nearest point (``converged`` does not tell a nearest from a farther stationary point).
 
         Args:
             query: (M, 3) float64.
@@ -761,7 +763,7 @@ class ImplicitSurface:
         m = p.shape[0]
         if r0 is None:
             r = p.copy()
-            for _ in range(8):
+            for _ in range(2):  # two Newton projections along the gradient: a start, not the answer
                 gv, gr = self.g(r), self.grad(r)
                 n2 = _dot(gr, gr)
                 r = r - np.where(n2 > 0, gv / np.where(n2 > 0, n2, 1.0), 0.0)[:, None] * gr
