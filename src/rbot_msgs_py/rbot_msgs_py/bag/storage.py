@@ -421,8 +421,15 @@ def open_bag(path: pathlib.Path | str, *, topics: Sequence[str] | None = None) -
         schema_name, msgdef = scan.schemas.get(sid, ("", ""))
         count = scan.counts.get(cid, 0)
         md = (meta_topics or {}).get(topic, {}).get("topic_metadata", {})
-        qos = md.get("offered_qos_profiles") or meta.get("offered_qos_profiles", "")
-        qos_dicts = tuple(dump_qos_v9(parse_qos(qos))) if qos else ()
+        qos_dicts: tuple = ()
+        for source in (md.get("offered_qos_profiles"), meta.get("offered_qos_profiles", "")):
+            try:
+                qos_dicts = tuple(dump_qos_v9(parse_qos(source))) if source else ()
+            except (KeyError, TypeError, ValueError) as exc:
+                meta_problem = meta_problem or f"unreadable or partial (QoS of {topic}: {type(exc).__name__} {exc})"
+                continue
+            if qos_dicts:
+                break
         type_hash = meta.get("topic_type_hash") or md.get("type_description_hash", "")
         if topic in infos:  # one topic on two channels: merge
             old = infos[topic]
