@@ -303,17 +303,23 @@ def fiducials_from_cloud(msg: PointCloud2, id_field: str = "id") -> tuple[np.nda
 
 
 # ------------------------------------------------------------------------------------------------------- main()
-def run_node(factory: Callable[[], Node], args: list[str] | None = None,
+def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | None = None,
              executor_factory: Callable[[], Executor] = SingleThreadedExecutor) -> int:
-    """The standard ``main()``: init, build the node, spin, and always clean up. Returns the exit code."""
+    """The standard ``main()``: init, build the node(s), spin, and always clean up. Returns the exit code.
+
+    ``factory`` returns one node or several (a composed process); a :class:`NodeConfigError` while building them
+    is one line on stderr and exit code 1. Ctrl-C, SIGTERM and an external shutdown are a clean exit (0).
+    """
     rclpy.init(args=args)
-    node = None
+    nodes: list[Node] = []
     executor = None
     code = 0
     try:
-        node = factory()
+        built = factory()
+        nodes = list(built) if isinstance(built, (list, tuple)) else [built]
         executor = executor_factory()
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -323,7 +329,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
     finally:
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
-        if node is not None:
+        for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
     return code

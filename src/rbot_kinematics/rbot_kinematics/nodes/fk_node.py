@@ -102,7 +102,10 @@ class FkNode(Node):
             self.get_logger().info("no robot_description or model_path parameter: waiting for the "
                                    "latched robot_description topic")
         self._apply({"publish_frequency"})
+        self._published = 0
+        self._status_timer = self.create_timer(1.0, self._on_status)
         p.ready()
+        self.get_logger().info("ready" + ("" if self._model is not None else " (model: waiting for robot_description)"))
 
     # ------------------------------------------------------------------------------------------- parameters
     def _check(self, changes: dict) -> str | None:
@@ -186,6 +189,14 @@ class FkNode(Node):
             self._pending = False
             self._publish(self._model, self._merger, self._merger.stamp_ns)
 
+    def _on_status(self) -> None:
+        """A 1 Hz OK summary on /diagnostics, stamped with the last JointState's stamp."""
+        merger = self._merger
+        if merger is None or merger.stamp_ns is None or not merger.complete:
+            return
+        self._diag.publish(OK, "publishing", {"published": self._published, "rejected": self._diag.rejected,
+                                              "joints": " ".join(merger.joint_names)}, ns_to_time(merger.stamp_ns))
+
     # ------------------------------------------------------------------------------------------- publishing
     def _publish(self, model: RobotModel, merger: JointStateMerger, stamp_ns: int) -> None:
         q = merger.positions
@@ -209,6 +220,7 @@ class FkNode(Node):
         self._pub_pose.publish(pose)
         self._pub_links.publish(links)
         self._pub_jac.publish(_jacobian_msg(J, twist_frame, model.joint_names))
+        self._published += 1
         if twist is not None:
             tw = TwistStamped()
             tw.header.stamp = pose.header.stamp

@@ -1,0 +1,22 @@
+# icp_node parameters, tuned for a (decimated) Kinect depth stream against a Kinect scan as the model.
+# Run: icp_node --ros-args --params-file icp_node.yaml -p model_path:=/path/to/model.pcd
+icp_node:
+  ros__parameters:
+    model_path: ""            # .pcd/.ply cloud or .stl/.ply/.obj mesh; empty: the latched ~/model PointCloud2
+    model_frame_id: ""
+    method: point_to_plane
+    max_correspondence_distance: 0.05
+    max_iterations: 30
+    tolerance: 1.0e-12
+    transform_epsilon: 1.0e-06
+    voxel_size: 0.0
+    downsample_target: false
+    trim_fraction: 1.0
+    kernel: none
+    kernel_scale: 0.0
+    normal_k: 30
+    normal_radius: 0.0
+    initial_guess: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # x y z roll pitch yaw, or 16 values (4x4 row-major)
+    tracking: true
+    min_fitness: 0.3
+    publish_aligned: false

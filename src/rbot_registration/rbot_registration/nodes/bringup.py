@@ -1,0 +1,100 @@
+"""rbot-bringup: every rbot node composed in one process, spun by a MultiThreadedExecutor.
+
+    rbot-bringup PARAMS.yaml [--nodes fk_node,icp_node] [--threads N] [--ros-args -r NODE:FROM:=TO ...]
+
+PARAMS.yaml is the standard ROS 2 params file (``node_name: ros__parameters: {...}``, ``/**`` wildcards and
+namespaced keys allowed); it is handed to rclpy as ``--params-file``, so each node gets exactly the parameters a
+standalone run with the same file would. The nodes started are those given by ``--nodes``, else those the file
+names, else all three. Remaps for one node use rcl's node-prefixed form, e.g.
+``--ros-args -r paired_registration_node:~/measured:=/tracker/fiducials``.
+
+Each node keeps its default (mutually exclusive) callback group, so the nodes run in parallel while each node's
+callbacks stay serial; icp_node registers in its own worker thread and never holds an executor thread.
+"""
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+import yaml
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+
+from rbot_kinematics.nodes.fk_node import FkNode
+from rbot_msgs_py.node_utils import NodeConfigError, run_node
+from rbot_registration.nodes.icp_node import IcpNode
+from rbot_registration.nodes.paired_registration_node import PairedRegistrationNode
+
+__all__ = ["NODES", "nodes_in_params_file", "main"]
+
+NODES: dict[str, type[Node]] = {
+    "fk_node": FkNode,
+    "paired_registration_node": PairedRegistrationNode,
+    "icp_node": IcpNode,
+}
+
+
+def nodes_in_params_file(path: pathlib.Path) -> list[str]:
+    """The rbot nodes a params file configures by name (``fk_node``, ``/ns/icp_node``), in NODES order."""
+    try:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise NodeConfigError(f"cannot read params file {str(path)!r}: {exc}") from None
+    if not isinstance(doc, dict):
+        raise NodeConfigError(f"params file {str(path)!r} must map node names to 'ros__parameters'")
+    named = {str(k).strip("/").split("/")[-1] for k in doc}
+    unknown = sorted(n for n in named if n not in NODES and n != "**")
+    if unknown:
+        raise NodeConfigError(f"params file {str(path)!r} names unknown nodes {unknown}; known: {list(NODES)}")
+    return [n for n in NODES if n in named]
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="rbot-bringup", description=__doc__.split("\n\n")[0])
+    ap.add_argument("params", nargs="?", type=pathlib.Path, help="ROS 2 params file (node_name: ros__parameters)")
+    ap.add_argument("--nodes", help=f"comma-separated subset of {','.join(NODES)}")
+    ap.add_argument("--threads", type=int, default=None, help="executor threads (default: CPU count)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args: list[str] = []
+    if "--ros-args" in argv:
+        i = argv.index("--ros-args")
+        argv, ros_args = argv[:i], argv[i:]
+    args = _parser().parse_args(argv)
+    try:
+        if args.nodes:
+            names = [n.strip() for n in args.nodes.split(",") if n.strip()]
+            bad = [n for n in names if n not in NODES]
+            if bad:
+                raise NodeConfigError(f"--nodes: unknown {bad}; known: {list(NODES)}")
+        elif args.params is not None:
+            names = nodes_in_params_file(args.params) or list(NODES)
+        else:
+            names = list(NODES)
+    except NodeConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    rcl_args = ["rbot-bringup", "--ros-args"] + (["--params-file", str(args.params)] if args.params is not None else [])
+    rcl_args += ros_args[1:]
+
+    def build() -> list[Node]:
+        nodes: list[Node] = []
+        try:
+            for name in names:
+                nodes.append(NODES[name]())
+        except BaseException:
+            for node in nodes:
+                node.destroy_node()
+            raise
+        nodes[0].get_logger().info(f"rbot-bringup: {', '.join(names)} composed in one process")
+        return nodes
+
+    return run_node(build, rcl_args, lambda: MultiThreadedExecutor(num_threads=args.threads))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,322 @@
+"""icp_node: registers every depth-camera scan to a model by ICP (seed 3.3, Algorithm 1).
+
+The story: declare parameters (defaults from :class:`~rbot_registration.icp.IcpSettings`); load the model from
+``model_path`` (PCD/PLY point cloud, STL/PLY/OBJ mesh) or the latched ``~/model`` PointCloud2 and prepare it once
+(:func:`~rbot_registration.icp.prepare_target`); for each scan on ``~/scan`` convert it to points, call
+:func:`~rbot_registration.icp.icp`, and publish, stamped with the scan's stamp:
+
+- ``~/transform`` geometry_msgs/TransformStamped ``T_model_scan`` (header.frame_id = the model frame,
+  child_frame_id = the scan's frame), when the result is good: converged and ``fitness >= min_fitness``;
+- ``~/aligned``   sensor_msgs/PointCloud2 of the scan's finite points in the model frame (``publish_aligned``);
+- ``/diagnostics`` fitness, inlier_rmse, iterations, stop reason, degeneracy, latency, dropped scans; a result
+  that is not good is flagged here (WARN) and not published on ~/transform.
+
+No backlog: the scan subscription keeps one message (sensor QoS, depth 1) and its callback only stores the newest
+scan; a worker thread registers the newest one when it is free, so a slow frame makes the node skip scans (counted
+in ``dropped_scans``), never queue them. With ``tracking`` each frame starts from the last good result.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+import threading
+import time
+
+import numpy as np
+from geometry_msgs.msg import TransformStamped
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import PointCloud2
+
+from rbot_msgs_py.geometry import matrix_to_transform_stamped
+from rbot_msgs_py.node_utils import (
+    LATCHED_QOS,
+    OK,
+    WARN,
+    Diagnostics,
+    NodeConfigError,
+    Parameters,
+    run_node,
+)
+from rbot_msgs_py.pointcloud2 import cloud_to_xyz, create_cloud_xyz
+from rbot_msgs_py.time import time_to_ns
+from rbot_registration.icp import KERNELS, METHODS, IcpResult, IcpSettings, Target, icp, prepare_target
+
+__all__ = ["IcpNode", "initial_guess_matrix", "main"]
+
+_DEFAULTS = IcpSettings()  # the core's defaults are the node's defaults
+#: Parameters that change how the model is prepared (normals, downsampling): the target is rebuilt for them.
+_TARGET_PARAMS = {"method", "voxel_size", "downsample_target", "normal_k", "normal_radius", "model_path"}
+_SCAN_QOS = QoSProfile(history=qos_profile_sensor_data.history, depth=1,
+                       reliability=qos_profile_sensor_data.reliability,
+                       durability=qos_profile_sensor_data.durability)
+
+
+def initial_guess_matrix(values) -> np.ndarray:
+    """(4, 4) ``T_model_scan`` from 16 row-major values, or 6 values ``x, y, z, roll, pitch, yaw`` (metres,
+    radians, URDF's fixed-axis convention ``R = Rz(yaw) Ry(pitch) Rx(roll)``). Raises ValueError."""
+    v = np.asarray(values, dtype=np.float64)
+    if not np.isfinite(v).all():
+        raise ValueError(f"initial_guess must be finite, got {v.tolist()}")
+    if v.size == 6:
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_euler("xyz", v[3:]).as_matrix()  # lower case: extrinsic x, y, z
+        T[:3, 3] = v[:3]
+        return T
+    if v.size == 16:
+        T = v.reshape(4, 4)
+        R = T[:3, :3]
+        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0 or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-9:
+            raise ValueError("initial_guess (16 values, row-major) is not a rigid transform")
+        return T
+    raise ValueError(f"initial_guess needs 16 values (4x4 row-major) or 6 (x y z roll pitch yaw), got {v.size}")
+
+
+def _load_model(path: str, settings: IcpSettings) -> Target:
+    """The prepared target of a model file; the registration core's loader when it exists."""
+    try:
+        from rbot_registration.models import load_target
+    except ImportError:  # pragma: no cover - the loader lands with the core
+        from rbot_msgs_py.files import read_points, structured_to_xyz
+
+        xyz, _ = structured_to_xyz(read_points(path))
+        return prepare_target(xyz, settings=settings)
+    return load_target(path, settings)
+
+
+class IcpNode(Node):
+    """ICP of the newest scan against a prepared model, in a worker thread; see the module docstring."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("icp_node", **kwargs)
+        d = _DEFAULTS
+        self._params = Parameters(self, cross_check=self._check, on_change=self._apply)
+        p = self._params
+        p.declare("method", d.method, "point_to_point (Besl-McKay) or point_to_plane (Chen-Medioni; model "
+                  "normals estimated when absent).", choices=METHODS)
+        p.declare("max_correspondence_distance", d.max_correspondence_distance, "Metres: matches farther than "
+                  "this are ignored (inf keeps all).", floating_range=(0.0, math.inf),
+                  check=lambda v: None if v > 0 else f"must be > 0, got {v}")
+        p.declare("max_iterations", d.max_iterations, "At most this many ICP updates per scan.",
+                  integer_range=(1, 100000))
+        p.declare("tolerance", d.tolerance, "m^2: stop when the mean-square residual changes by less (seed's tau); "
+                  "0 = off.", floating_range=(0.0, 1.0))
+        p.declare("transform_epsilon", d.transform_epsilon, "Stop when the update's twist norm |[w; v]| is below "
+                  "this (rad, m); 0 = off.", floating_range=(0.0, 1.0))
+        p.declare("voxel_size", d.voxel_size, "Metres: voxel edge the scan is downsampled to; 0 = off.",
+                  floating_range=(0.0, 10.0))
+        p.declare("downsample_target", d.downsample_target, "Also downsample a point-cloud model at voxel_size.")
+        p.declare("trim_fraction", d.trim_fraction, "Keep this best fraction of the matches (trimmed ICP); 1 = all.",
+                  floating_range=(0.0, 1.0), check=lambda v: None if v > 0 else f"must be > 0, got {v}")
+        p.declare("kernel", d.kernel, "Robust kernel on the residuals.", choices=KERNELS)
+        p.declare("kernel_scale", d.kernel_scale or 0.0, "Metres: the kernel's threshold; 0 = adapt it from the "
+                  "residuals (MAD).", floating_range=(0.0, 10.0))
+        p.declare("normal_k", d.normal_k, "Neighbours for model normal estimation (point_to_plane).",
+                  integer_range=(3, 1000))
+        p.declare("normal_radius", d.normal_radius or 0.0, "Metres: neighbours within this for normals; 0 = the "
+                  "normal_k nearest only.", floating_range=(0.0, 10.0))
+        p.declare("initial_guess", [0.0] * 6, "T_model_scan to start from: 16 values (4x4 row-major) or 6 "
+                  "(x y z roll pitch yaw, metres/radians, URDF rpy).",
+                  check=lambda v: _reason(initial_guess_matrix, v))
+        p.declare("tracking", True, "Start each scan from the last good result (else always from initial_guess).")
+        p.declare("min_fitness", 0.3, "A result is good when ICP converged and fitness (matched fraction) is at "
+                  "least this; only good results are published and used for tracking.", floating_range=(0.0, 1.0))
+        p.declare("publish_aligned", False, "Publish ~/aligned, the scan in the model frame.")
+        p.declare("model_path", "", "Model file: .pcd/.ply point cloud or .stl/.ply/.obj mesh. Empty: the latched "
+                  "~/model PointCloud2.")
+        p.declare("model_frame_id", "", "header.frame_id of the outputs (the model frame). Empty: the ~/model "
+                  "message's frame_id, or 'model' for a file model.")
+        try:
+            self._settings = self._make_settings({})
+        except ValueError as exc:
+            raise NodeConfigError(f"icp_node settings: {exc}") from None
+        self._lock = threading.Condition()
+        self._latest: tuple[PointCloud2, int] | None = None  # (scan, receive time ns)
+        self._model_points: np.ndarray | None = None  # a ~/model cloud, kept to re-prepare it
+        self._model_frame = "model"
+        self._target: Target | None = None
+        self._target_dirty = False
+        self._last_good: np.ndarray | None = None
+        self._dropped = 0
+        self._processed = 0
+        self._stop = False
+        path = p.value("model_path")
+        if path:
+            if not pathlib.Path(path).is_file():
+                raise NodeConfigError(f"model_path {path!r} is not a file")
+            self._target_dirty = True  # prepared by the worker, so startup stays quick
+
+        self._pub_tf = self.create_publisher(TransformStamped, "~/transform", 10)
+        self._pub_aligned = self.create_publisher(PointCloud2, "~/aligned", 2)
+        self._diag = Diagnostics(self, "icp")
+        self.create_subscription(PointCloud2, "~/model", self._on_model, LATCHED_QOS)
+        self.create_subscription(PointCloud2, "~/scan", self._on_scan, _SCAN_QOS)
+        self._worker = threading.Thread(target=self._run, name="icp_node-worker", daemon=True)
+        self._worker.start()
+        p.ready()
+        self.get_logger().info(f"ready: {self._settings.method}, model "
+                               f"{'from ' + path if path else 'from ~/model (waiting)'}")
+
+    # ------------------------------------------------------------------------------------------- parameters
+    def _make_settings(self, changes: dict) -> IcpSettings:
+        v = {k: changes.get(k, self._params.value(k)) for k in (
+            "method", "max_correspondence_distance", "max_iterations", "tolerance", "transform_epsilon",
+            "voxel_size", "downsample_target", "trim_fraction", "kernel", "kernel_scale", "normal_k",
+            "normal_radius")}
+        v["kernel_scale"] = v["kernel_scale"] or None
+        v["normal_radius"] = v["normal_radius"] or None
+        return dataclasses.replace(_DEFAULTS, **v)
+
+    def _check(self, changes: dict) -> str | None:
+        try:
+            self._next_settings = self._make_settings(changes)
+        except ValueError as exc:
+            return str(exc)
+        path = changes.get("model_path")
+        if path and not pathlib.Path(path).is_file():
+            return f"model_path {path!r} is not a file"
+        return None
+
+    def _apply(self, names: set[str]) -> None:
+        with self._lock:
+            self._settings = self._next_settings
+            if names & _TARGET_PARAMS:
+                self._target_dirty = True
+            if "model_path" in names:
+                self._model_points = None  # the file now wins over an earlier ~/model message
+            if "initial_guess" in names or "model_path" in names:
+                self._last_good = None
+            self._lock.notify()
+
+    # ------------------------------------------------------------------------------------------- callbacks
+    def _on_model(self, msg: PointCloud2) -> None:
+        try:
+            xyz, _ = cloud_to_xyz(msg)
+            if xyz.shape[0] == 0:
+                raise ValueError("model cloud has no finite points")
+        except ValueError as exc:
+            self._diag.reject("model PointCloud2", exc, msg.header.stamp)
+            return
+        with self._lock:
+            self._model_points, self._model_frame = xyz, msg.header.frame_id or "model"
+            self._target_dirty, self._last_good = True, None
+            self._lock.notify()
+
+    def _on_scan(self, msg: PointCloud2) -> None:
+        """Only keep the newest scan; the worker takes it when it is free."""
+        with self._lock:
+            if self._latest is not None:
+                self._dropped += 1
+            self._latest = (msg, time.monotonic_ns())
+            self._lock.notify()
+
+    # ------------------------------------------------------------------------------------------- worker
+    def _run(self) -> None:
+        while True:
+            with self._lock:
+                while not self._stop and self._latest is None and not self._target_dirty:
+                    self._lock.wait()
+                if self._stop:
+                    return
+                rebuild, settings = self._target_dirty, self._settings
+                self._target_dirty = False
+                points, frame = self._model_points, self._model_frame
+            if rebuild:
+                self._prepare(settings, points)
+                continue
+            with self._lock:
+                item, self._latest = self._latest, None
+                settings, target = self._settings, self._target
+                init = self._last_good if (self._last_good is not None and self._params.value("tracking")) \
+                    else initial_guess_matrix(self._params.value("initial_guess"))
+            if item is not None:
+                try:
+                    self._process(item[0], item[1], settings, target, init)
+                except Exception as exc:  # last line of defence: the worker must survive any bad scan
+                    self._diag.reject("scan", exc, item[0].header.stamp)
+
+    def _prepare(self, settings: IcpSettings, points: np.ndarray | None) -> None:
+        path = self._params.value("model_path")
+        t0 = time.monotonic()
+        try:
+            if points is not None:
+                target, frame = prepare_target(points, settings=settings), self._model_frame
+            elif path:
+                target, frame = _load_model(path, settings), "model"
+            else:
+                return
+        except (ValueError, OSError) as exc:
+            self._diag.reject("model", exc)
+            return
+        with self._lock:
+            self._target, self._model_frame = target, frame
+        self.get_logger().info(f"model prepared: {target.kind}, {target.points.shape[0]} points"
+                               f"{', normals' if target.has_normals else ''} in {time.monotonic() - t0:.2f} s")
+
+    def _process(self, msg: PointCloud2, received_ns: int, settings: IcpSettings, target: Target | None,
+                 init: np.ndarray) -> None:
+        if target is None:
+            self._diag.publish(WARN, "no model yet (model_path or latched ~/model); scan skipped",
+                               stamp=msg.header.stamp)
+            return
+        try:
+            stamp_ns = time_to_ns(msg.header.stamp)
+            xyz, _ = cloud_to_xyz(msg)
+            result = icp(xyz, target, settings, init)
+        except ValueError as exc:  # PointCloudError, RegistrationError (empty, all-NaN, too few matches)
+            self._diag.reject("scan", exc, msg.header.stamp)
+            return
+        good = result.converged and result.fitness >= self._params.value("min_fitness")
+        frame = self._params.value("model_frame_id") or self._model_frame
+        T = result.T_target_source
+        if good:
+            self._pub_tf.publish(matrix_to_transform_stamped(T, frame, msg.header.frame_id or "scan", stamp_ns))
+            with self._lock:
+                self._last_good = np.array(T)
+            if self._params.value("publish_aligned"):
+                self._pub_aligned.publish(create_cloud_xyz(xyz @ T[:3, :3].T + T[:3, 3], frame, stamp_ns))
+        self._processed += 1
+        latency_ms = (time.monotonic_ns() - received_ns) / 1e6
+        level, message = (OK, "ok") if good else (WARN, (
+            f"not converged ({result.stop_reason})" if not result.converged else
+            f"fitness {result.fitness:.3f} < min_fitness {self._params.value('min_fitness')}") +
+            ": transform flagged, not published")
+        self._diag.publish(level, message, _values(result, latency_ms, self._dropped, self._processed),
+                           msg.header.stamp)
+
+    def destroy_node(self) -> None:
+        with self._lock:
+            self._stop = True
+            self._lock.notify()
+        self._worker.join(timeout=5.0)
+        super().destroy_node()
+
+
+def _reason(fn, value) -> str | None:
+    try:
+        fn(value)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+def _values(r: IcpResult, latency_ms: float, dropped: int, processed: int) -> list[tuple[str, object]]:
+    return [
+        ("fitness", r.fitness), ("inlier_rmse", r.inlier_rmse), ("iterations", r.iterations),
+        ("converged", r.converged), ("stop_reason", r.stop_reason), ("num_inliers", r.num_inliers),
+        ("num_source_points", r.num_source_points), ("degeneracy", r.degeneracy.classification),
+        ("unconstrained", "; ".join(r.degeneracy.unconstrained) or "none"),
+        ("condition_number", r.degeneracy.condition_number),
+        ("latency_ms", latency_ms), ("dropped_scans", dropped), ("processed_scans", processed),
+        ("T_model_scan", r.T_target_source.ravel()),
+    ]
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(IcpNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
