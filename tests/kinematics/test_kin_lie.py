@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
 from rbot_kinematics import se3, so3
@@ -81,8 +82,17 @@ def test_so3_batched_log_mixes_regimes():
 
 
 @given(vec6)
-def test_se3_exp_matches_modern_robotics(xi):
-    np.testing.assert_allclose(se3.exp(xi), mr.MatrixExp6(mr.VecTose3(xi)), atol=1e-9)
+def test_se3_exp_matches_scipy_expm_and_modern_robotics(xi):
+    np.testing.assert_allclose(se3.exp(xi), expm(se3.hat(xi)), atol=1e-9)
+    if not 0 < np.linalg.norm(xi[:3]) < 1e-5:  # modern_robotics rounds |ω| < 1e-6 to a pure translation
+        np.testing.assert_allclose(se3.exp(xi), mr.MatrixExp6(mr.VecTose3(xi)), atol=1e-9)
+
+
+@given(arrays(np.float64, 3, elements=st.floats(-1e-5, 1e-5)), vec3)
+def test_se3_exp_small_rotation_against_expm(w, v):
+    xi = np.concatenate([w, v])
+    np.testing.assert_allclose(se3.exp(xi), expm(se3.hat(xi)), atol=1e-14)
+    np.testing.assert_allclose(so3.exp(w), expm(so3.hat(w)), atol=1e-15)
 
 
 @given(st.tuples(rotation_vectors(), vec3))

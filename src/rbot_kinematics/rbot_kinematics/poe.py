@@ -173,7 +173,8 @@ def fk_all(model: RobotModel, q) -> np.ndarray:
     plan = _plan_for(model)
 
     def run(q):
-        return _cumulative(_exponentials(plan, q))[..., plan.counts, :, :] @ plan.frames_home
+        P = _cumulative(_exponentials(plan, q))
+        return (P[plan.counts] if q.ndim == 1 else P[:, plan.counts]) @ plan.frames_home
 
     return _blocked(run, (len(plan.counts), 4, 4), _joints(q, plan.n))
 
