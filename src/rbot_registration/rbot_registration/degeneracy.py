@@ -92,7 +92,8 @@ def normalised_hessian(hessian: np.ndarray, centroid: np.ndarray, length_scale: 
 
 
 def _fmt(vec: np.ndarray) -> str:
-    return "(" + ", ".join(f"{x:.2f}" for x in vec + 0.0) + ")"
+    shown = np.where(np.abs(vec) < 0.005, 0.0, vec)  # no "-0.00"
+    return "(" + ", ".join(f"{x:.2f}" for x in shown) + ")"
 
 
 def _axis_name(direction: np.ndarray) -> str:
