@@ -171,6 +171,28 @@ def test_urdf_small_chain_revolute_and_prismatic():
     np.testing.assert_allclose(T[:3, 3], [0, 1, 1 - 0.25], atol=1e-12)
 
 
+def test_urdf_continuous_unnormalised_axis_against_pinocchio():
+    """A continuous joint with a non-unit, oblique axis, then a prismatic joint: frames agree with pinocchio."""
+    pin = pytest.importorskip("pinocchio")
+    xml = urdf(j1type="continuous").replace('<axis xyz="0 0 1"/>', '<axis xyz="0 2 2"/>', 1)
+    m = RobotModel.from_urdf_string(xml)
+    assert m.joint_types == ("revolute", "prismatic")
+    assert m.lower[0] == -np.inf and m.upper[0] == np.inf
+    pm = pin.buildModelFromXML(xml)
+    pd = pm.createData()
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        q = rng.uniform(-3, 3, 2)
+        qp = pin.neutral(pm)
+        j1 = pm.joints[pm.getJointId("j1")]
+        j2 = pm.joints[pm.getJointId("j2")]
+        qp[j1.idx_q : j1.idx_q + 2] = [np.cos(q[0]), np.sin(q[0])]  # continuous joints are (cos, sin) in pinocchio
+        qp[j2.idx_q] = q[1]
+        pin.framesForwardKinematics(pm, pd, qp)
+        for name, T in zip(m.frame_names, poe.fk_all(m, q)):
+            np.testing.assert_allclose(T, pd.oMf[pm.getFrameId(name)].homogeneous, atol=1e-12)
+
+
 def test_urdf_rejects_floating_joint():
     with pytest.raises(UrdfError, match="'j1' is floating"):
         RobotModel.from_urdf_string(urdf(j1type="floating"))

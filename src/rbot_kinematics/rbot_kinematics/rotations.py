@@ -183,7 +183,8 @@ class EulerAngles:
                first and third shifted by π.  Equal to ``primary`` when singular.
     singular:  True at gimbal lock (ZYZ: r13 = r23 = 0, i.e. b = 0 or π; Tait-Bryan: b = ±π/2).  Then only
                a + c (b = 0) or a - c (b = π) is determined (the seed's "α + β" after homework 14 means
-               α + γ); we choose c = 0 and put the whole rotation about that axis into a.
+               α + γ); we choose c = 0 and put the whole rotation about that axis into a.  (For an
+               extrinsic sequence, solved as the reversed intrinsic one, it is the first angle that is 0.)
     seq, intrinsic: as passed in.
     """
 
