@@ -14,7 +14,7 @@ batch ``(N, n)`` of joint vectors costs one sin, one cos and one small contracti
 """
 from __future__ import annotations
 
-import functools
+import weakref
 
 import numpy as np
 
@@ -103,9 +103,15 @@ _HAT_SIGN = np.array([0.0, -1.0, 1.0, 1.0, 0.0, -1.0, -1.0, 1.0, 0.0])
 _BLOCK = 256
 
 
-@functools.lru_cache(maxsize=64)
+_PLANS: "weakref.WeakKeyDictionary[RobotModel, _Plan]" = weakref.WeakKeyDictionary()
+
+
 def _plan_for(model: RobotModel) -> _Plan:
-    return _Plan(model.screw_axes, model.link_frames_home, model.frame_joint_count)
+    """The cached plan of a model (models are immutable; the cache forgets a model when it is freed)."""
+    plan = _PLANS.get(model)
+    if plan is None:
+        plan = _PLANS[model] = _Plan(model.screw_axes, model.link_frames_home, model.frame_joint_count)
+    return plan
 
 
 def _joints(q, n: int, name: str = "q") -> np.ndarray:
