@@ -10,7 +10,9 @@ body Jacobian ``J_b = Ad(T⁻¹) J_s``; ``V_s = J_s q̇`` and ``V_b = J_b q̇`` 
 
 Speed: for a model the exponentials are written as ``e^{[S] θ} = I + sin θ A + (1 - cos θ) B + θ C`` with the
 (4, 4) matrices A, B, C precomputed per joint from S (valid for |ω| = 1 of any pitch, and for ω = 0), so a whole
-batch ``(N, n)`` of joint vectors costs one sin, one cos and one small contraction, then n stacked matmuls.
+batch ``(N, n)`` of joint vectors costs one sin, one cos and one small matrix product, then n - 1 stacked 4x4
+matmuls; batches run in blocks of 256 configurations so the temporaries stay in cache.  Batched calls accept any
+leading shape ``(..., n)``.
 """
 from __future__ import annotations
 
@@ -66,8 +68,9 @@ def _exp_basis(S: np.ndarray) -> np.ndarray:
 class _Plan:
     """Per-chain precomputation shared by FK and Jacobians (built once per model and cached).
 
-    Layout: joint axis first.  ``P`` (n+1, ..., 4, 4) holds the cumulative products, ``E`` (n, ..., 4, 4) the
-    joint exponentials, so one code path serves a single q (n,) and a batch (N, n).
+    Layout: batch axes first, then joints.  ``E`` (..., n, 4, 4) holds the joint exponentials and ``P``
+    (..., n+1, 4, 4) the cumulative products ``P_0 = I, P_j = P_{j-1} E_j``; the same code serves a single
+    q (n,) and a block (B, n) of a batch.
     """
 
     def __init__(self, S: np.ndarray, frames_home: np.ndarray, counts: tuple[int, ...]):
