@@ -20,7 +20,7 @@ import weakref
 
 import numpy as np
 
-from . import se3, so3
+from . import so3
 from .errors import JointError, ShapeError
 from .model import RobotModel
 
