@@ -22,6 +22,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import pathlib
 import sys
 from typing import Any, Sequence
@@ -184,7 +185,13 @@ class _Progress:
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, file=sys.stderr, desc="icp", unit="it", leave=False)
+            try:  # a terminal that reports a 0 x 0 size (a bare pty) would make tqdm print nothing
+                size = os.get_terminal_size(sys.stderr.fileno())
+                cols, rows = size.columns or 80, size.lines or 24
+            except (OSError, ValueError):
+                cols, rows = 80, 24
+            self.bar = tqdm(total=total, file=sys.stderr, desc="icp", unit="it", leave=False, ncols=cols,
+                            nrows=rows)
 
     def __call__(self, iteration: int, record) -> None:
         if self.bar is not None:
