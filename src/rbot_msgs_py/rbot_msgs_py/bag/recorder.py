@@ -53,7 +53,7 @@ class RecordSummary:
         return "\n".join(lines)
 
 
-def subscription_qos(offered: Sequence[QoSProfile], min_depth: int = 100) -> QoSProfile:
+def subscription_qos(offered: Sequence[QoSProfile], min_depth: int = 1000) -> QoSProfile:
     """The QoS that receives every offered profile: reliable/transient local only if all publishers are."""
     reliable = bool(offered) and all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
     latched = bool(offered) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)

@@ -22,6 +22,7 @@ import os
 import pathlib
 import struct
 import time
+from collections import defaultdict
 from collections.abc import Iterator, Sequence
 from io import BytesIO
 from typing import Any
@@ -30,7 +31,7 @@ import yaml
 from rosbags.interfaces import Connection, Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
-from rosbags.rosbag2.storage_mcap import Channel, McapWriter, write_channel, write_string
+from rosbags.rosbag2.storage_mcap import Channel, McapWriter, PendingChunk, write_channel, write_string
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -109,7 +110,35 @@ class _StreamingMcapStorage(McapWriter):
         return False
 
     def close_chunk(self) -> None:
-        super().close_chunk()
+        # rosbags' close_chunk, minus its copies of the chunk body (which matter for 5 MB point clouds): the
+        # body is written straight from the pending buffer. Uncompressed, CRC 0 (= not computed), as rosbags.
+        chunk = self.chunk
+        body = chunk.bio.getbuffer()
+        size = len(body)
+        head = _CHUNK_HEAD.pack(chunk.message_start_time, chunk.message_end_time, size, 0) + b"\0\0\0\0"
+        head += struct.pack("<Q", size)
+        chunk_start = self.bio.tell()
+        self.bio.write(_REC.pack(_OP_CHUNK, len(head) + size))
+        self.bio.write(head)
+        self.bio.write(body)
+        del body
+        chunk_end = self.bio.tell()
+        offsets = []
+        for cid, msgs in chunk.msgs.items():
+            offsets.append((cid, self.bio.tell()))
+            index = struct.pack("<HI", cid, len(msgs) * 16) + b"".join(struct.pack("<QQ", ts, off) for ts, off in msgs)
+            self.bio.write(_REC.pack(_OP_MESSAGE_INDEX, len(index)))
+            self.bio.write(index)
+        rec = BytesIO()
+        rec.write(struct.pack("<QQQQI", chunk.message_start_time, chunk.message_end_time, chunk_start,
+                              chunk_end - chunk_start, len(offsets) * 10))
+        for cid, offset in offsets:
+            rec.write(struct.pack("<HQ", cid, offset))
+        rec.write(struct.pack("<Q", self.bio.tell() - chunk_end))
+        write_string(rec, "")
+        rec.write(struct.pack("<QQ", size, size))
+        self.chunks.append(rec)
+        self.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
         self.bio.flush()  # to the OS: survives kill -9 (not power loss; that would need fsync)
         self.flushed_count += self.pending_count
         self.pending_count = 0

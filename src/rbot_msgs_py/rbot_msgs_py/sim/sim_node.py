@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import pathlib
+import struct
 import threading
 import time
 from typing import Any
@@ -28,6 +29,7 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
@@ -35,7 +37,7 @@ from std_msgs.msg import String
 from rbot_msgs_py.files import read_pcd
 from rbot_msgs_py.geometry import numpy_to_pose_array
 from rbot_msgs_py.node_utils import LATCHED_QOS, NodeConfigError, Parameters, finite, run_node
-from rbot_msgs_py.pointcloud2 import create_cloud_xyz, unpack_rgb
+from rbot_msgs_py.pointcloud2 import array_to_cloud, cloud_to_array, create_cloud_xyz, unpack_rgb
 from rbot_msgs_py.sim import ground_truth as gt
 from rbot_msgs_py.time import ns_to_time
 
@@ -140,7 +142,7 @@ class SimNode(Node):
             self.create_timer(1.0 / camera_rate, self._camera_tick)
         if self.use_arm:
             self.arm = gt.arm_trajectory(self.seed)
-            self.js_pub = self.create_publisher(JointState, "/joint_states", _sensor_qos(50))
+            self.js_pub = self.create_publisher(JointState, "/joint_states", _sensor_qos(200))
             self.sensor_pubs.append(self.js_pub)
             self.arm_count = 0
             self.truth["arm"] = {
@@ -169,7 +171,7 @@ class SimNode(Node):
         self.get_logger().info(f"rbot-sim ready (seed {self.seed}); waiting for {self.wait_subs} subscriber(s)")
 
     def _load_scans(self, scan_dir: pathlib.Path, names: list[str]) -> None:
-        self.scan_names, self.scan_xyz, self.scan_rgb = names, [], []
+        self.scan_names, self.scan_xyz, self.scan_template, self.scan_wire = names, [], [], []
         d = self.decimation
         for name in names:
             arr = read_pcd(scan_dir / name)
@@ -179,7 +181,21 @@ class SimNode(Node):
             self.scan_shape = arr.shape
             flat = arr.reshape(-1)
             self.scan_xyz.append(np.stack([flat["x"], flat["y"], flat["z"]], axis=1).astype(np.float64))
-            self.scan_rgb.append(unpack_rgb(flat) if ("rgba" in flat.dtype.names or "rgb" in flat.dtype.names) else None)
+            rgb = unpack_rgb(flat) if ("rgba" in flat.dtype.names or "rgb" in flat.dtype.names) else None
+            # The cloud's point array, built once per scan; each frame only rewrites x, y, z.
+            self.scan_template.append(cloud_to_array(create_cloud_xyz(self.scan_xyz[-1], rgb=rgb,
+                                                                      organized_shape=arr.shape)).copy())
+            # rclpy's conversion of a 5 MB uint8[] takes ~0.1 s, too slow for 10 Hz at full resolution, so the
+            # node serializes one message per scan here and, per frame, patches the stamp and the point bytes
+            # into a copy of it (CDR: 4-byte encapsulation, header.stamp.sec, .nanosec, ...; data[] is followed
+            # only by the 1-byte is_dense). The bytes equal serialize_message() of the same message.
+            template = array_to_cloud(self.scan_template[-1], "camera_depth_optical_frame", 0)
+            wire = serialize_message(template)
+            n = len(template.data)
+            offset = len(wire) - 1 - n
+            if wire[offset:offset + n] != bytes(template.data):
+                raise NodeConfigError("unexpected PointCloud2 CDR layout; cannot patch serialized clouds")
+            self.scan_wire.append((bytearray(wire), offset, n))
 
     # -- time
     def _now(self) -> tuple[int, float] | None:
@@ -224,9 +240,13 @@ class SimNode(Node):
         k = len(self.truth["camera"]["frames"]) % len(self.scan_xyz)
         T = self.T_camera_scan.at(t)
         xyz = gt.transform_points(T, self.scan_xyz[k])
-        msg = create_cloud_xyz(xyz, "camera_depth_optical_frame", stamp, rgb=self.scan_rgb[k],
-                               organized_shape=self.scan_shape)
-        self.cloud_pub.publish(msg)
+        points = self.scan_template[k].copy()
+        points["x"], points["y"], points["z"] = (xyz[:, i].reshape(self.scan_shape) for i in range(3))
+        wire, offset, n = self.scan_wire[k]
+        struct.pack_into("<iI", wire, 4, *divmod(stamp, 10**9))
+        np.frombuffer(wire, dtype=np.uint8)[offset:offset + n] = points.reshape(-1).view(np.uint8)
+        wire[-1] = int(bool(np.isfinite(xyz).all()))
+        self.cloud_pub.publish(bytes(wire))
         self.truth["camera"]["frames"].append({"stamp_ns": stamp, "t": t, "scan": self.scan_names[k],
                                                 "T_camera_scan": T.tolist()})
 

@@ -1,0 +1,238 @@
+"""Benchmarks for rbot-bag: playback throughput and timing, recording without drops, read speed vs peers.
+
+    .venv/bin/python benchmarks/bench_bags.py                      # full run (record for 30 s)
+    .venv/bin/python benchmarks/bench_bags.py --record-duration 10 # shorter recording
+
+Targets (issue 5): play as fast as possible >= 20,000 small msg/s; play at 1x with p99 timing error <= 2 ms
+on JointState at 500 Hz; record 1 kHz JointState + 10 Hz full Kinect PointCloud2 (640x480) with 0 drops;
+read speed compared with rosbags' AnyReader and the mcap library (+ mcap-ros2-support) in the same run.
+
+Uses its own ROS_DOMAIN_ID (default 94), localhost discovery. Timings on a shared machine are noisy: the
+script prints the load average next to the figures.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+os.environ.setdefault("ROS_DOMAIN_ID", "94")
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from rosbags.typesys import Stores, get_typestore  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+
+from rbot_msgs_py.bag.storage import StreamingWriter, open_bag  # noqa: E402
+from rbot_msgs_py.bag.testing import NodeProcess, bag_cli  # noqa: E402
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def load() -> str:
+    return "load average %.2f %.2f %.2f on %d cores" % (*os.getloadavg(), os.cpu_count() or 0)
+
+
+def synthetic_bag(path: pathlib.Path, topic: str, msgtype: str, messages: list[bytes], rate_hz: float) -> None:
+    writer = StreamingWriter(path, chunk_bytes=1 << 20, flush_interval=3600)
+    writer.open()
+    conn = writer.add_connection(topic, msgtype, typestore=TYPESTORE)
+    t0 = time.time_ns()
+    for i, data in enumerate(messages):
+        t = t0 + int(i * 1e9 / rate_hz)
+        writer.write_message(conn, t, t, data)
+    writer.close()
+
+
+def _in_process_player(bag: pathlib.Path):
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+
+    from rbot_msgs_py.bag.player import Player
+
+    context = Context()
+    rclpy.init(context=context)
+    node = Node("bench_player", context=context)
+    contents = open_bag(bag)
+    return context, node, contents, Player(node, contents)
+
+
+def bench_play_fast(tmp: pathlib.Path, n: int) -> None:
+    import rclpy
+
+    bag = tmp / "small"
+    synthetic_bag(bag, "/small", "std_msgs/msg/String", [serialize_message(String(data=f"m{i}")) for i in range(n)], 1000.0)
+    rec_dir = tmp / "small_rec"
+    recorder = NodeProcess(bag_cli("record", "-o", rec_dir, "--topics", "/small"), name="recorder").start()
+    context, node, contents, player = _in_process_player(bag)
+    try:
+        player.wait_for_subscribers(1, timeout=60)
+        summary = player.play(as_fast_as_possible=True)
+        time.sleep(2.0)
+    finally:
+        contents.close()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        recorder.stop(timeout=30)
+    with open_bag(rec_dir) as got:
+        received = got.message_count
+    rate = summary.total / summary.wall_s
+    print(f"play --as-fast-as-possible: {summary.total} std_msgs/String in {summary.wall_s:.3f} s = {rate:,.0f} msg/s "
+          f"(target >= 20,000: {'PASS' if rate >= 20000 else 'FAIL'}); a recorder in another process received "
+          f"{received}/{summary.total} (reliable, depth 100 on both sides)")
+
+
+def bench_play_timing(tmp: pathlib.Path, seconds: float) -> None:
+    import rclpy
+
+    n = int(500 * seconds)
+    names = ["wrist_3_joint", "shoulder_pan_joint", "elbow_joint", "wrist_1_joint", "shoulder_lift_joint", "wrist_2_joint"]
+    msgs = [serialize_message(JointState(name=names, position=[0.001 * i] * 6, velocity=[0.0] * 6)) for i in range(n)]
+    bag = tmp / "js500"
+    synthetic_bag(bag, "/joint_states", "sensor_msgs/msg/JointState", msgs, 500.0)
+    context, node, contents, player = _in_process_player(bag)
+    try:
+        summary = player.play(rate=1.0)
+    finally:
+        contents.close()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    print(f"play 1x, JointState at 500 Hz for {seconds:.0f} s ({summary.total} msgs): timing error p50 "
+          f"{summary.timing_error_p50_ms:.3f} ms, p99 {summary.timing_error_p99_ms:.3f} ms, max "
+          f"{summary.timing_error_max_ms:.3f} ms (target p99 <= 2 ms: "
+          f"{'PASS' if summary.timing_error_p99_ms <= 2.0 else 'FAIL'})")
+
+
+def bench_record(tmp: pathlib.Path, seconds: float) -> pathlib.Path:
+    bag, truth = tmp / "big", tmp / "big.truth.json"
+    recorder = NodeProcess(bag_cli("record", "-o", bag, "--topics", "/joint_states", "/camera/depth/points"),
+                           name="recorder").start()
+    sim_argv = [sys.executable, "-m", "rbot_msgs_py.sim.sim_node", "--ros-args", "-p", "tracker:=false",
+                "-p", "arm_rate:=1000.0", "-p", "camera_decimation:=1", "-p", "wait_for_subscribers:=1",
+                "-p", f"duration:={seconds}", "-p", f"truth_path:={truth}", "-p", "arm_missing_every:=0"]
+    sim = NodeProcess(sim_argv, name="rbot-sim").start()
+    t0 = time.monotonic()
+    try:
+        sim.wait(timeout=seconds + 120)
+        time.sleep(2.0)
+        recorder.stop(timeout=60)
+    finally:
+        sim.stop()
+        recorder.stop()
+    wall = time.monotonic() - t0
+    published = json.loads(truth.read_text())
+    sent = {"/joint_states": len(published["arm"]["messages"]), "/camera/depth/points": len(published["camera"]["frames"])}
+    with open_bag(bag) as got:
+        counts = {t: i.count for t, i in got.topics.items()}
+        size = got.mcap_path.stat().st_size
+    drops = {t: sent[t] - counts.get(t, 0) for t in sent}
+    rates = {t: sent[t] / seconds for t in sent}
+    print(f"record {seconds:.0f} s of JointState (sim sent {sent['/joint_states']}, {rates['/joint_states']:.0f} Hz) + "
+          f"full 640x480 PointCloud2 (sent {sent['/camera/depth/points']}, {rates['/camera/depth/points']:.1f} Hz): "
+          f"recorded {counts}, drops {drops} ({'PASS' if not any(drops.values()) else 'FAIL'}); "
+          f"bag {size / 2**20:.0f} MiB, {size / 2**20 / seconds:.1f} MiB/s; wall {wall:.0f} s")
+    if rates["/joint_states"] < 950:
+        print(f"  note: the simulator itself only reached {rates['/joint_states']:.0f} Hz on this loaded machine")
+    return bag
+
+
+def bench_read(bag: pathlib.Path, label: str) -> None:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.highlevel import AnyReader
+
+    mcap = next(bag.glob("*.mcap"))
+    results = {}
+
+    def run(name, fn):
+        t = time.perf_counter()
+        n, nbytes = fn()
+        results[name] = (time.perf_counter() - t, n, nbytes)
+
+    def ours():
+        n = b = 0
+        with open_bag(bag) as contents:
+            for m in contents.messages():
+                n += 1
+                b += len(m.data)
+        return n, b
+
+    def anyreader():
+        n = b = 0
+        with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+            for _c, _t, raw in reader.messages():
+                n += 1
+                b += len(raw)
+        return n, b
+
+    def mcap_raw():
+        n = b = 0
+        with open(mcap, "rb") as fh:
+            for _s, _c, m in make_reader(fh).iter_messages(log_time_order=True):
+                n += 1
+                b += len(m.data)
+        return n, b
+
+    for name, fn in (("rbot open_bag (raw)", ours), ("rosbags AnyReader (raw)", anyreader),
+                     ("mcap make_reader (raw)", mcap_raw)):
+        run(name, fn)
+    base = results["rbot open_bag (raw)"][0]
+    print(f"read {label} ({mcap.stat().st_size / 2**20:.1f} MiB):")
+    for name, (secs, n, nbytes) in results.items():
+        print(f"  {name:<28} {n:>7} msgs {secs:7.3f} s  {n / secs:>10,.0f} msg/s  {nbytes / 2**20 / secs:8.0f} MiB/s"
+              f"  time ratio vs rbot {secs / base:5.2f}")
+
+    # decoded: mcap-ros2-support's decoder vs our raw read + rclpy deserialize (JointState only, to keep it short)
+    t = time.perf_counter()
+    n1 = 0
+    with open(mcap, "rb") as fh:
+        for _s, ch, _m, _d in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=["/joint_states"]):
+            n1 += 1
+    mcap_dec = time.perf_counter() - t
+    t = time.perf_counter()
+    n2 = 0
+    with open_bag(bag, topics=["/joint_states"]) as contents:
+        for m in contents.messages():
+            deserialize_message(m.data, JointState)
+            n2 += 1
+    ours_dec = time.perf_counter() - t
+    if n1:
+        print(f"  decoded /joint_states: mcap-ros2-support {n1} in {mcap_dec:.3f} s ({n1 / mcap_dec:,.0f}/s); "
+              f"rbot open_bag + rclpy deserialize {n2} in {ours_dec:.3f} s ({n2 / ours_dec:,.0f}/s); "
+              f"ratio {mcap_dec / ours_dec:.2f}x")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--record-duration", type=float, default=30.0, help="seconds of recording (default 30)")
+    parser.add_argument("--fast-messages", type=int, default=50_000)
+    parser.add_argument("--timing-seconds", type=float, default=10.0)
+    parser.add_argument("--skip-record", action="store_true")
+    args = parser.parse_args()
+    print(f"rbot-bag benchmarks ({load()}, ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']})")
+    with tempfile.TemporaryDirectory(prefix="bench_bags_") as d:
+        tmp = pathlib.Path(d)
+        bench_play_fast(tmp, args.fast_messages)
+        print(f"  ({load()})")
+        bench_play_timing(tmp, args.timing_seconds)
+        print(f"  ({load()})")
+        fixtures = pathlib.Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "bags"
+        bench_read(fixtures / "arm", "fixture arm (small JointState)")
+        if not args.skip_record:
+            big = bench_record(tmp, args.record_duration)
+            print(f"  ({load()})")
+            bench_read(big, "the recorded 1 kHz JointState + full Kinect bag")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
