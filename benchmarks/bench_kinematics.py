@@ -10,7 +10,7 @@ Peers: pinocchio (forwardKinematics + updateFramePlacements; computeJointJacobia
 built from the same ur5e.urdf, and modern_robotics (FKinSpace gives the tip only; JacobianSpace).  Pinocchio has
 no batch API in Python, so its batch figure is a Python loop (as a user would write it); modern_robotics' batch is
 timed on 1,000 configurations and reported per configuration.
-Times are the median over ``--repeat`` timeit runs.  The machine is shared: the 1-min load average is printed.
+Times are the median over ``--repeat`` timeit runs (the best run is shown in brackets).  The machine is shared: the 1-min load average is printed.
 ratio = peer time / rbot time (> 1: rbot is faster).
 """
 from __future__ import annotations
@@ -28,8 +28,13 @@ from rbot_kinematics import poe
 from rbot_kinematics.model import data_path, load_model
 
 
+BEST: dict[int, float] = {}
+
+
 def median_us(fn, number: int, repeat: int) -> float:
+    """Median time per call in µs over ``repeat`` runs of ``number`` calls; the best run goes to BEST[id(fn)]."""
     runs = timeit.Timer(fn).repeat(repeat=repeat, number=number)
+    BEST[id(fn)] = min(runs) / number * 1e6
     return statistics.median(runs) / number * 1e6
 
 
@@ -77,25 +82,36 @@ def main() -> None:
             mr.FKinSpace(M, S, qq)
 
     rows = []
-    ours = median_us(lambda: poe.fk_all(model, q), 2000, rep)
-    rows.append(("fk1   one FK, all frames [us]", 30.0, ours,
+
+    def fk1():
+        return poe.fk_all(model, q)
+
+    def fkN():
+        return poe.fk_all(model, Q)
+
+    def jac():
+        return poe.jacobian_space(model, q)
+
+    ours = median_us(fk1, 2000, rep)
+    rows.append(("fk1   one FK, all frames [us]", 30.0, ours, BEST[id(fk1)],
                  [("pinocchio", median_us(pin_fk, 5000, rep)), ("modern_robotics (tip only)",
                                                                 median_us(lambda: mr.FKinSpace(M, S, q), 300, rep))]))
-    ours = median_us(lambda: poe.fk_all(model, Q), 3, rep) / len(Q)
-    rows.append(("batch FK x 10,000, per config [us]", 3.0, ours,
+    ours = median_us(fkN, 3, rep) / len(Q)
+    rows.append(("batch FK x 10,000, per config [us]", 3.0, ours, BEST[id(fkN)] / len(Q),
                  [("pinocchio (Python loop)", median_us(pin_batch, 1, max(3, rep // 3)) / len(Q)),
                   ("modern_robotics (loop, tip only)", median_us(mr_batch, 1, max(3, rep // 3)) / len(Q1k))]))
-    ours = median_us(lambda: poe.jacobian_space(model, q), 2000, rep)
-    rows.append(("jac   one space Jacobian [us]", 50.0, ours,
+    ours = median_us(jac, 2000, rep)
+    rows.append(("jac   one space Jacobian [us]", 50.0, ours, BEST[id(jac)],
                  [("pinocchio", median_us(pin_jac, 5000, rep)),
                   ("modern_robotics", median_us(lambda: mr.JacobianSpace(S, q), 300, rep))]))
     ours_b = median_us(lambda: poe.jacobian_body(model, q), 2000, rep)
 
     print(f"rbot_kinematics benchmark, UR5e, median of {rep} runs; load average (1 min) {os.getloadavg()[0]:.2f} "
           f"on {os.cpu_count()} cores")
-    for title, target, t, peers in rows:
-        verdict = "ok" if t <= target else "OVER TARGET"
-        print(f"{title:<38} rbot {t:9.2f}   target <= {target:g}  {verdict}")
+    print("times are medians (best run in brackets); ratios use the medians")
+    for title, target, t, best, peers in rows:
+        verdict = "ok" if t <= target else "OVER TARGET (median)" + (", best run ok" if best <= target else "")
+        print(f"{title:<38} rbot {t:9.2f} [{best:7.2f}]   target <= {target:g}  {verdict}")
         for name, tp in peers:
             print(f"    {name:<34} {tp:9.2f}   ratio peer/rbot {tp / t:7.2f}")
     print(f"{'jac_b one body Jacobian [us]':<38} rbot {ours_b:9.2f}")
