@@ -48,7 +48,7 @@ from the fiducials' centroid or along their weak axis.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -473,23 +473,57 @@ def _check_batched(model, measured, weights):
     return m, q, w
 
 
-def _batched_finish(m, q, w, R, s, sig_or_none, cond, on_degenerate, tol, with_scale, H=None):
-    cm = np.einsum("bn,bni->bi", np.broadcast_to(w, m.shape[:2]), m)
-    cq = np.einsum("bn,bni->bi", np.broadcast_to(w, m.shape[:2]), q)
-    t = cm - s[:, None] * np.einsum("bij,bj->bi", R, cq)
-    e = m - (s[:, None, None] * (q @ np.swapaxes(R, -1, -2)) + t[:, None, :])
-    fre = np.sqrt(np.einsum("bn,bn->b", np.broadcast_to(w, m.shape[:2]), np.einsum("bni,bni->bn", e, e)))
-    # Degeneracy (batched): judged on the cross-covariance rather than each centred set: coincident when either
-    # weighted RMS spread is below rounding, collinear when the smallest curvature sigma_2 + d sigma_3 is
-    # <= tol * (sigma_1 + sigma_2), i.e. condition >= 1 / tol. Both mean the rotation is not determined.
+class _Batch(NamedTuple):
+    """Centred data of a batch: weights (1|B, N), centroids (B, 3), centred points (B, N, 3), H (B, 3, 3),
+    weighted spreads sum w |x'|^2 (B,), and the largest |coordinate| per problem (B,)."""
+
+    w: np.ndarray
+    cm: np.ndarray
+    cq: np.ndarray
+    mc: np.ndarray
+    qc: np.ndarray
+    H: np.ndarray
+    sm: np.ndarray
+    sq: np.ndarray
+    scale_m: np.ndarray
+    scale_q: np.ndarray
+
+
+def _batched_cov(m, q, w) -> _Batch:
+    wb = np.broadcast_to(w, m.shape[:2])
+    cm = np.einsum("bn,bni->bi", wb, m)
+    cq = np.einsum("bn,bni->bi", wb, q)
     mc = m - cm[:, None, :]
     qc = q - cq[:, None, :]
-    spread_m = np.sqrt(np.einsum("bn,bni,bni->b", np.broadcast_to(w, m.shape[:2]), mc, mc))
-    spread_q = np.sqrt(np.einsum("bn,bni,bni->b", np.broadcast_to(w, m.shape[:2]), qc, qc))
-    scale_m = np.abs(m).max(axis=(1, 2))
-    scale_q = np.abs(q).max(axis=(1, 2))
+    qw = qc * wb[..., None]
+    H = np.swapaxes(qw, -1, -2) @ mc  # (B, 3, 3) = sum_i w q' m'^T
+    sq = np.einsum("bni,bni->b", qw, qc)
+    sm = np.einsum("bn,bni,bni->b", wb, mc, mc)
+    return _Batch(wb, cm, cq, mc, qc, H, sm, sq, np.abs(m).max(axis=(1, 2)), np.abs(q).max(axis=(1, 2)))
+
+
+def _rotate_rows(R: np.ndarray, x: np.ndarray) -> list[np.ndarray]:
+    """Components of R[b] @ x[b, n] as three (B, N) arrays (elementwise; faster than stacked 3x3 matmuls)."""
+    return [R[:, i, 0, None] * x[..., 0] + R[:, i, 1, None] * x[..., 1] + R[:, i, 2, None] * x[..., 2]
+            for i in range(3)]
+
+
+def _det3(A: np.ndarray) -> np.ndarray:
+    """Determinants of (B, 3, 3) by the triple product."""
+    return np.einsum("bi,bi->b", A[:, 0], np.cross(A[:, 1], A[:, 2]))
+
+
+def _batched_finish(bt: _Batch, R, s, cond, on_degenerate, tol) -> BatchedPairedResult:
+    t = bt.cm - s[:, None] * np.einsum("bij,bj->bi", R, bt.cq)           # eq. 3.2.22
+    rq = _rotate_rows(R, bt.qc)
+    e2 = sum((bt.mc[..., i] - s[:, None] * rq[i]) ** 2 for i in range(3))  # (B, N) squared residuals
+    fre = np.sqrt(np.einsum("bn,bn->b", bt.w, e2))
+    # Degeneracy (batched): judged on the cross-covariance rather than on each centred set: coincident when either
+    # weighted RMS spread is below rounding, collinear when the smallest curvature sigma_2 + d sigma_3 is
+    # <= tol * (sigma_1 + sigma_2), i.e. condition >= 1 / tol. Both mean the rotation is not determined.
     tiny = np.finfo(float).tiny
-    coincident = (spread_m <= 1e3 * _EPS * np.maximum(scale_m, tiny)) | (spread_q <= 1e3 * _EPS * np.maximum(scale_q, tiny))
+    coincident = (np.sqrt(bt.sm) <= 1e3 * _EPS * np.maximum(bt.scale_m, tiny)) | \
+                 (np.sqrt(bt.sq) <= 1e3 * _EPS * np.maximum(bt.scale_q, tiny))
     collinear = ~coincident & ~(cond < 1.0 / tol)
     bad = coincident | collinear
     if bad.any() and on_degenerate == "raise":
@@ -504,20 +538,9 @@ def _batched_finish(m, q, w, R, s, sig_or_none, cond, on_degenerate, tol, with_s
     T[:, :3, 3] = t
     T[:, 3, 3] = 1.0
     if bad.any():
-        R = R.copy()
         for a in (R, t, s, T, fre):
             a[bad] = np.nan
     return BatchedPairedResult(R=R, t=t, s=s, T_model_measured=T, fre=fre, condition=cond, degenerate=bad)
-
-
-def _batched_cov(m, q, w):
-    cm = np.einsum("bn,bni->bi", np.broadcast_to(w, m.shape[:2]), m)
-    cq = np.einsum("bn,bni->bi", np.broadcast_to(w, m.shape[:2]), q)
-    qc = q - cq[:, None, :]
-    mc = m - cm[:, None, :]
-    H = np.swapaxes(qc * w[..., None], -1, -2) @ mc  # (B, 3, 3) = sum_i w q' m'^T
-    sq = np.einsum("bn,bni,bni->b", np.broadcast_to(w, m.shape[:2]), qc, qc)
-    return H, sq
 
 
 def kabsch_batched(model, measured, weights=None, with_scale: bool = False, on_degenerate: str = "raise",
@@ -534,24 +557,21 @@ def kabsch_batched(model, measured, weights=None, with_scale: bool = False, on_d
     if on_degenerate not in ("raise", "nan"):
         raise RegistrationError(f"on_degenerate must be 'raise' or 'nan', got {on_degenerate!r}")
     m, q, w = _check_batched(model, measured, weights)
-    H, sq = _batched_cov(m, q, w)
-    U, sig, Vt = np.linalg.svd(H)
-    V = np.swapaxes(Vt, -1, -2)
-    Ut = np.swapaxes(U, -1, -2)
-    dd = np.sign(np.linalg.det(V @ Ut))
+    bt = _batched_cov(m, q, w)
+    U, sig, Vt = np.linalg.svd(bt.H)
+    # d = sign det(V U^T) = sign(det U det V^T); it is also sign det H (H = U S V^T with S >= 0).
+    dd = np.sign(_det3(U) * _det3(Vt))
     dd[dd == 0] = 1.0
-    V = V.copy()
+    V = np.swapaxes(Vt, -1, -2).copy()
     V[:, :, 2] *= dd[:, None]
-    R = V @ Ut
-    dH = np.sign(np.linalg.det(H))
-    dH[dH == 0] = 1.0
-    cond = _condition(sig, dH)
+    R = V @ np.swapaxes(U, -1, -2)                                    # V diag(1, 1, d) U^T
+    cond = _condition(sig, dd)
     if with_scale:
         with np.errstate(divide="ignore", invalid="ignore"):
-            s = (sig[:, 0] + sig[:, 1] + dd * sig[:, 2]) / sq  # tr(R H) / sum w |q'|^2 (eq. 3.2.27)
+            s = (sig[:, 0] + sig[:, 1] + dd * sig[:, 2]) / bt.sq      # tr(R H) / sum w |q'|^2 (eq. 3.2.27)
     else:
         s = np.ones(m.shape[0])
-    return _batched_finish(m, q, w, R, s, sig, cond, on_degenerate, degeneracy_tol, with_scale)
+    return _batched_finish(bt, R, s, cond, on_degenerate, degeneracy_tol)
 
 
 def horn_batched(model, measured, weights=None, with_scale: bool = False, on_degenerate: str = "raise",
@@ -564,18 +584,17 @@ def horn_batched(model, measured, weights=None, with_scale: bool = False, on_deg
     if on_degenerate not in ("raise", "nan"):
         raise RegistrationError(f"on_degenerate must be 'raise' or 'nan', got {on_degenerate!r}")
     m, q, w = _check_batched(model, measured, weights)
-    H, sq = _batched_cov(m, q, w)
-    N = _horn_matrix(H)
+    bt = _batched_cov(m, q, w)
+    N = _horn_matrix(bt.H)
     lam, vec = np.linalg.eigh(N)  # ascending
-    quat = vec[..., -1]
-    R = quaternion_to_matrix(quat)
+    R = quaternion_to_matrix(vec[..., -1])
     num = lam[:, 3] - lam[:, 0]
     den = lam[:, 3] - lam[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         cond = np.where(den > 1e-15 * np.maximum(num, np.finfo(float).tiny), num / den, np.inf)
     if with_scale:
         with np.errstate(divide="ignore", invalid="ignore"):
-            s = lam[:, 3] / sq  # max q^T N q = sum w m' . R q'  (eq. 3.2.27)
+            s = lam[:, 3] / bt.sq  # max q^T N q = sum w m' . R q'  (eq. 3.2.27)
     else:
         s = np.ones(m.shape[0])
-    return _batched_finish(m, q, w, R, s, None, cond, on_degenerate, degeneracy_tol, with_scale)
+    return _batched_finish(bt, R, s, cond, on_degenerate, degeneracy_tol)
