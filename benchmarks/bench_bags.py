@@ -217,16 +217,18 @@ def main() -> int:
     parser.add_argument("--fast-messages", type=int, default=50_000)
     parser.add_argument("--timing-seconds", type=float, default=10.0)
     parser.add_argument("--skip-record", action="store_true")
+    parser.add_argument("--only-record", action="store_true")
     args = parser.parse_args()
     print(f"rbot-bag benchmarks ({load()}, ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']})")
     with tempfile.TemporaryDirectory(prefix="bench_bags_") as d:
         tmp = pathlib.Path(d)
-        bench_play_fast(tmp, args.fast_messages)
-        print(f"  ({load()})")
-        bench_play_timing(tmp, args.timing_seconds)
-        print(f"  ({load()})")
-        fixtures = pathlib.Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "bags"
-        bench_read(fixtures / "arm", "fixture arm (small JointState)")
+        if not args.only_record:
+            bench_play_fast(tmp, args.fast_messages)
+            print(f"  ({load()})")
+            bench_play_timing(tmp, args.timing_seconds)
+            print(f"  ({load()})")
+            fixtures = pathlib.Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "bags"
+            bench_read(fixtures / "arm", "fixture arm (small JointState)")
         if not args.skip_record:
             big = bench_record(tmp, args.record_duration)
             print(f"  ({load()})")

@@ -130,7 +130,7 @@ class SimNode(Node):
         if self.use_camera:
             self._load_scans(pathlib.Path(scan_dir), [s.strip() for s in scans.split(",") if s.strip()])
             self.T_camera_scan = gt.camera_trajectory(self.seed)
-            self.cloud_pub = self.create_publisher(PointCloud2, "/camera/depth/points", _sensor_qos(5))
+            self.cloud_pub = self.create_publisher(PointCloud2, "/camera/depth/points", _sensor_qos(20))
             self.sensor_pubs.append(self.cloud_pub)
             self.truth["camera"] = {
                 "topic": "/camera/depth/points", "frame_id": "camera_depth_optical_frame", "rate_hz": camera_rate,
@@ -142,7 +142,7 @@ class SimNode(Node):
             self.create_timer(1.0 / camera_rate, self._camera_tick)
         if self.use_arm:
             self.arm = gt.arm_trajectory(self.seed)
-            self.js_pub = self.create_publisher(JointState, "/joint_states", _sensor_qos(200))
+            self.js_pub = self.create_publisher(JointState, "/joint_states", _sensor_qos(1000))
             self.sensor_pubs.append(self.js_pub)
             self.arm_count = 0
             self.truth["arm"] = {
