@@ -26,13 +26,14 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseArray
+from geometry_msgs.msg import Point, Pose, PoseArray, Quaternion
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 
 from rbot_msgs_py.files import structured_to_xyz
@@ -50,6 +51,7 @@ __all__ = [
     "describe",
     "fiducials_from_cloud",
     "fiducials_from_pose_array",
+    "matrices_to_poses",
     "run_node",
 ]
 
@@ -256,6 +258,32 @@ class Diagnostics:
         if values:
             vals.update(values)
         self.publish(ERROR, f"rejected {kind}: {reason}", vals, stamp)
+
+
+# ------------------------------------------------------------------------------------------------- batched poses
+def matrices_to_poses(T: np.ndarray, *, atol: float = 1e-6) -> list[Pose]:
+    """geometry_msgs/Pose for each of ``T (k, 4, 4)`` rigid transforms, in one vectorised pass.
+
+    The batched twin of :func:`rbot_msgs_py.geometry.matrix_to_pose` (same checks, same canonical quaternion
+    sign ``w >= 0``; quaternions written field by field, x, y, z, w), for a node that publishes every link
+    frame at 1 kHz: one scipy call for all k rotations instead of k. Raises ValueError naming the first bad
+    matrix (non-finite, bottom row not [0, 0, 0, 1], rotation not orthonormal or a reflection).
+    """
+    M = np.asarray(T, dtype=np.float64)
+    if M.ndim != 3 or M.shape[1:] != (4, 4):
+        raise ValueError(f"transforms must be (k, 4, 4), got shape {M.shape}")
+    R = M[:, :3, :3]
+    bad = ~np.isfinite(M).all(axis=(1, 2))
+    bad |= np.abs(M[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > atol
+    bad |= np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2)) > atol
+    bad |= np.linalg.det(R) <= 0
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"transform {i} is not rigid: {M[i].tolist()}")
+    q = Rotation.from_matrix(R).as_quat(canonical=True)  # scipy order: (x, y, z, w)
+    p = M[:, :3, 3].tolist()
+    return [Pose(position=Point(x=pi[0], y=pi[1], z=pi[2]), orientation=Quaternion(x=qi[0], y=qi[1], z=qi[2], w=qi[3]))
+            for pi, qi in zip(p, q.tolist())]
 
 
 # ----------------------------------------------------------------------------------------------------- fiducials

@@ -26,16 +26,24 @@ import threading
 import numpy as np
 from geometry_msgs.msg import PoseArray, PoseStamped, TwistStamped
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import HistoryPolicy, QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, String
 
 from rbot_kinematics.errors import KinematicsError
 from rbot_kinematics.model import RobotModel, load_model
-from rbot_kinematics.poe import ee_twists, fk_all, jacobian_body, jacobian_space
-from rbot_msgs_py.geometry import matrix_to_pose, matrix_to_pose_stamped
+from rbot_kinematics.poe import fk_all, jacobian_body, jacobian_space
 from rbot_msgs_py.joint_state import JointStateError, JointStateMerger
-from rbot_msgs_py.node_utils import LATCHED_QOS, OK, WARN, Diagnostics, NodeConfigError, Parameters, run_node
+from rbot_msgs_py.node_utils import (
+    LATCHED_QOS,
+    OK,
+    WARN,
+    Diagnostics,
+    NodeConfigError,
+    Parameters,
+    matrices_to_poses,
+    run_node,
+)
 from rbot_msgs_py.time import ns_to_time
 
 __all__ = ["FkNode", "main"]
@@ -74,6 +82,9 @@ class FkNode(Node):
                   floating_range=(0.0, 10000.0))
         p.declare("twist_frame", "body", "Frame of ~/ee_twist and ~/jacobian: body (tip frame, V_b = J_b q̇) or "
                   "space (base frame, V_s = J_s q̇).", choices=TWIST_FRAMES)
+        p.declare("qos_depth", 100, "Queue depth of joint_states (sensor QoS: best effort, volatile) and of the "
+                  "outputs: every JointState is answered, so a burst of this many is absorbed.",
+                  read_only=True, integer_range=(1, 100000))
 
         self._model: RobotModel | None = None
         self._next_model: RobotModel | None = None
@@ -89,13 +100,16 @@ class FkNode(Node):
         except (KinematicsError, OSError) as exc:
             raise NodeConfigError(f"fk_node cannot load its robot model: {exc}") from None
 
-        self._pub_pose = self.create_publisher(PoseStamped, "~/ee_pose", 10)
-        self._pub_links = self.create_publisher(PoseArray, "~/link_poses", 10)
-        self._pub_twist = self.create_publisher(TwistStamped, "~/ee_twist", 10)
-        self._pub_jac = self.create_publisher(Float64MultiArray, "~/jacobian", 10)
+        depth = p.value("qos_depth")
+        self._pub_pose = self.create_publisher(PoseStamped, "~/ee_pose", depth)
+        self._pub_links = self.create_publisher(PoseArray, "~/link_poses", depth)
+        self._pub_twist = self.create_publisher(TwistStamped, "~/ee_twist", depth)
+        self._pub_jac = self.create_publisher(Float64MultiArray, "~/jacobian", depth)
         self._diag = Diagnostics(self, "forward kinematics")
-        self._sub_js = self.create_subscription(JointState, "joint_states", self._on_joint_state,
-                                                qos_profile_sensor_data)
+        sensor_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                                reliability=qos_profile_sensor_data.reliability,
+                                durability=qos_profile_sensor_data.durability)
+        self._sub_js = self.create_subscription(JointState, "joint_states", self._on_joint_state, sensor_qos)
         self._sub_desc = self.create_subscription(String, "robot_description", self._on_description,
                                                   LATCHED_QOS)
         if self._model is None:
@@ -148,6 +162,8 @@ class FkNode(Node):
         """The latched robot_description topic (used while both model parameters are empty)."""
         if self._params.value("robot_description") or self._params.value("model_path"):
             return
+        if msg.data == self._topic_urdf:
+            return  # the same description again (e.g. a replayed bag): keep the merged joint state
         try:
             model = _build_model(msg.data, "", self._params.value("base_frame"), self._params.value("tip_frame"))
         except KinematicsError as exc:
@@ -172,6 +188,10 @@ class FkNode(Node):
                 self._warned_unknown.update(new)
                 self.get_logger().warning(f"joint_states names {new} are not joints of the chain "
                                           f"{list(model.joint_names)}; ignoring them (warned once)")
+            if not update.updated:
+                if not msg.name:
+                    self._diag.reject("JointState", "the message names no joints", msg.header.stamp)
+                return  # only other robots' joints (another publisher): nothing of ours changed
             if not update.complete:
                 self._diag.publish(WARN, f"waiting for joints {list(merger.missing)}", stamp=msg.header.stamp)
                 return
@@ -206,25 +226,21 @@ class FkNode(Node):
         base = prefix + model.base_frame
         twist_frame = prefix + (model.tip_frame if body else model.base_frame)
         try:
-            T = fk_all(model, q)  # (k, 4, 4): T_base_frame for every frame of the chain
+            T = fk_all(model, q)  # (k, 4, 4): T_base_frame for every frame of the chain (seed eq. 5.3.15)
             J = jacobian_body(model, q) if body else jacobian_space(model, q)
-            twist = None
-            if self._has_velocity and np.isfinite(qdot).all():
-                V_s, V_b = ee_twists(model, q, qdot)
-                twist = V_b if body else V_s
-            pose = matrix_to_pose_stamped(T[-1], base, stamp_ns)
-            links = PoseArray(header=pose.header, poses=[matrix_to_pose(T_i) for T_i in T])
-        except ValueError as exc:  # KinematicsError, PoseError: never into the executor
+            # V = J q̇ (seed eq. 5.7.9 / 5.7.13): the same product rbot_kinematics.poe.ee_twists forms.
+            twist = J @ qdot if self._has_velocity and np.isfinite(qdot).all() else None
+            poses = matrices_to_poses(T)
+            header = Header(stamp=ns_to_time(stamp_ns), frame_id=base)
+        except ValueError as exc:  # KinematicsError, TimeError, a non-rigid pose: never into the executor
             self._diag.reject("forward kinematics", exc, ns_to_time(stamp_ns))
             return
-        self._pub_pose.publish(pose)
-        self._pub_links.publish(links)
+        self._pub_pose.publish(PoseStamped(header=header, pose=poses[-1]))
+        self._pub_links.publish(PoseArray(header=header, poses=poses))
         self._pub_jac.publish(_jacobian_msg(J, twist_frame, model.joint_names))
         self._published += 1
         if twist is not None:
-            tw = TwistStamped()
-            tw.header.stamp = pose.header.stamp
-            tw.header.frame_id = twist_frame
+            tw = TwistStamped(header=Header(stamp=header.stamp, frame_id=twist_frame))
             tw.twist.angular.x, tw.twist.angular.y, tw.twist.angular.z = (float(v) for v in twist[:3])
             tw.twist.linear.x, tw.twist.linear.y, tw.twist.linear.z = (float(v) for v in twist[3:])
             self._pub_twist.publish(tw)

@@ -1,0 +1,217 @@
+"""fk_node over real DDS: the arm bag replayed into it, every output checked against the kinematics core for
+the same (merged) joint values; bad JointStates; unknown names; parameters validated on set.
+
+The node runs as its own process, once for the module, taking its URDF from the latched /robot_description
+topic (as from a robot_state_publisher). The expected joint values come from the bag itself, read with
+rosbags' AnyReader (not our bag code), merged here with a plain dict.
+"""
+from __future__ import annotations
+
+import math
+import pathlib
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseArray, PoseStamped, TwistStamped
+from rosbags.highlevel import AnyReader
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+
+from node_probe import FIXTURES, diag_status, node_argv, stamp_ns, start_node
+from rbot_kinematics.model import RobotModel
+from rbot_kinematics.poe import ee_twists, fk_all, jacobian_body
+from rbot_msgs_py.bag.testing import play_and_collect
+from rbot_msgs_py.node_utils import LATCHED_QOS
+
+pytestmark = pytest.mark.live
+
+NODE = "fk_node"
+OUT = {"/fk_node/ee_pose": PoseStamped, "/fk_node/link_poses": PoseArray, "/fk_node/ee_twist": TwistStamped,
+       "/fk_node/jacobian": Float64MultiArray}
+
+
+def _read_arm_bag(bag: pathlib.Path) -> tuple[str, list]:
+    urdf, states = None, []
+    with AnyReader([bag]) as reader:
+        for conn, _, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/robot_description":
+                urdf = msg.data
+            elif conn.topic == "/joint_states":
+                stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+                states.append((stamp, list(msg.name), np.array(msg.position), np.array(msg.velocity)))
+    assert urdf is not None and states
+    return urdf, states
+
+
+@pytest.fixture(scope="module")
+def arm():
+    urdf, states = _read_arm_bag(FIXTURES / "arm")
+    return {"urdf": urdf, "states": states, "model": RobotModel.from_urdf_string(urdf)}
+
+
+@pytest.fixture(scope="module")
+def fk(probe, arm):
+    proc = start_node(node_argv("rbot_kinematics.nodes.fk_node"))
+    try:
+        desc = probe.publisher(String, "/robot_description", LATCHED_QOS)
+        desc.publish(String(data=arm["urdf"]))
+        proc.wait_for_output(r"chain base_link -> tool0", 30)
+        yield proc
+    finally:
+        proc.stop(10.0)
+    assert "Traceback" not in proc.output_text(), proc.describe()
+
+
+def _pose_matrix(pose) -> np.ndarray:
+    T = np.eye(4)
+    q = pose.orientation
+    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()  # scipy: (x, y, z, w)
+    T[:3, 3] = [pose.position.x, pose.position.y, pose.position.z]
+    return T
+
+
+def _expected_states(arm) -> dict[int, tuple[np.ndarray, np.ndarray | None]]:
+    """stamp -> (q, qdot or None) in chain order after merging every bag message up to that stamp."""
+    names = arm["model"].joint_names
+    pos: dict[str, float] = {}
+    vel: dict[str, float] = {}
+    out = {}
+    for stamp, msg_names, p, v in arm["states"]:
+        pos.update(zip(msg_names, p))
+        if v.size:
+            vel.update(zip(msg_names, v))
+        if all(n in pos for n in names):
+            qd = np.array([vel[n] for n in names]) if v.size and all(n in vel for n in names) else None
+            out[stamp] = (np.array([pos[n] for n in names]), qd)
+    return out
+
+
+def test_arm_bag_outputs_equal_the_core(fk, arm) -> None:
+    # Half speed: the collector here is one Python process taking 4 outputs x 250 Hz.
+    got = play_and_collect(FIXTURES / "arm", OUT, rate=0.5, timeout=90, settle=1.5)
+    model = arm["model"]
+    expected = _expected_states(arm)
+    poses = got["/fk_node/ee_pose"]
+    n_in = len(arm["states"])
+    # Every JointState is answered (sensor QoS: allow a handful lost under a loaded machine).
+    assert len(poses) >= 0.97 * n_in, (len(poses), n_in, got.player_output)
+    for name in ("/fk_node/link_poses", "/fk_node/ee_twist", "/fk_node/jacobian"):
+        assert len(got[name]) >= 0.97 * n_in, (name, len(got[name]), n_in)
+
+    checked = 0
+    for _, msg in poses:
+        q, _ = expected[stamp_ns(msg)]
+        assert msg.header.frame_id == "base_link"
+        np.testing.assert_allclose(_pose_matrix(msg.pose), fk_all(model, q)[-1], atol=1e-9, rtol=0)
+        checked += 1
+    assert checked == len(poses)
+
+    for _, msg in got["/fk_node/link_poses"]:
+        q, _ = expected[stamp_ns(msg)]
+        T_all = fk_all(model, q)
+        assert len(msg.poses) == len(model.frame_names) == T_all.shape[0]
+        for pose, T in zip(msg.poses, T_all):
+            np.testing.assert_allclose(_pose_matrix(pose), T, atol=1e-9, rtol=0)
+
+    for _, msg in got["/fk_node/ee_twist"]:
+        q, qd = expected[stamp_ns(msg)]
+        assert qd is not None and msg.header.frame_id == "tool0"
+        _, V_b = ee_twists(model, q, qd)
+        t = msg.twist
+        np.testing.assert_allclose([t.angular.x, t.angular.y, t.angular.z, t.linear.x, t.linear.y, t.linear.z],
+                                   V_b, atol=1e-9, rtol=0)
+
+    # The Jacobian has no header: each one must equal J_b at one of the replayed configurations.
+    candidates = np.stack([jacobian_body(model, q) for q, _ in expected.values()])  # (K, 6, n)
+    for _, msg in got["/fk_node/jacobian"]:
+        dims = msg.layout.dim
+        assert [d.size for d in dims] == [6, model.n_joints] and dims[0].stride == 6 * model.n_joints
+        J = np.array(msg.data).reshape(6, model.n_joints)
+        assert np.abs(candidates - J).max(axis=(1, 2)).min() <= 1e-9
+
+
+def _good(stamp: int, q: float = 0.2) -> JointState:
+    m = JointState(name=["wrist_3_joint", "shoulder_pan_joint", "elbow_joint", "wrist_1_joint",
+                         "shoulder_lift_joint", "wrist_2_joint"], position=[q] * 6, velocity=[0.1] * 6)
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp, 10**9)
+    return m
+
+
+def _bad_messages() -> dict[str, JointState]:
+    names = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint",
+             "wrist_3_joint"]
+    return {
+        "nan_position": JointState(name=names, position=[0.1, math.nan, 0.1, 0.1, 0.1, 0.1]),
+        "inf_position": JointState(name=names, position=[0.1, 0.1, math.inf, 0.1, 0.1, 0.1]),
+        "short_position": JointState(name=names, position=[0.1, 0.2, 0.3]),
+        "long_position": JointState(name=names[:3], position=[0.1] * 6),
+        "velocity_length": JointState(name=names, position=[0.1] * 6, velocity=[0.1] * 2),
+        "nan_velocity": JointState(name=names, position=[0.1] * 6, velocity=[math.nan] * 6),
+        "duplicate_names": JointState(name=names[:5] + names[:1], position=[0.1] * 6),
+        "no_names": JointState(),
+    }
+
+
+@pytest.mark.parametrize("kind", list(_bad_messages()))
+def test_bad_joint_state_is_rejected_and_the_node_answers_the_next(fk, probe, kind) -> None:
+    pub = probe.publisher(JointState, "/joint_states", 10)
+    poses = probe.collect(PoseStamped, "/fk_node/ee_pose")
+    diags = probe.collect(DiagnosticArray, "/diagnostics")
+    probe.wait_matched(pub)
+    probe.wait_publisher("/fk_node/ee_pose")
+    base = 4_000_000_000_000 + 10**9 * list(_bad_messages()).index(kind) * 10
+    # A complete state first (so a bad message could otherwise be "answered" from it).
+    probe.publish_until(pub, _good(base), lambda: any(stamp_ns(m) == base for _, m in poses), 15,
+                        "the first good JointState's ee_pose")
+    bad = _bad_messages()[kind]
+    bad.header.stamp.sec = (base + 10**9) // 10**9
+    pub.publish(bad)
+    errors = probe.wait_for(lambda: [s for s in diag_status(diags, NODE, base + 10**9)
+                                     if s.level == DiagnosticStatus.ERROR], 10, f"an ERROR diagnostic for {kind}")
+    assert "rejected" in errors[0].message
+    pub.publish(_good(base + 2 * 10**9, q=0.3))
+    probe.wait_for(lambda: any(stamp_ns(m) == base + 2 * 10**9 for _, m in poses), 10, "the next good ee_pose")
+    assert not any(stamp_ns(m) == base + 10**9 for _, m in poses), "a rejected JointState was answered"
+    assert fk.poll() is None, fk.describe()
+
+
+def test_partial_messages_merge_and_unknown_names_are_warned_once(fk, probe, arm) -> None:
+    pub = probe.publisher(JointState, "/joint_states", 10)
+    poses = probe.collect(PoseStamped, "/fk_node/ee_pose")
+    probe.wait_matched(pub)
+    model = arm["model"]
+    names = list(model.joint_names)
+    t0 = 5_000_000_000_000
+    a = JointState(name=names[:3] + ["gripper_finger_joint"], position=[0.1, -0.5, 0.7, 0.01])
+    a.header.stamp.sec = t0 // 10**9
+    b = JointState(name=["gripper_finger_joint"] + names[3:][::-1], position=[0.02, 0.3, -0.2, 0.4])
+    b.header.stamp.sec = t0 // 10**9 + 1
+    pub.publish(a)
+    got = probe.publish_until(pub, b, lambda: [m for _, m in poses if stamp_ns(m) == t0 + 10**9], 10,
+                              "the merged ee_pose")
+    q = np.array([0.1, -0.5, 0.7, 0.4, -0.2, 0.3])  # names[3:] were sent reversed
+    np.testing.assert_allclose(_pose_matrix(got[0].pose), fk_all(model, q)[-1], atol=1e-9, rtol=0)
+    probe.wait_for(lambda: "gripper_finger_joint" in fk.output_text(), 5, "the unknown-name warning")
+    assert fk.output_text().count("'gripper_finger_joint'") == 1, fk.output_text()[-3000:]
+
+
+def test_parameters_are_validated_on_set(fk, probe) -> None:
+    bad = {"publish_frequency": -1.0, "twist_frame": "world", "tip_frame": "no_such_link"}
+    for name, value in bad.items():
+        (result,) = probe.set_parameters(NODE, {name: value})
+        assert not result.successful and result.reason, (name, result)
+    assert "no_such_link" in probe.set_parameters(NODE, {"tip_frame": "no_such_link"})[0].reason
+
+    (ok,) = probe.set_parameters(NODE, {"frame_prefix": "left_"})
+    assert ok.successful
+    pub = probe.publisher(JointState, "/joint_states", 10)
+    poses = probe.collect(PoseStamped, "/fk_node/ee_pose")
+    probe.wait_matched(pub)
+    s = 6_000_000_000_000
+    got = probe.publish_until(pub, _good(s), lambda: [m for _, m in poses if stamp_ns(m) == s], 10,
+                              "an ee_pose after frame_prefix")
+    assert got[0].header.frame_id == "left_base_link"
+    assert probe.set_parameters(NODE, {"frame_prefix": ""})[0].successful
