@@ -182,62 +182,65 @@ def _dot(x, y):
     return np.einsum("...i,...i->...", x, y)
 
 
-def _closest_on_triangles(p, a, b, c) -> np.ndarray:
-    """Closest points of p on triangles (a, b, c), pairwise, all (K, 3). Ericson's Voronoi-region method.
+def _triangle_constants(ab: np.ndarray, ac: np.ndarray):
+    """Per-triangle constants of the region method: (|ab|^2, |ac|^2, ab.ac, degenerate mask), each (F,)."""
+    aa, cc, e = _dot(ab, ab), _dot(ac, ac), _dot(ab, ac)
+    area2 = aa * cc - e * e  # |ab x ac|^2
+    degenerate = ~(area2 > 1e-20 * aa * cc) | (aa == 0.0) | (cc == 0.0)
+    return aa, cc, e, degenerate
 
-    Real-Time Collision Detection (Ericson 2005), section 5.1.5 ``ClosestPtPointTriangle``: test the vertex
-    regions, then the edge regions, else project into the face, in that priority. Degenerate (zero-area)
-    triangles fall back to the nearest of their three edges, where the region tests divide by zero.
+
+def _triangle_vw(d1, d2, aa, cc, e):
+    """Ericson's Voronoi-region method (Real-Time Collision Detection, 2005, section 5.1.5), vectorised.
+
+    With ``d1 = ab.ap``, ``d2 = ac.ap`` and the triangle constants, the other four dot products of Ericson's
+    ``ClosestPtPointTriangle`` follow without touching the points again: ``d3 = ab.bp = d1 - |ab|^2``,
+    ``d4 = ac.bp = d2 - ab.ac``, ``d5 = ab.cp = d1 - ab.ac``, ``d6 = ac.cp = d2 - |ac|^2``. The regions are
+    tested in Ericson's order (vertex A, vertex B, edge AB, vertex C, edge AC, edge BC, else the face) and the
+    closest point is ``a + v ab + w ac``. Returns (v, w), (K,) each. Non-degenerate triangles only.
     """
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = _dot(ab, ap)
-    d2 = _dot(ac, ap)
-    bp = p - b
-    d3 = _dot(ab, bp)
-    d4 = _dot(ac, bp)
-    cp = p - c
-    d5 = _dot(ab, cp)
-    d6 = _dot(ac, cp)
+    d3, d4, d5, d6 = d1 - aa, d2 - e, d1 - e, d2 - cc
     va = d3 * d6 - d5 * d4
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v_ab = d1 / aa                          # d1 / (d1 - d3)
+        w_ac = d2 / cc                          # d2 / (d2 - d6)
+        w_bc = (d4 - d3) / (aa + cc - 2.0 * e)  # (d4 - d3) / ((d4 - d3) + (d5 - d6)) = ... / |c - b|^2
+        inv = 1.0 / (va + vb + vc)              # = 1 / |ab x ac|^2
+    conds = [
+        (d1 <= 0) & (d2 <= 0),                          # vertex A
+        (d3 >= 0) & (d4 <= d3),                         # vertex B
+        (vc <= 0) & (d1 >= 0) & (d3 <= 0),              # edge AB
+        (d6 >= 0) & (d5 <= d6),                         # vertex C
+        (vb <= 0) & (d2 >= 0) & (d6 <= 0),              # edge AC
+        (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),  # edge BC
+    ]
+    zero, one = np.zeros_like(d1), np.ones_like(d1)
+    with np.errstate(invalid="ignore"):  # inf * 0 on degenerate faces, which the caller replaces
+        v = np.select(conds, [zero, one, v_ab, zero, zero, 1.0 - w_bc], default=vb * inv)
+        w = np.select(conds, [zero, zero, zero, one, w_ac, w_bc], default=vc * inv)
+    return v, w
 
-    out = np.empty_like(p)
-    todo = np.ones(p.shape[0], dtype=bool)
 
-    def take(mask, value_fn):
-        sel = todo & mask
-        if sel.any():
-            out[sel] = value_fn(sel)
-            todo[sel] = False
+def _closest_on_triangles(p, a, ab, ac, consts) -> np.ndarray:
+    """Closest points of p (K, 3) on triangles given as (a, ab = b - a, ac = c - a) (K, 3) with their constants.
 
-    # Degenerate triangles first: 2*area^2 = |ab x ac|^2 relative to the edge lengths.
-    cr = np.cross(ab, ac)
-    area2 = _dot(cr, cr)
-    scale = _dot(ab, ab) * _dot(ac, ac)
-    degenerate = ~(area2 > 1e-24 * scale) | (scale == 0.0)
-
-    def edges_min(sel):
-        ps, as_, bs, cs = p[sel], a[sel], b[sel], c[sel]
+    Degenerate (zero-area) triangles, where the region tests divide by zero, take the nearest of their edges.
+    """
+    aa, cc, e, degenerate = consts
+    ap = p - a
+    d1 = _dot(ab, ap)
+    d2 = _dot(ac, ap)
+    v, w = _triangle_vw(d1, d2, aa, cc, e)
+    out = a + v[:, None] * ab + w[:, None] * ac
+    if degenerate.any():
+        s = degenerate
+        ps, as_, bs, cs = p[s], a[s], a[s] + ab[s], a[s] + ac[s]
         cands = np.stack([closest_point_on_segments(ps, as_, bs), closest_point_on_segments(ps, bs, cs),
                           closest_point_on_segments(ps, cs, as_)], axis=1)  # (k, 3, 3)
         dd = np.einsum("kji,kji->kj", cands - ps[:, None], cands - ps[:, None])
-        return cands[np.arange(len(ps)), np.argmin(dd, axis=1)]
-
-    take(degenerate, edges_min)
-    take((d1 <= 0) & (d2 <= 0), lambda s: a[s])  # vertex region A
-    take((d3 >= 0) & (d4 <= d3), lambda s: b[s])  # vertex region B
-    take((vc <= 0) & (d1 >= 0) & (d3 <= 0), lambda s: a[s] + (d1[s] / (d1[s] - d3[s]))[:, None] * ab[s])  # AB
-    take((d6 >= 0) & (d5 <= d6), lambda s: c[s])  # vertex region C
-    take((vb <= 0) & (d2 >= 0) & (d6 <= 0), lambda s: a[s] + (d2[s] / (d2[s] - d6[s]))[:, None] * ac[s])  # AC
-    take((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),
-         lambda s: b[s] + ((d4[s] - d3[s]) / ((d4[s] - d3[s]) + (d5[s] - d6[s])))[:, None] * (c[s] - b[s]))  # BC
-    if todo.any():  # face region: barycentric (u, v, w) = (va, vb, vc) / (va + vb + vc)
-        s = todo
-        den = 1.0 / (va[s] + vb[s] + vc[s])
-        out[s] = a[s] + (vb[s] * den)[:, None] * ab[s] + (vc[s] * den)[:, None] * ac[s]
+        out[s] = cands[np.arange(ps.shape[0]), np.argmin(dd, axis=1)]
     return out
 
 
@@ -256,8 +259,9 @@ def closest_point_on_triangle(query, a, b, c) -> np.ndarray:
     shape = arrs[0].shape
     if shape[-1] != 3:
         raise MismatchedPointsError(f"closest_point_on_triangle needs (..., 3) arrays, got {shape}")
-    flat = [np.ascontiguousarray(x.reshape(-1, 3)) for x in arrs]
-    return _closest_on_triangles(*flat).reshape(shape)
+    p, a, b, c = (np.ascontiguousarray(x.reshape(-1, 3)) for x in arrs)
+    ab, ac = b - a, c - a
+    return _closest_on_triangles(p, a, ab, ac, _triangle_constants(ab, ac)).reshape(shape)
 
 
 # --------------------------------------------------------------------------------------------------- bounded search
@@ -289,30 +293,34 @@ class _BallIndex:
         best_p = np.full((m, 3), np.nan)
         md = max_distance
 
-        def evaluate(qi, elem, lb):
-            """Exact distances for pairs (query qi, element elem) whose bound lb can still win; update best."""
-            keep = lb < np.minimum(np.sqrt(best_d2[qi]), md)
-            if not keep.any():
+        def evaluate(qi, elem, lb, mask):
+            """Exact distances for the candidate grid (queries qi (m,), elements elem (m, kk)) where mask holds and
+            the bound lb (m, kk) can still win; update the best per query."""
+            keep = mask & (lb < np.minimum(np.sqrt(best_d2[qi]), md)[:, None])
+            rows, cols = np.nonzero(keep)
+            if rows.size == 0:
                 return
-            qi, elem = qi[keep], elem[keep]
-            pts = exact(query[qi], elem)
-            diff = pts - query[qi]
-            d2 = _dot(diff, diff)
-            # Per query, the best pair of this batch: sort by (query, d2) and take the first of each query.
-            order = np.lexsort((d2, qi))
-            qs = qi[order]
-            first = np.ones(qs.size, dtype=bool)
-            first[1:] = qs[1:] != qs[:-1]
-            sel = order[first]
-            better = d2[sel] < best_d2[qi[sel]]
-            sel = sel[better]
-            best_d2[qi[sel]] = d2[sel]
-            best_i[qi[sel]] = elem[sel]
-            best_p[qi[sel]] = pts[sel]
+            qr = qi[rows]
+            pts = exact(query[qr], elem[rows, cols])
+            diff = pts - query[qr]
+            d2 = np.full(keep.shape, np.inf)
+            d2[rows, cols] = _dot(diff, diff)
+            j = np.argmin(d2, axis=1)
+            ar = np.arange(keep.shape[0])
+            dmin = d2[ar, j]
+            better = np.flatnonzero(dmin < best_d2[qi])
+            if better.size == 0:
+                return
+            slot = np.full(keep.shape, -1, dtype=np.int64)
+            slot[rows, cols] = np.arange(rows.size)
+            pick = slot[better, j[better]]
+            qb = qi[better]
+            best_d2[qb] = dmin[better]
+            best_i[qb] = elem[better, j[better]]
+            best_p[qb] = pts[pick]
 
         for tree, ids, h in self.buckets:
             nb = len(ids)
-            radius = self.radii[ids]
             ub = md + h if np.isfinite(md) else np.inf
             todo = np.arange(m)
             # r_prev: per query, the k-th centre distance of the previous round. Every centre strictly
@@ -329,12 +337,12 @@ class _BallIndex:
                     ic = np.asarray(ic).reshape(len(qi), k)
                     valid = ic < nb
                     new = valid & (dc >= r_prev[qi][:, None])
+                    elem = ids[np.where(valid, ic, 0)]
+                    lb = dc - self.radii[elem]
                     # The nearest centre first (a good d* for the bounds), then the other new columns.
                     for cols in (slice(0, k_prev + 1), slice(k_prev + 1, k)):
-                        rows, cc = np.nonzero(new[:, cols])
-                        if rows.size:
-                            jj = ic[:, cols][rows, cc]
-                            evaluate(qi[rows], ids[jj], dc[:, cols][rows, cc] - radius[jj])
+                        if cols.start < cols.stop:
+                            evaluate(qi, elem[:, cols], lb[:, cols], new[:, cols])
                     r_prev[qi] = dc[:, -1]
                     # Resolved (see module docstring): all elements seen, fewer than k within ub,
                     # or the k-th centre is too far for any unseen element to beat d* or max_distance.
@@ -438,10 +446,14 @@ class TriangleMesh:
         self._a = np.ascontiguousarray(tri[:, 0])
         self._b = np.ascontiguousarray(tri[:, 1])
         self._c = np.ascontiguousarray(tri[:, 2])
-        n = np.cross(self._b - self._a, self._c - self._a)
+        self._ab = self._b - self._a
+        self._ac = self._c - self._a
+        self._consts = _triangle_constants(self._ab, self._ac)
+        n = np.cross(self._ab, self._ac)
         ln = np.linalg.norm(n, axis=1, keepdims=True)
         self.face_normals = np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
-        for x in (self.vertices, self.faces, self.face_normals, self._a, self._b, self._c):
+        for x in (self.vertices, self.faces, self.face_normals, self._a, self._b, self._c, self._ab, self._ac,
+                  *self._consts):
             x.setflags(write=False)
         centre, radius = _min_enclosing_balls(self._a, self._b, self._c)
         self._index = _BallIndex(centre, radius)
@@ -468,8 +480,8 @@ class TriangleMesh:
         q = _as_points(query, "query", allow_empty=True)
         md = _check_max_distance(max_distance)
         pts, d2, idx = self._index.search(
-            q, lambda qq, j: _closest_on_triangles(qq, self._a[j], self._b[j], self._c[j]), md, k0=8,
-            workers=workers)
+            q, lambda qq, j: _closest_on_triangles(qq, self._a[j], self._ab[j], self._ac[j],
+                                                   tuple(x[j] for x in self._consts)), md, k0=8, workers=workers)
         return _finish(pts, d2, idx, md)
 
     def barycentric(self, points, face_index) -> np.ndarray:
