@@ -85,6 +85,12 @@ def structured_to_xyz(arr: np.ndarray, *, remove_nonfinite: bool = True) -> tupl
         if ft.shape != () or ft.kind not in "fiu":
             raise PointFieldError(f"field {n!r} must be a scalar number per point, got dtype {ft}")
 
+    with np.errstate(invalid="ignore"):  # signalling-NaN bit patterns are data here, not an error
+        return _xyz_and_mask(arr, remove_nonfinite)
+
+
+def _xyz_and_mask(arr: np.ndarray, remove_nonfinite: bool) -> tuple[np.ndarray, np.ndarray]:
+    fields = arr.dtype.fields
     n_points = arr.size
     (tx, ox), (ty, oy), (tz, oz) = (fields[n][:2] for n in ("x", "y", "z"))
     s = tx.itemsize
