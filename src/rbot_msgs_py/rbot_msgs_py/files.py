@@ -199,11 +199,18 @@ def read_pcd(path: PathLike) -> np.ndarray:
     header_end = len(raw) if header_end < 0 else header_end
     header = _PCD_VERSION_LINE.sub(b"VERSION 0.7", raw[:header_end])
     try:
-        pc = pypcd4.PointCloud.from_fileobj(io.BytesIO(header + raw[header_end:]))
+        lines = [ln.strip() for ln in header.decode("ascii").splitlines()]
+        meta = pypcd4.MetaData.parse_header([ln for ln in lines if ln and not ln.startswith("#")])
+        if meta.points == 0:
+            pc_data = np.empty(0, dtype=meta.build_dtype())
+        elif meta.data == pypcd4.Encoding.ASCII:
+            # whitespace-separated (pypcd4's ascii reader wants single spaces); ndmin=1 keeps a 1-point file 1-D
+            pc_data = np.loadtxt(io.BytesIO(raw[header_end + 1:]), dtype=meta.build_dtype(), ndmin=1)
+        else:
+            pc_data = pypcd4.PointCloud.from_fileobj(io.BytesIO(header + raw[header_end:])).pc_data
     except Exception as exc:  # pydantic / lzf / numpy errors: say which file and why
         raise PointFileError(f"{p}: cannot parse PCD: {type(exc).__name__}: {exc}") from exc
-    meta = pc.metadata
-    data = _join_pypcd4_counts(pc.pc_data, meta)
+    data = _join_pypcd4_counts(np.atleast_1d(pc_data), meta)
     if data.shape[0] != meta.points:
         raise PointFileError(f"{p}: header says POINTS {meta.points} but the data holds {data.shape[0]} points")
     if meta.width * meta.height != meta.points:
@@ -375,8 +382,10 @@ def read_csv_points(path: PathLike) -> np.ndarray:
         if missing:
             raise PointFileError(f"{p}: header {names} lacks column(s) {missing}")
         try:
-            values = np.loadtxt(fp, delimiter=",", dtype=np.float64, ndmin=2,
-                                converters=lambda s: float(s) if s.strip() else np.nan)
+            body = fp.read()
+            values = (np.loadtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2,
+                                 converters=lambda s: float(s) if s.strip() else np.nan)
+                      if body.strip() else np.empty((0, len(names))))
         except ValueError as exc:
             raise PointFileError(f"{p}: bad CSV row: {exc}") from exc
     if values.size and values.shape[1] != len(names):
@@ -390,8 +399,8 @@ def read_csv_points(path: PathLike) -> np.ndarray:
 def write_csv_points(path: PathLike, arr: np.ndarray) -> None:
     """Write a structured point array as CSV: a header row of field names, then one row per point.
 
-    Values are written with round-trip precision (``%.9g`` for float32, ``%.17g`` for float64, integers as
-    integers). A 2-D array is flattened row-major; a sub-array field ``f`` becomes columns ``f_0``….
+    Floats are written with ``%.17g`` (float32 values too, so that reading them back as float64 gives exactly
+    the written values), integers as integers. A 2-D array is flattened row-major; a sub-array field ``f`` becomes columns ``f_0``….
     """
     _check_structured(arr, "write_csv_points")
     flat = arr.reshape(-1)
@@ -402,7 +411,7 @@ def write_csv_points(path: PathLike, arr: np.ndarray) -> None:
         for i in range(col.shape[1]):
             names.append(name if not ft.shape else f"{name}_{i}")
             columns.append(col[:, i])
-            fmts.append(_txt_format(ft.base))
+            fmts.append("%.17g" if ft.base.kind == "f" else "%d")  # float32 too: rows read back as float64
     table = np.empty(flat.shape[0], dtype=[(f"c{i}", c.dtype) for i, c in enumerate(columns)])
     for i, c in enumerate(columns):
         table[f"c{i}"] = c
