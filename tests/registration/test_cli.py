@@ -12,14 +12,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-REPO = pathlib.Path(__file__).resolve().parents[2]
-EXE = pathlib.Path(sys.executable).with_name("rbot-register")
+EXE = pathlib.Path(sys.executable).with_name("rbot-register")  # the installed console script
 
 
-def run(*args, cwd=None, stderr=subprocess.PIPE):
-    return subprocess.run([str(EXE), *map(str, args)], capture_output=stderr is subprocess.PIPE, text=True,
-                          timeout=120, cwd=cwd, **({} if stderr is subprocess.PIPE else {"stderr": stderr,
-                                                                                        "stdout": subprocess.PIPE}))
+def run(*args):
+    return subprocess.run([str(EXE), *map(str, args)], capture_output=True, text=True, timeout=120)
 
 
 def write_csv(path, xyz, header="x,y,z"):
