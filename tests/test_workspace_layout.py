@@ -1,0 +1,109 @@
+"""The colcon install tree has what `ros2 run <pkg> <exe>` looks for, and the cores stay free of ROS.
+
+`ros2 run` finds a package through the ament index (share/ament_index/resource_index/packages/<pkg> under a
+prefix on AMENT_PREFIX_PATH) and runs <prefix>/lib/<pkg>/<exe>. tools/setup.sh runs `colcon build
+--symlink-install` in ros2_ws/ (whose src/ links to ../src), so these paths are checked in ros2_ws/install.
+"""
+from __future__ import annotations
+
+import ast
+import os
+import pathlib
+
+import defusedxml.ElementTree as ET
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+INSTALL = REPO / "ros2_ws" / "install"
+PACKAGES = ["rbot_msgs_py", "rbot_kinematics", "rbot_registration"]
+ROS_MODULES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "sensor_msgs", "geometry_msgs",
+               "diagnostic_msgs", "rosgraph_msgs", "tf2_ros", "message_filters", "launch", "launch_ros"}
+
+
+def console_scripts(pkg: str) -> list[str]:
+    """The console_scripts names declared in src/<pkg>/setup.py (read with ast, not by importing it)."""
+    tree = ast.parse((REPO / "src" / pkg / "setup.py").read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.keyword) and node.arg == "entry_points":
+            entry_points = ast.literal_eval(node.value)
+            return [spec.split("=")[0].strip() for spec in entry_points.get("console_scripts", [])]
+    return []
+
+
+@pytest.fixture(scope="module")
+def install() -> pathlib.Path:
+    if not (INSTALL / "setup.bash").is_file():
+        pytest.fail(f"{INSTALL} has no colcon install tree; run `make setup` (tools/setup.sh) first")
+    return INSTALL
+
+
+def test_workspace_src_is_the_repo_src():
+    assert (REPO / "ros2_ws" / "src").resolve() == (REPO / "src").resolve()
+
+
+@pytest.mark.parametrize("pkg", PACKAGES)
+def test_ros2_run_finds_every_executable(install, pkg):
+    scripts = console_scripts(pkg)
+    assert scripts, f"{pkg}/setup.py declares no console_scripts"
+    for exe in scripts:
+        path = install / pkg / "lib" / pkg / exe
+        assert path.is_file(), f"ros2 run {pkg} {exe} would not find {path}"
+        assert os.access(path, os.X_OK), f"{path} is not executable"
+        text = path.read_text()
+        shebang = text.splitlines()[0]
+        assert shebang.startswith("#!") and pathlib.Path(shebang[2:].split()[0]).exists(), shebang
+        assert f"'{exe}'" in text, f"{path} is not the entry-point wrapper for {exe}"
+
+
+@pytest.mark.parametrize("pkg", PACKAGES)
+def test_ament_index_and_package_xml(install, pkg):
+    marker = install / pkg / "share" / "ament_index" / "resource_index" / "packages" / pkg
+    assert marker.exists(), f"{pkg} is not registered in the ament index ({marker})"
+    xml_path = install / pkg / "share" / pkg / "package.xml"
+    assert xml_path.is_file()
+    root = ET.parse(str(xml_path)).getroot()
+    assert root.tag == "package" and root.get("format") == "3"
+    assert root.findtext("name") == pkg
+    exec_depends = [e.text for e in root.findall("exec_depend")]
+    assert exec_depends and all(exec_depends), f"{pkg}/package.xml lists no exec_depend"
+    assert root.find("export/build_type").text == "ament_python"
+
+
+def _imported_modules(path: pathlib.Path) -> set[str]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    mods = set()
+    for node in ast.walk(tree):  # walks function bodies too: lazy imports count
+        if isinstance(node, ast.Import):
+            mods.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            mods.add(node.module.split(".")[0])
+        elif isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", "")) in (
+                "import_module", "__import__") and node.args and isinstance(node.args[0], ast.Constant):
+            mods.add(str(node.args[0].value).split(".")[0])
+    return mods
+
+
+def core_modules() -> list[pathlib.Path]:
+    """Every module of rbot_kinematics and rbot_registration except nodes/ and cli.py, plus rbot_msgs_py.files."""
+    out = []
+    for pkg in ("rbot_kinematics", "rbot_registration"):
+        root = REPO / "src" / pkg / pkg
+        for path in sorted(root.rglob("*.py")):
+            rel = path.relative_to(root)
+            if rel.parts[0] == "nodes" or rel.name == "cli.py":
+                continue
+            out.append(path)
+    out.append(REPO / "src" / "rbot_msgs_py" / "rbot_msgs_py" / "files.py")
+    return out
+
+
+@pytest.mark.parametrize("path", core_modules(), ids=lambda p: str(p.relative_to(REPO / "src")))
+def test_cores_never_import_ros(path):
+    bad = _imported_modules(path) & ROS_MODULES
+    assert not bad, f"{path.relative_to(REPO)} imports {sorted(bad)}; cores use numpy/scipy only"
+
+
+def test_the_ros_scan_can_fail(tmp_path):
+    probe = tmp_path / "probe.py"
+    probe.write_text("def f():\n    from rclpy.node import Node\n    import sensor_msgs.msg\n")
+    assert _imported_modules(probe) >= {"rclpy", "sensor_msgs"}
