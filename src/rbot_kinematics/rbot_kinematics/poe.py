@@ -86,6 +86,7 @@ class _Plan:
         self.eye_n = np.tile(np.eye(4).reshape(16), n)
         self.frames_home = np.ascontiguousarray(frames_home)
         self.counts = np.asarray(counts, dtype=np.intp)
+        self.counts_list = [int(c) for c in counts]
         # Jacobian columns: a screw [ω; v] with |ω| = 1 is the line through q = ω × v with direction ω and
         # pitch h = ω·v; moved by P it becomes ω' = R ω, v' = q' × ω' + h ω'.  A prismatic joint (ω = 0) is
         # a direction only: v' = R v.  G holds the homogeneous direction (w = 0) and point (w = 1).
@@ -148,20 +149,34 @@ def _exponentials(plan: _Plan, q: np.ndarray) -> np.ndarray:
     return E.reshape(q.shape[:-1] + (plan.n, 4, 4))
 
 
+_EYE4 = np.eye(4)
+_EYE4.setflags(write=False)
+
+
+def _prefix_list(E: np.ndarray) -> list[np.ndarray]:
+    """One configuration: [P_0 = I, P_1, ..., P_n], P_j = P_{j-1} E_j, as a list of (4, 4) arrays.
+
+    A plain Python loop of ``a @ b`` is the cheapest way to chain six 4x4 products in numpy (per-call overhead
+    dominates; preallocating and writing with ``out=`` is about twice as slow here).
+    """
+    a = E[0]
+    P = [_EYE4, a]
+    for j in range(1, E.shape[0]):
+        a = a @ E[j]
+        P.append(a)
+    return P
+
+
 def _cumulative(E: np.ndarray) -> np.ndarray:
     """(..., n+1, 4, 4): P_0 = I, P_j = P_{j-1} E_j, for E (n, 4, 4) or (B, n, 4, 4)."""
+    if E.ndim == 3:
+        return np.array(_prefix_list(E))
     n = E.shape[-3]
     P = np.empty(E.shape[:-3] + (n + 1, 4, 4))
-    if E.ndim == 3:
-        P[0] = np.eye(4)
-        P[1] = E[0]
-        for j in range(1, n):
-            np.matmul(P[j], E[j], out=P[j + 1])
-    else:
-        P[:, 0] = np.eye(4)
-        P[:, 1] = E[:, 0]
-        for j in range(1, n):
-            np.matmul(P[:, j], E[:, j], out=P[:, j + 1])
+    P[:, 0] = _EYE4
+    P[:, 1] = E[:, 0]
+    for j in range(1, n):
+        np.matmul(P[:, j], E[:, j], out=P[:, j + 1])
     return P
 
 
@@ -182,8 +197,10 @@ def fk_all(model: RobotModel, q) -> np.ndarray:
     plan = _plan_for(model)
 
     def run(q):
-        P = _cumulative(_exponentials(plan, q))
-        return (P[plan.counts] if q.ndim == 1 else P[:, plan.counts]) @ plan.frames_home
+        if q.ndim == 1:
+            P = _prefix_list(_exponentials(plan, q))
+            return np.array([P[c] for c in plan.counts_list]) @ plan.frames_home
+        return _cumulative(_exponentials(plan, q))[:, plan.counts] @ plan.frames_home
 
     return _blocked(run, (len(plan.counts), 4, 4), _joints(q, plan.n))
 
