@@ -104,6 +104,8 @@ class PairedResult:
         fre_expected: ``sqrt((N - 2) / N) * fle`` if ``fle`` given (FWM 1998), else None.
         targets: (M, 3) target points in the model frame, if given.
         tre_expected: (M,) expected RMS target registration error at ``targets`` (FWM 1998), if given.
+            Both expectations are the equal-weight, rigid formulas over the fiducials with positive weight
+            (N counts those); with unequal weights or a scale they are approximations.
     """
 
     R: np.ndarray
@@ -387,13 +389,13 @@ def _solve(model, measured, weights, with_scale, method, targets, fle, degenerac
         fle = float(fle)
         if not (np.isfinite(fle) and fle >= 0):
             raise RegistrationError(f"fle must be finite and >= 0, got {fle!r}")
-        n = m.shape[0]
+        n = int(np.count_nonzero(w))  # zero-weight pairs are not fiducials
         fre_exp = float(np.sqrt((n - 2) / n) * fle)
     if targets is not None:
         if fle is None:
             raise RegistrationError("targets given without fle: the expected TRE needs the assumed FLE")
         tgt = np.array(_check_points(targets, "targets"), dtype=np.float64, copy=True)
-        tre = expected_tre(m, tgt, fle)
+        tre = expected_tre(m[w > 0], tgt, fle)
     arrays = [R, t, T, res, q_wxyz] + ([tgt, tre] if tgt is not None else [])
     for a in arrays:
         a.setflags(write=False)
