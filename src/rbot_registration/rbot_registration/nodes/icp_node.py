@@ -43,6 +43,7 @@ from rbot_msgs_py.node_utils import (
 from rbot_msgs_py.pointcloud2 import cloud_to_xyz, create_cloud_xyz
 from rbot_msgs_py.time import time_to_ns
 from rbot_registration.icp import KERNELS, METHODS, IcpResult, IcpSettings, Target, icp, prepare_target
+from rbot_registration.models import load_target
 
 __all__ = ["IcpNode", "initial_guess_matrix", "main"]
 
@@ -72,18 +73,6 @@ def initial_guess_matrix(values) -> np.ndarray:
             raise ValueError("initial_guess (16 values, row-major) is not a rigid transform")
         return T
     raise ValueError(f"initial_guess needs 16 values (4x4 row-major) or 6 (x y z roll pitch yaw), got {v.size}")
-
-
-def _load_model(path: str, settings: IcpSettings) -> Target:
-    """The prepared target of a model file; the registration core's loader when it exists."""
-    try:
-        from rbot_registration.models import load_target
-    except ImportError:  # pragma: no cover - the loader lands with the core
-        from rbot_msgs_py.files import read_points, structured_to_xyz
-
-        xyz, _ = structured_to_xyz(read_points(path))
-        return prepare_target(xyz, settings=settings)
-    return load_target(path, settings)
 
 
 class IcpNode(Node):
@@ -244,7 +233,7 @@ class IcpNode(Node):
             if points is not None:
                 target, frame = prepare_target(points, settings=settings), self._model_frame
             elif path:
-                target, frame = _load_model(path, settings), "model"
+                target, frame = load_target(path, settings), "model"
             else:
                 return
         except (ValueError, OSError) as exc:

@@ -1,0 +1,218 @@
+"""icp_node over real DDS: the depth bag (real Kinect scans moved by a known trajectory) replayed into it and
+compared with rbot-sim's ground truth; newest-scan-only processing; every bad-input kind; parameters on set.
+
+The model is the real scan kinect_seq_0.pcd (full resolution). Frames built from that scan have an exact truth,
+``T_model_scan = inv(T_camera_scan)``, and must come within 1 mm and 0.1°. Frames built from kinect_seq_1/2 also
+contain the hand-held Kinect's own (unknown) motion between captures; for them the check is that
+``T_model_scan @ T_camera_scan`` (that motion) is the same for every frame of the same scan.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import TransformStamped
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import PointCloud2, PointField
+
+from rosbags.highlevel import AnyReader
+
+from node_probe import FIXTURES, diag_status, diag_values, node_argv, stamp_ns, start_node, truth
+from rbot_msgs_py.bag.testing import play_and_collect
+from rbot_msgs_py.files import read_pcd, structured_to_xyz
+from rbot_msgs_py.pointcloud2 import cloud_to_xyz, create_cloud_xyz
+
+pytestmark = [pytest.mark.live, pytest.mark.slow]
+
+NODE = "icp_node"
+TF, ALIGNED, SCAN = f"/{NODE}/transform", f"/{NODE}/aligned", "/camera/depth/points"
+
+
+def _bag_stamps(bag) -> set[int]:
+    """header stamps of the scans in the bag, read with rosbags' AnyReader."""
+    with AnyReader([bag]) as reader:
+        return {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                for m in (reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages())}
+
+
+@pytest.fixture(scope="module")
+def camera(data_dir):
+    t = truth("depth")["camera"]
+    in_bag = _bag_stamps(FIXTURES / "depth")
+    frames = {f["stamp_ns"]: (f["scan"], np.array(f["T_camera_scan"])) for f in t["frames"] if f["stamp_ns"] in in_bag}
+    assert len(frames) == len(in_bag), "the truth file does not describe every scan in the bag"
+    return {"frames": frames, "model_path": data_dir / "kinect_seq_0.pcd", "decimation": t["decimation"]}
+
+
+@pytest.fixture(scope="module")
+def icp_proc(camera):
+    argv = node_argv("rbot_registration.nodes.icp_node", "-r", f"~/scan:={SCAN}",
+                     "-p", f"model_path:={camera['model_path']}", "-p", "method:=point_to_plane",
+                     "-p", "max_correspondence_distance:=0.05", "-p", "publish_aligned:=true")
+    proc = start_node(argv)
+    try:
+        proc.wait_for_output(r"model prepared", 60)
+        yield proc
+    finally:
+        proc.stop(10.0)
+    assert "Traceback" not in proc.output_text(), proc.describe()
+
+
+def _tf_matrix(msg: TransformStamped) -> np.ndarray:
+    t, q = msg.transform.translation, msg.transform.rotation
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    T[:3, 3] = [t.x, t.y, t.z]
+    return T
+
+
+def _err(E: np.ndarray) -> tuple[float, float]:
+    """(translation m, rotation deg) of a transform that should be the identity."""
+    return float(np.linalg.norm(E[:3, 3])), float(np.degrees(Rotation.from_matrix(E[:3, :3]).magnitude()))
+
+
+def test_depth_bag_matches_the_truth(icp_proc, camera) -> None:
+    # A fifth of real time: every frame is registered even on a loaded 2-core machine (rate is a benchmark).
+    got = play_and_collect(FIXTURES / "depth", {TF: TransformStamped, ALIGNED: PointCloud2,
+                                                 "/diagnostics": DiagnosticArray}, rate=0.2, timeout=120, settle=3.0)
+    frames = camera["frames"]
+    tfs = {stamp_ns(m): m for _, m in got[TF]}
+    assert len(tfs) >= len(frames) - 1, (len(tfs), len(frames), got.player_output)
+    exact = [s for s, (scan, _) in frames.items() if scan == "kinect_seq_0.pcd"]
+    # At most one frame may be lost (a best-effort scan subscription can miss the first sample while discovery
+    # settles); every registered frame is checked.
+    registered = [s for s in exact if s in tfs]
+    assert len(registered) >= len(exact) - 1, ([s for s in exact if s not in tfs], len(tfs), got.player_output)
+    for s in registered:
+        msg = tfs[s]
+        assert msg.header.frame_id == "model" and msg.child_frame_id == "camera_depth_optical_frame"
+        dt, dr = _err(_tf_matrix(msg) @ frames[s][1])
+        assert dt <= 1e-3 and dr <= 0.1, (s, dt * 1e3, dr)
+    for scan in ("kinect_seq_1.pcd", "kinect_seq_2.pcd"):
+        motions = [_tf_matrix(tfs[s]) @ T for s, (sc, T) in frames.items() if sc == scan and s in tfs]
+        assert len(motions) >= 3, scan
+        for M in motions[1:]:
+            dt, dr = _err(np.linalg.inv(motions[0]) @ M)
+            assert dt <= 1e-3 and dr <= 0.1, (scan, dt * 1e3, dr)
+
+    # ~/aligned: the scan in the model frame lands on the model's own points (decimated rows/columns).
+    arr = read_pcd(camera["model_path"])
+    d = camera["decimation"]
+    model_dec, finite = structured_to_xyz(arr[::d, ::d])
+    aligned = {stamp_ns(m): m for _, m in got[ALIGNED]}
+    s = registered[-1]
+    assert s in aligned and aligned[s].header.frame_id == "model"
+    xyz, mask = cloud_to_xyz(aligned[s])
+    assert xyz.shape == model_dec.shape
+    assert np.abs(xyz - model_dec).max() <= 1e-3
+
+    ok = [st for st in diag_status(got["/diagnostics"], NODE, s) if st.level == DiagnosticStatus.OK]
+    v = diag_values(ok[-1])
+    assert float(v["fitness"]) > 0.9 and float(v["inlier_rmse"]) < 2e-3
+    assert v["degeneracy"] == "positive definite" and float(v["latency_ms"]) > 0
+
+
+@pytest.fixture(scope="module")
+def scan0(camera):
+    arr = read_pcd(camera["model_path"])
+    d = camera["decimation"]
+    xyz, _ = structured_to_xyz(arr[::d, ::d], remove_nonfinite=False)
+    return xyz, arr[::d, ::d].shape
+
+
+def _moved(scan0, rotvec=(0.01, -0.02, 0.005), t=(0.01, 0.005, -0.01)):
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    T[:3, 3] = t
+    xyz, shape = scan0
+    return xyz @ T[:3, :3].T + T[:3, 3], shape, T
+
+
+def test_only_the_newest_scan_is_processed(icp_proc, probe, scan0) -> None:
+    tfs = probe.collect(TransformStamped, TF)
+    diags = probe.collect(DiagnosticArray, "/diagnostics")
+    pub = probe.publisher(PointCloud2, SCAN, 10)
+    probe.wait_matched(pub)
+    xyz, shape, T = _moved(scan0)
+    base = 20_000_000_000_000
+    probe.publish_until(pub, create_cloud_xyz(xyz, "cam", base, organized_shape=shape),
+                        lambda: [m for _, m in tfs if stamp_ns(m) == base], 30, "a first transform")
+    burst = [base + k * 10**9 for k in range(1, 11)]
+    for s in burst:  # ten scans within a few milliseconds: far faster than ICP
+        pub.publish(create_cloud_xyz(xyz, "cam", s, organized_shape=shape))
+    last = probe.wait_for(lambda: [m for _, m in tfs if stamp_ns(m) == burst[-1]], 30, "the newest scan's transform")
+    done = [stamp_ns(m) for _, m in tfs if stamp_ns(m) in burst]
+    assert len(done) < len(burst), f"all {len(burst)} scans of the burst were processed: a backlog"
+    dt, dr = _err(_tf_matrix(last[0]) @ T)
+    assert dt <= 1e-3 and dr <= 0.1
+    # The node says how many scans it registered; the skipped ones never reached ICP.
+    before = diag_values(diag_status(diags, NODE, base)[-1])
+    after = diag_values(diag_status(diags, NODE, burst[-1])[-1])
+    assert int(after["processed_scans"]) - int(before["processed_scans"]) == len(done)
+
+
+def _bad_clouds(scan0) -> dict[str, PointCloud2]:
+    xyz, shape, _ = _moved(scan0)
+    truncated = create_cloud_xyz(xyz, "cam", organized_shape=shape)
+    truncated.data = bytes(truncated.data)[: len(truncated.data) // 2]
+    short_row = create_cloud_xyz(xyz[:100], "cam")
+    short_row.row_step = 4
+    zero_step = create_cloud_xyz(xyz[:100], "cam")
+    zero_step.point_step = 0
+    no_xyz = create_cloud_xyz(xyz[:100], "cam")
+    no_xyz.fields = [PointField(name="intensity", offset=0, datatype=PointField.FLOAT32, count=1)]
+    bad_type = create_cloud_xyz(xyz[:100], "cam")
+    bad_type.fields = [PointField(name=f.name, offset=f.offset, datatype=42, count=1) for f in bad_type.fields]
+    far = create_cloud_xyz(xyz[:500] + [50.0, 0.0, 0.0], "cam")  # nothing within max_correspondence_distance
+    return {
+        "empty": create_cloud_xyz(np.zeros((0, 3)), "cam"),
+        "all_nan": create_cloud_xyz(np.full((120 * 160, 3), math.nan), "cam", organized_shape=(120, 160)),
+        "truncated_data": truncated,
+        "row_step_too_short": short_row,
+        "zero_point_step": zero_step,
+        "no_xyz_fields": no_xyz,
+        "unknown_datatype": bad_type,
+        "no_correspondences": far,
+    }
+
+
+BAD_KINDS = ["empty", "all_nan", "truncated_data", "row_step_too_short", "zero_point_step", "no_xyz_fields",
+             "unknown_datatype", "no_correspondences"]
+
+
+@pytest.mark.parametrize("kind", BAD_KINDS)
+def test_bad_scan_is_rejected_and_the_node_answers_the_next(icp_proc, probe, scan0, kind) -> None:
+    tfs = probe.collect(TransformStamped, TF)
+    diags = probe.collect(DiagnosticArray, "/diagnostics")
+    pub = probe.publisher(PointCloud2, SCAN, 10)
+    probe.wait_matched(pub)
+    base = 30_000_000_000_000 + BAD_KINDS.index(kind) * 10**10
+    bad = _bad_clouds(scan0)[kind]
+    bad.header.stamp.sec = base // 10**9
+    statuses = probe.publish_until(
+        pub, bad, lambda: [s for s in diag_status(diags, NODE, base) if s.level != DiagnosticStatus.OK], 30,
+        f"a diagnostic for {kind}")
+    assert statuses[0].level == DiagnosticStatus.ERROR, (statuses[0].level, statuses[0].message)
+    assert statuses[0].message.startswith("rejected"), statuses[0].message
+    assert not [m for _, m in tfs if stamp_ns(m) == base], f"{kind} was answered"
+    xyz, shape, T = _moved(scan0)
+    good = create_cloud_xyz(xyz, "cam", base + 10**9, organized_shape=shape)
+    got = probe.publish_until(pub, good, lambda: [m for _, m in tfs if stamp_ns(m) == base + 10**9], 30,
+                              "the next good scan's transform")
+    dt, dr = _err(_tf_matrix(got[0]) @ T)
+    assert dt <= 1e-3 and dr <= 0.1
+    assert icp_proc.poll() is None, icp_proc.describe()
+
+
+def test_parameters_are_validated_on_set(icp_proc, probe) -> None:
+    bad = {"method": "point_to_line", "max_correspondence_distance": 0.0, "trim_fraction": 0.0,
+           "max_iterations": 0, "kernel": "cauchy", "initial_guess": [0.0] * 5,
+           "voxel_size": -0.01, "min_fitness": 2.0}
+    bad16 = [2.0] + [0.0] * 4 + [1.0] + [0.0] * 4 + [1.0] + [0.0] * 4 + [1.0]  # not a rotation
+    for name, value in {**bad, "initial_guess": bad16}.items():
+        (result,) = probe.set_parameters(NODE, {name: value})
+        assert not result.successful and result.reason, (name, result)
+    assert probe.set_parameters(NODE, {"initial_guess": [0.0, 0.0, 0.0, 0.0, 0.0, 0.1]})[0].successful
+    assert probe.set_parameters(NODE, {"max_iterations": 40})[0].successful
