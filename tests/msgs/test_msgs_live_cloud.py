@@ -71,9 +71,14 @@ def test_kinect_frame_over_dds_equals_file(tmp_path, data_dir):
                                atol=1e-4)
 
 
-def test_demo_cloud_script_exits_zero_with_the_summary(repo_root):
+def test_demo_cloud_script_exits_zero_with_the_summary(repo_root, data_dir):
+    import open3d as o3d
+
+    ref = np.asarray(o3d.io.read_point_cloud(str(data_dir / "kinect_seq_0.pcd"), remove_nan_points=False,
+                                             remove_infinite_points=False).points)
+    finite = int(np.isfinite(ref).all(axis=1).sum())
     proc = subprocess.run([sys.executable, str(repo_root / "tools" / "demo_cloud.py"), "--messages", "2",
                            "--timeout", "90"], capture_output=True, text=True, timeout=150, env=dict(os.environ))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     received = [ln for ln in proc.stdout.splitlines() if ln.startswith("[demo] received")]
-    assert len(received) == 2 and "307200 points, 271575 finite" in received[0]
+    assert len(received) == 2 and f"{len(ref)} points, {finite} finite" in received[0]

@@ -65,9 +65,9 @@ def structured_to_xyz(arr: np.ndarray, *, remove_nonfinite: bool = True) -> tupl
       - ``xyz``: ``(M, 3)`` float64 of the finite points in that order (``remove_nonfinite=True``), or
         ``(arr.size, 3)`` of all points, NaN/inf kept (``remove_nonfinite=False``).
 
-    Fast path: when x, y, z share one dtype and sit at consecutive offsets (every Kinect/PCL layout), the mask
-    is computed on strided views and the finite points are gathered as whole 12-byte records before one cast to
-    float64, so nothing but the result is allocated.
+    Fast path: when x, y, z share one dtype and sit at consecutive offsets (every Kinect/PCL layout), they are
+    copied once as whole 12-byte records into a compact (N,) buffer, masked there, and the finite records are
+    gathered before one cast to float64.
 
     Raises PointFieldError if arr is not structured, or x/y/z are missing or not scalar fields.
     """
@@ -96,20 +96,19 @@ def _xyz_and_mask(arr: np.ndarray, remove_nonfinite: bool) -> tuple[np.ndarray, 
     s = tx.itemsize
     itemsize = arr.dtype.itemsize
     if tx == ty == tz and oy == ox + s and oz == ox + 2 * s:
-        # Same-typed, adjacent x, y, z: view them as one (…, 3) sub-array field and as one 3*s-byte record.
-        as_triplet = np.dtype({"names": ["p"], "formats": [(tx, (3,))], "offsets": [ox], "itemsize": itemsize})
+        # Same-typed, adjacent x, y, z: copy them once, as whole 3*s-byte records, out of the (maybe strided,
+        # padded, row-padded) point array; then mask and gather on that compact copy. One pass over the big
+        # buffer is what keeps a 640x480 frame fast (masking the strided columns directly reads it 3 times).
         as_record = np.dtype({"names": ["p"], "formats": [f"V{3 * s}"], "offsets": [ox], "itemsize": itemsize})
-        trip = arr.view(as_triplet)["p"]  # arr.shape + (3,), shares arr's memory
-        mask = np.isfinite(trip[..., 0])
-        mask &= np.isfinite(trip[..., 1])
-        mask &= np.isfinite(trip[..., 2])
-        mask = mask.reshape(-1)
+        records = np.ascontiguousarray(arr.view(as_record)["p"]).reshape(-1)  # (N,) V12, a copy unless packed
+        trip = records.view(tx).reshape(-1, 3)
+        mask = np.isfinite(trip[:, 0])
+        mask &= np.isfinite(trip[:, 1])
+        mask &= np.isfinite(trip[:, 2])
         if remove_nonfinite:
-            records = arr.view(as_record)["p"][mask.reshape(arr.shape)]  # (M,) of 3*s-byte records, one copy
-            xyz = records.view(tx).reshape(-1, 3).astype(np.float64)
+            xyz = records[mask].view(tx).reshape(-1, 3).astype(np.float64)
         else:
-            xyz = np.empty((n_points, 3), dtype=np.float64)
-            xyz.reshape(arr.shape + (3,))[...] = trip
+            xyz = trip.astype(np.float64)
         return xyz, mask
 
     # General layout: one column at a time.
