@@ -162,6 +162,22 @@ def test_triangle_mesh_is_exact_against_brute_force(seed):
     np.testing.assert_allclose(lim.distances[lim.found], ref[lim.found], atol=1e-12)
 
 
+def test_far_queries_are_exact():
+    """Queries far from dense models need hundreds of candidates (the search's radius-query path)."""
+    rng = np.random.default_rng(30)
+    tm = trimesh.creation.icosphere(subdivisions=4)
+    mesh = TriangleMesh(tm.vertices, tm.faces)
+    q = rng.normal(size=(300, 3))
+    q *= 4.0 / np.linalg.norm(q, axis=1, keepdims=True)
+    ref = _brute_triangles(q, mesh.vertices[tm.faces[:, 0]], mesh.vertices[tm.faces[:, 1]],
+                           mesh.vertices[tm.faces[:, 2]])
+    np.testing.assert_allclose(mesh.closest(q).distances, ref, atol=1e-12)
+    np.testing.assert_allclose(mesh.closest(q, max_distance=3.5).distances, ref, atol=1e-12)
+    a = rng.uniform(size=(3000, 3))
+    segs = SegmentSet(a, a + rng.normal(size=(3000, 3)) * 0.02)
+    np.testing.assert_allclose(segs.closest(q).distances, _brute_segments(q, segs.a, segs.b), atol=1e-12)
+
+
 def _open3d_closest(vertices, faces, q):
     o3d = pytest.importorskip("open3d")
     mesh = o3d.t.geometry.TriangleMesh()

@@ -24,7 +24,9 @@ return the ``k`` nearest centres, the ``k``-th at distance ``r_k``. Every elemen
 distance found so far, over all buckets) or ``r_k - H >= max_distance``, no unreturned element can do better,
 so the bucket is finished for that query; otherwise ``k`` is doubled and the query repeated. When the bucket
 has fewer than ``k`` elements, or fewer than ``k`` centres lie within ``max_distance + H``, every element that
-could matter has been examined. Hence the answer equals brute force (up to ties between equidistant elements).
+could matter has been examined. Queries still open after ``k`` passes 32 (far from the model) take, instead, all
+centres within ``min(d*, max_distance) + H`` in one ball query: by the same bound no other element can be
+nearer than ``d*``. Hence the answer equals brute force (up to ties between equidistant elements).
 
 Seed typos (implemented correctly here): eq. 3.1.4 writes the endpoints "bmr_1, r_2" and the point both
 ``p`` and ``r``; eq. 3.1.6 gives the second vertex as ``(x, y, z)`` instead of ``(x_2, y_2, z_2)``;
@@ -59,6 +61,8 @@ __all__ = [
 
 # Pairs (query, candidate) evaluated at once in the exact searches; bounds the temporary memory (~100 MB).
 _PAIR_CHUNK = 1 << 18
+# Past this many nearest centres per query, the rest of a bucket's search is one radius query.
+_BALL_SWITCH_K = 32
 
 
 # --------------------------------------------------------------------------------------------------- inputs
@@ -270,6 +274,7 @@ class _BallIndex:
 
     def __init__(self, centres: np.ndarray, radii: np.ndarray, ratio: float = 4.0) -> None:
         self.n = centres.shape[0]
+        self.centres = np.asarray(centres, dtype=np.float64)
         self.radii = np.asarray(radii, dtype=np.float64)
         rmin = max(float(radii[radii > 0].min()) if (radii > 0).any() else 1.0, 1e-300)
         level = np.floor(np.log(np.maximum(radii, rmin) / rmin) / np.log(ratio)).astype(np.int64)
@@ -319,6 +324,26 @@ class _BallIndex:
             best_i[qb] = elem[better, j[better]]
             best_p[qb] = pts[pick]
 
+        def evaluate_flat(qr, elem):
+            """Exact distances for flat pairs (query qr (K,), element elem (K,)), grouped by query; update best."""
+            lb = np.linalg.norm(query[qr] - self.centres[elem], axis=1) - self.radii[elem]
+            keep = lb < np.minimum(np.sqrt(best_d2[qr]), md)
+            qr, elem = qr[keep], elem[keep]
+            if qr.size == 0:
+                return
+            pts = exact(query[qr], elem)
+            diff = pts - query[qr]
+            d2 = _dot(diff, diff)
+            order = np.lexsort((d2, qr))  # by query, then distance: the first of each query is its best
+            qs = qr[order]
+            first = np.ones(qs.size, dtype=bool)
+            first[1:] = qs[1:] != qs[:-1]
+            sel = order[first]
+            better = sel[d2[sel] < best_d2[qr[sel]]]
+            best_d2[qr[better]] = d2[better]
+            best_i[qr[better]] = elem[better]
+            best_p[qr[better]] = pts[better]
+
         for tree, ids, h in self.buckets:
             nb = len(ids)
             ub = md + h if np.isfinite(md) else np.inf
@@ -353,7 +378,25 @@ class _BallIndex:
                     still.append(qi[~done])
                 todo = np.concatenate(still) if still else np.empty(0, dtype=np.int64)
                 k_prev, k = k, min(2 * k, nb)
+                if todo.size and k > _BALL_SWITCH_K and k < nb:
+                    # Far queries need many candidates: fetch, in one ball query, every centre within
+                    # min(d*, max_distance) + H -- by the bound above, the complete candidate set.
+                    self._ball_round(tree, ids, h, query, todo, best_d2, md, evaluate_flat, workers)
+                    break
         return best_p, best_d2, best_i
+
+    @staticmethod
+    def _ball_round(tree, ids, h, query, todo, best_d2, md, evaluate_flat, workers) -> None:
+        step = max(1, _PAIR_CHUNK // (4 * _BALL_SWITCH_K))
+        for s in range(0, todo.size, step):
+            qi = todo[s:s + step]
+            radius = np.minimum(np.sqrt(best_d2[qi]), md) + h
+            lists = tree.query_ball_point(query[qi], radius, workers=workers, return_sorted=False)
+            counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+            if counts.sum() == 0:
+                continue
+            local = np.fromiter((j for x in lists for j in x), dtype=np.int64, count=int(counts.sum()))
+            evaluate_flat(np.repeat(qi, counts), ids[local])
 
 
 # --------------------------------------------------------------------------------------------------- segments
