@@ -40,9 +40,15 @@ REPO_ROOT = pathlib.Path(__file__).resolve().parents[3]
 
 
 def default_data_dir() -> pathlib.Path:
-    """``$RBOT_DATA_DIR`` if set, else ``<repo>/../shared/data/pcl`` (the real scans)."""
+    """``$RBOT_DATA_DIR`` if set, else ``<repo>/../shared/data/pcl`` (the real scans; found from this source file,
+    which an editable or ``--symlink-install`` build keeps in the repo), else ``$PWD/../shared/data/pcl``."""
     env = os.environ.get("RBOT_DATA_DIR")
-    return pathlib.Path(env) if env else (REPO_ROOT.parent / "shared" / "data" / "pcl")
+    if env:
+        return pathlib.Path(env)
+    beside_repo = REPO_ROOT.parent / "shared" / "data" / "pcl"
+    if beside_repo.is_dir():
+        return beside_repo
+    return pathlib.Path.cwd().parent / "shared" / "data" / "pcl"
 
 
 def _qos(reliable: bool) -> QoSProfile:
