@@ -247,3 +247,29 @@ def test_settings_are_frozen_and_defaults_are_sane():
         s.method = "point_to_plane"  # type: ignore[misc]
     assert s.method == "point_to_point" and math.isinf(s.max_correspondence_distance)
     assert s.trim_fraction == 1.0 and s.kernel == "none" and s.voxel_size == 0.0
+
+
+@pytest.mark.parametrize("max_distance", [np.inf, 0.05, 0.01])
+def test_tracked_nearest_neighbours_equal_a_fresh_scipy_search_at_every_step(max_distance):
+    """The certificate that skips re-searching must never change an answer (scipy's cKDTree is the referee)."""
+    from scipy.spatial import cKDTree
+
+    from rbot_registration.kdtree import KdTree, TrackedNearest
+
+    rng = np.random.default_rng(11)
+    target = _blob(4000)
+    source = _blob(3000, seed=12) + rng.normal(scale=0.003, size=(3000, 3))
+    tracked = TrackedNearest(KdTree(target), max_distance)
+    reference = cKDTree(target)
+    P = source
+    for step in range(25):
+        scale = 0.02 if step % 7 == 0 else 1e-4 * 0.7**step  # occasional big jumps, mostly shrinking steps
+        T = _transform(rng.normal(scale=scale, size=3), rng.normal(scale=scale, size=3))
+        P = _apply(T, P)
+        d2, idx = tracked.query(P)
+        ref_d, ref_i = reference.query(P, distance_upper_bound=max_distance)
+        found = ref_i < len(target)
+        np.testing.assert_array_equal(idx < len(target), found)
+        np.testing.assert_allclose(np.sqrt(d2[found]), ref_d[found], rtol=0, atol=1e-12)
+        assert np.isinf(d2[~found]).all()
+    assert tracked.searched < tracked.calls * P.shape[0]  # and it did skip work

@@ -4,7 +4,10 @@
 ``T_a_b @ T_b_c == T_a_c`` (CONVENTIONS.md). The loop is the seed's Algorithm 1:
 
 1. closest points ``Y_k = C(P_k, X)`` (eq. 3.3.2) — a kd-tree for point clouds, the exact closest point on a
-   triangle mesh or segment set (seed 3.1);
+   triangle mesh or segment set (seed 3.1). For point clouds the search is re-done only for the source points
+   whose nearest neighbour may have changed since the last iteration (an exact triangle-inequality
+   certificate, :class:`~rbot_registration.kdtree.TrackedNearest`), so late iterations, which move the source
+   little, cost little;
 2. the registration ``(q_k, d_k) = Q(P_0, Y_k)`` (eq. 3.3.3): point-to-point solves it in closed form
    (weighted Kabsch from the *initial* data ``P_0``, so the result is the complete transformation);
    point-to-plane takes one Gauss–Newton step on ``Σ w_i (n_i · (p_i - y_i))²`` (Chen & Medioni);
@@ -38,7 +41,7 @@ import numpy as np
 from .closest import SegmentSet, TriangleMesh
 from .degeneracy import DegeneracyReport, degeneracy_report
 from .errors import ConvergenceError, EmptyInputError, NonFiniteError, RegistrationError
-from .kdtree import KdTree, single_threaded_blas
+from .kdtree import KdTree, TrackedNearest, single_threaded_blas
 from .normals import estimate_normals
 from .preprocess import as_points, remove_nonfinite, voxel_downsample
 
@@ -315,12 +318,16 @@ def _kernel_weights(r: np.ndarray, settings: IcpSettings) -> np.ndarray | None:
     return np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
 
 
-def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bool) -> _Matches:
+def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bool,
+           nearest: TrackedNearest | None = None) -> _Matches:
     n_src = P.shape[0]
     maxd = settings.max_correspondence_distance
     nrm = None
     if tgt.kind == "points":
-        d2, idx = tgt.tree.query(P, k=1, max_distance=maxd, squared=True)
+        if nearest is not None:
+            d2, idx = nearest.query(P)
+        else:
+            d2, idx = tgt.tree.query(P, k=1, max_distance=maxd, squared=True)
         found = idx < tgt.tree.n
         if found.all():
             sel, feature = None, idx
@@ -550,7 +557,8 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
         np.add(P, T_[:3, 3], out=P)
 
     move(T)
-    m = _match(P, tgt, settings, p2plane)
+    nearest = TrackedNearest(tgt.tree, settings.max_correspondence_distance) if tgt.kind == "points" else None
+    m = _match(P, tgt, settings, p2plane, nearest)
     history: list[IcpIteration] = []
     stop_reason = "max_iterations"
     for it in range(1, settings.max_iterations + 1):
@@ -563,7 +571,7 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
         delta = math.hypot(_log_so3_norm(U[:3, :3]), float(np.linalg.norm(U[:3, 3])))
         T = T_new
         move(T)
-        m_new = _match(P, tgt, settings, p2plane)
+        m_new = _match(P, tgt, settings, p2plane, nearest)
         record = IcpIteration(m_new.mse, m_new.fitness, delta)
         history.append(record)
         if progress is not None:

@@ -26,7 +26,7 @@ try:  # pragma: no cover
 except ImportError:  # pragma: no cover
     ThreadpoolController = None
 
-__all__ = ["KdTree", "BACKEND", "single_threaded_blas"]
+__all__ = ["KdTree", "TrackedNearest", "BACKEND", "single_threaded_blas"]
 
 _controller = None
 
@@ -86,3 +86,71 @@ class KdTree:
         if squared:
             dist = dist * dist
         return dist, np.asarray(idx, dtype=np.int64)
+
+
+class TrackedNearest:
+    """Exact nearest neighbours of a moving point set, re-searching only the points whose neighbour may
+    have changed (ICP moves the source a little at each iteration).
+
+    After a kd-tree search for the two nearest points (within ``max_distance + margin``) we know, for each
+    query ``p``, its nearest target point ``j`` and a lower bound ``L`` on the distance from ``p`` to every
+    *other* target point (the second-nearest distance, or the search bound). When ``p`` then moves by
+    ``δ``, the triangle inequality keeps ``L - δ`` a lower bound for the other points; so if the distance to
+    ``j`` is still below it, ``j`` is still the nearest point — exactly, not approximately — and that query
+    needs no search. Only the others are searched again. Misses (nothing within the bound) stay misses
+    while the accumulated motion is below ``margin``.
+
+    Args:
+        tree: the :class:`KdTree` of the target.
+        max_distance: the gate (metres; ``inf`` allowed): results farther than this are misses.
+    """
+
+    def __init__(self, tree: KdTree, max_distance: float = np.inf) -> None:
+        self.tree = tree
+        self.max_distance = float(max_distance)
+        finite = np.isfinite(self.max_distance)
+        self._bound = self.max_distance * 1.25 if finite else np.inf
+        self._prev = None  # points at the last call
+        self.searched = 0  # queries searched in the tree, for diagnostics
+        self.calls = 0
+
+    def _search(self, p: np.ndarray):
+        dist, idx = self.tree.query(p, k=2, max_distance=self._bound)
+        n = self.tree.n
+        j = idx[:, 0].copy()
+        lower = np.where(idx[:, 1] < n, dist[:, 1], self._bound)
+        lower = np.where(j < n, lower, self._bound)
+        d2 = dist[:, 0] * dist[:, 0]
+        self.searched += p.shape[0]
+        return j, lower, d2
+
+    def query(self, points: np.ndarray):
+        """Nearest target point of each row of ``points`` (M, 3): ``(d2 (M,) squared distance, index (M,))``,
+        index ``tree.n`` and ``d2 = inf`` where nothing lies within ``max_distance``. The same answer as
+        ``tree.query(points, 1, max_distance)`` (up to ties between equidistant points)."""
+        p = np.ascontiguousarray(points, dtype=np.float64)
+        self.calls += 1
+        n = self.tree.n
+        if self._prev is None or self._prev.shape != p.shape:
+            self._j, self._lower, d2 = self._search(p)
+        else:
+            step = p - self._prev
+            self._lower -= np.sqrt(np.einsum("ij,ij->i", step, step))
+            j = self._j
+            hit = j < n
+            q = np.take(self.tree.points, np.where(hit, j, 0), axis=0)
+            e = p - q
+            d2 = np.where(hit, np.einsum("ij,ij->i", e, e), np.inf)
+            lower = self._lower
+            ok = np.where(hit, (lower > 0) & (d2 < lower * lower), lower > self.max_distance)
+            redo = np.flatnonzero(~ok)
+            if redo.size:
+                jr, lr, d2r = self._search(p[redo])
+                self._j[redo], self._lower[redo], d2[redo] = jr, lr, d2r
+        self._prev = p.copy()
+        idx = self._j.copy()
+        gated = ~(d2 <= self.max_distance * self.max_distance) if np.isfinite(self.max_distance) else idx >= n
+        if gated.any():
+            idx[gated] = n
+            d2 = np.where(gated, np.inf, d2)
+        return d2, idx
