@@ -6,7 +6,7 @@ import pytest
 
 from rbot_msgs_py.files import read_points, structured_to_xyz
 from rbot_registration.errors import EmptyInputError, RegistrationError
-from rbot_registration.normals import estimate_normals
+from rbot_registration.normals import estimate_normals, smallest_eigenpairs
 from rbot_registration.preprocess import voxel_downsample
 
 o3d = pytest.importorskip("open3d")
@@ -93,3 +93,22 @@ def test_estimate_normals_rejects_bad_input():
         estimate_normals(np.zeros((5, 3)), radius=-1.0)
     with pytest.raises(RegistrationError, match="finite"):
         estimate_normals(np.array([[np.nan, 0, 0]] * 5))
+
+
+@pytest.mark.parametrize("flatness", [1.0, 1e-3, 1e-8])
+def test_closed_form_smallest_eigenpair_matches_numpy_eigh(flatness):
+    rng = np.random.default_rng(9)
+    R = np.linalg.qr(rng.normal(size=(5000, 3, 3)))[0]
+    spread = np.stack([rng.uniform(1, 2, 5000), rng.uniform(0.5, 1, 5000), flatness * rng.uniform(0.1, 0.4, 5000)], 1)
+    cov = (R * spread[:, None, :]) @ R.transpose(0, 2, 1)  # R diag(spread) Rᵀ
+    lam, vec, ok = smallest_eigenpairs(cov)
+    w, v = np.linalg.eigh(cov)
+    assert ok.all()
+    np.testing.assert_allclose(lam, w[:, 0], atol=1e-13 * w[:, 2].max())
+    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", vec, v[:, :, 0])), 1.0, atol=1e-9)
+
+
+def test_closed_form_flags_lines_and_points():
+    line = np.diag([1.0, 0.0, 0.0])[None]
+    zero = np.zeros((1, 3, 3))
+    assert not smallest_eigenpairs(line)[2][0] and not smallest_eigenpairs(zero)[2][0]
