@@ -392,13 +392,12 @@ def _kabsch_step(src: np.ndarray, m: _Matches) -> np.ndarray:
     p = src if m.sel is None else src[m.sel]
     q = m.q
     if m.w is None:
-        wsum = float(p.shape[0])
         pc, qc = p.mean(axis=0), q.mean(axis=0)
-        C = p.T @ q - wsum * np.outer(pc, qc)
+        C = (p - pc).T @ (q - qc)  # centred first: no cancellation for clouds far from the origin
     else:
         wsum = float(m.w.sum())
         pc, qc = m.w @ p / wsum, m.w @ q / wsum
-        C = (p * m.w[:, None]).T @ q - wsum * np.outer(pc, qc)
+        C = ((p - pc) * m.w[:, None]).T @ (q - qc)
     U, _, Vt = np.linalg.svd(C)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
     R = Vt.T @ D @ U.T
@@ -426,15 +425,23 @@ def _solve_psd(H: np.ndarray, g: np.ndarray) -> np.ndarray:
 
 
 def _gauss_newton_step(P: np.ndarray, m: _Matches) -> np.ndarray:
-    """One Gauss–Newton step of point-to-plane: the left update ``exp(ξ^)`` with ``ξ = [ω; v]``, as a 4x4."""
-    J = _plane_rows(P, m)
+    """One Gauss–Newton step of point-to-plane, as the 4x4 left update ``U`` (``T ← U T``).
+
+    Linearised about the matched points' centroid ``c`` (well conditioned however far the cloud is from the
+    origin): ``p' ≈ p + ω × (p - c) + v``, rows ``[(p - c) × n; n]``, residuals ``n · (p - y)``; then
+    ``U = (R(ω), c - R c + v)``, i.e. the rotation taken about ``c``.
+    """
+    p = P if m.sel is None else P[m.sel]
+    c = p.mean(axis=0)
+    J = _plane_rows(P, m, origin=c)
     Jw = J if m.w is None else J * m.w[:, None]
     H = Jw.T @ J
     g = Jw.T @ m.r
     xi = -_solve_psd(H, g)
+    R = _exp_so3(xi[:3])
     U = np.eye(4)
-    U[:3, :3] = _exp_so3(xi[:3])
-    U[:3, 3] = xi[3:]
+    U[:3, :3] = R
+    U[:3, 3] = c - R @ c + xi[3:]
     return U
 
 

@@ -100,29 +100,46 @@ class TrackedNearest:
     needs no search. Only the others are searched again. Misses (nothing within the bound) stay misses
     while the accumulated motion is below ``margin``.
 
+    Searching two neighbours costs about 1.3x one, so while the points still move a lot (early ICP
+    iterations) a plain one-neighbour search is cheaper: the certificate is switched on when a sample of
+    ``sample`` points predicts that most queries would pass it, and off again when fewer than ``min_pass``
+    of them did. This choice changes the speed only; every answer is the exact nearest neighbour.
+
     Args:
         tree: the :class:`KdTree` of the target.
         max_distance: the gate (metres; ``inf`` allowed): results farther than this are misses.
     """
 
-    def __init__(self, tree: KdTree, max_distance: float = np.inf) -> None:
+    def __init__(self, tree: KdTree, max_distance: float = np.inf, sample: int = 2000,
+                 min_pass: float = 0.35) -> None:
         self.tree = tree
         self.max_distance = float(max_distance)
-        finite = np.isfinite(self.max_distance)
-        self._bound = self.max_distance * 1.25 if finite else np.inf
+        self._bound = self.max_distance * 1.25 if np.isfinite(self.max_distance) else np.inf
+        self._sample = sample
+        self._min_pass = min_pass
         self._prev = None  # points at the last call
-        self.searched = 0  # queries searched in the tree, for diagnostics
+        self._j = None  # certificate state: nearest index and lower bound to every other point
+        self._lower = None
+        self.searched = 0  # queries searched in the tree (diagnostics)
         self.calls = 0
 
-    def _search(self, p: np.ndarray):
+    def _search2(self, p: np.ndarray):
         dist, idx = self.tree.query(p, k=2, max_distance=self._bound)
         n = self.tree.n
         j = idx[:, 0].copy()
-        lower = np.where(idx[:, 1] < n, dist[:, 1], self._bound)
-        lower = np.where(j < n, lower, self._bound)
-        d2 = dist[:, 0] * dist[:, 0]
+        lower = np.where((idx[:, 1] < n) & (j < n), dist[:, 1], self._bound)
         self.searched += p.shape[0]
-        return j, lower, d2
+        return j, lower, dist[:, 0] * dist[:, 0]
+
+    def _worth_tracking(self, p: np.ndarray) -> bool:
+        if self._prev is None or self._prev.shape != p.shape:
+            return False
+        take = np.linspace(0, p.shape[0] - 1, min(self._sample, p.shape[0])).astype(np.int64)
+        motion = np.linalg.norm(p[take] - self._prev[take], axis=1)
+        dist, _ = self.tree.query(p[take], k=2, max_distance=self._bound)
+        with np.errstate(invalid="ignore"):
+            gap = np.where(np.isfinite(dist[:, 1]), dist[:, 1] - dist[:, 0], np.inf)
+        return float(np.mean(2.0 * motion < gap)) > 0.5  # next step no larger than this one: these would pass
 
     def query(self, points: np.ndarray):
         """Nearest target point of each row of ``points`` (M, 3): ``(d2 (M,) squared distance, index (M,))``,
@@ -131,26 +148,32 @@ class TrackedNearest:
         p = np.ascontiguousarray(points, dtype=np.float64)
         self.calls += 1
         n = self.tree.n
-        if self._prev is None or self._prev.shape != p.shape:
-            self._j, self._lower, d2 = self._search(p)
-        else:
+        if self._j is not None and self._prev is not None and self._prev.shape == p.shape:
             step = p - self._prev
             self._lower -= np.sqrt(np.einsum("ij,ij->i", step, step))
-            j = self._j
+            j, lower = self._j, self._lower
             hit = j < n
-            q = np.take(self.tree.points, np.where(hit, j, 0), axis=0)
-            e = p - q
+            e = p - np.take(self.tree.points, np.where(hit, j, 0), axis=0)
             d2 = np.where(hit, np.einsum("ij,ij->i", e, e), np.inf)
-            lower = self._lower
             ok = np.where(hit, (lower > 0) & (d2 < lower * lower), lower > self.max_distance)
             redo = np.flatnonzero(~ok)
             if redo.size:
-                jr, lr, d2r = self._search(p[redo])
-                self._j[redo], self._lower[redo], d2[redo] = jr, lr, d2r
+                jr, lr, d2r = self._search2(p[redo])
+                j[redo], lower[redo], d2[redo] = jr, lr, d2r
+            idx = j.copy()
+            if redo.size > (1.0 - self._min_pass) * p.shape[0]:
+                self._j = self._lower = None  # mostly failing: plain searches until the motion settles
+        elif self._worth_tracking(p):
+            self._j, self._lower, d2 = self._search2(p)
+            idx = self._j.copy()
+        else:
+            self._j = self._lower = None
+            d2, idx = self.tree.query(p, k=1, max_distance=self.max_distance, squared=True)
+            self.searched += p.shape[0]
         self._prev = p.copy()
-        idx = self._j.copy()
-        gated = ~(d2 <= self.max_distance * self.max_distance) if np.isfinite(self.max_distance) else idx >= n
-        if gated.any():
-            idx[gated] = n
-            d2 = np.where(gated, np.inf, d2)
+        if np.isfinite(self.max_distance):
+            gated = ~(d2 <= self.max_distance * self.max_distance)
+            if gated.any():
+                idx[gated] = n
+                d2 = np.where(gated, np.inf, d2)
         return d2, idx
