@@ -33,7 +33,6 @@ from rclpy.executors import ExternalShutdownException, Executor, SingleThreadedE
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 
 from rbot_msgs_py.files import structured_to_xyz
@@ -261,29 +260,74 @@ class Diagnostics:
 
 
 # ------------------------------------------------------------------------------------------------- batched poses
-def matrices_to_poses(T: np.ndarray, *, atol: float = 1e-6) -> list[Pose]:
-    """geometry_msgs/Pose for each of ``T (k, 4, 4)`` rigid transforms, in one vectorised pass.
+def _quat_xyzw(r: list[list[float]]) -> tuple[float, float, float, float]:
+    """Unit quaternion ``(x, y, z, w)`` of a rotation matrix (rows ``r``), Shepperd's method, sign ``w >= 0``."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = r
+    tr = m00 + m11 + m22
+    if tr >= m00 and tr >= m11 and tr >= m22:
+        w = 0.5 * math.sqrt(max(1.0 + tr, 0.0))
+        s = 0.25 / w
+        x, y, z = (m21 - m12) * s, (m02 - m20) * s, (m10 - m01) * s
+    elif m00 >= m11 and m00 >= m22:
+        x = 0.5 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
+        s = 0.25 / x
+        w, y, z = (m21 - m12) * s, (m01 + m10) * s, (m02 + m20) * s
+    elif m11 >= m22:
+        y = 0.5 * math.sqrt(max(1.0 - m00 + m11 - m22, 0.0))
+        s = 0.25 / y
+        w, x, z = (m02 - m20) * s, (m01 + m10) * s, (m12 + m21) * s
+    else:
+        z = 0.5 * math.sqrt(max(1.0 - m00 - m11 + m22, 0.0))
+        s = 0.25 / z
+        w, x, y = (m10 - m01) * s, (m02 + m20) * s, (m12 + m21) * s
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
+        n = -n
+    return x / n, y / n, z / n, w / n
 
-    The batched twin of :func:`rbot_msgs_py.geometry.matrix_to_pose` (same checks, same canonical quaternion
-    sign ``w >= 0``; quaternions written field by field, x, y, z, w), for a node that publishes every link
-    frame at 1 kHz: one scipy call for all k rotations instead of k. Raises ValueError naming the first bad
-    matrix (non-finite, bottom row not [0, 0, 0, 1], rotation not orthonormal or a reflection).
+
+def _rigid_reason(t: list[list[float]], atol: float) -> str | None:
+    if not all(math.isfinite(v) for row in t for v in row):
+        return "not finite"
+    if max(abs(t[3][0]), abs(t[3][1]), abs(t[3][2]), abs(t[3][3] - 1.0)) > atol:
+        return f"bottom row {t[3]} is not [0, 0, 0, 1]"
+    c = [[t[0][j], t[1][j], t[2][j]] for j in range(3)]  # columns of R
+    for i in range(3):
+        for j in range(i, 3):
+            d = c[i][0] * c[j][0] + c[i][1] * c[j][1] + c[i][2] * c[j][2] - (1.0 if i == j else 0.0)
+            if abs(d) > atol:
+                return f"rotation block is not orthonormal (|R^T R - I| = {abs(d):.3g} > {atol:.3g})"
+    det = (c[0][0] * (c[1][1] * c[2][2] - c[1][2] * c[2][1]) - c[0][1] * (c[1][0] * c[2][2] - c[1][2] * c[2][0])
+           + c[0][2] * (c[1][0] * c[2][1] - c[1][1] * c[2][0]))
+    return None if det > 0 else f"rotation block has det {det:.6g} (a reflection)"
+
+
+def matrices_to_poses(T: np.ndarray, out: list[Pose] | None = None, *, atol: float = 1e-6) -> list[Pose]:
+    """geometry_msgs/Pose for each of ``T (k, 4, 4)`` rigid transforms.
+
+    The batched twin of :func:`rbot_msgs_py.geometry.matrix_to_pose` (same rigidity checks, the same quaternion
+    with canonical sign ``w >= 0``, written field by field x, y, z, w) for a node that publishes every link frame
+    at 1 kHz. The chain here is a handful of 4x4s, so plain Python on ``tolist()`` (Shepperd's method, as scipy
+    uses) is several times faster than a numpy or scipy call per message; the tests check it against scipy.
+    ``out``: k Pose messages (the caller's own output buffers) to fill in place instead of building new ones.
+    Raises ValueError naming the first bad matrix, before any ``out`` message is touched.
     """
     M = np.asarray(T, dtype=np.float64)
     if M.ndim != 3 or M.shape[1:] != (4, 4):
         raise ValueError(f"transforms must be (k, 4, 4), got shape {M.shape}")
-    R = M[:, :3, :3]
-    bad = ~np.isfinite(M).all(axis=(1, 2))
-    bad |= np.abs(M[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > atol
-    bad |= np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2)) > atol
-    bad |= np.linalg.det(R) <= 0
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise ValueError(f"transform {i} is not rigid: {M[i].tolist()}")
-    q = Rotation.from_matrix(R).as_quat(canonical=True)  # scipy order: (x, y, z, w)
-    p = M[:, :3, 3].tolist()
-    return [Pose(position=Point(x=pi[0], y=pi[1], z=pi[2]), orientation=Quaternion(x=qi[0], y=qi[1], z=qi[2], w=qi[3]))
-            for pi, qi in zip(p, q.tolist())]
+    if out is not None and len(out) != M.shape[0]:
+        raise ValueError(f"out holds {len(out)} poses for {M.shape[0]} transforms")
+    rows = M.tolist()
+    for i, t in enumerate(rows):
+        reason = _rigid_reason(t, atol)
+        if reason:
+            raise ValueError(f"transform {i} is not rigid: {reason}: {t}")
+    poses = out if out is not None else [Pose() for _ in rows]
+    for pose, t in zip(poses, rows):
+        pos, ori = pose.position, pose.orientation
+        pos.x, pos.y, pos.z = t[0][3], t[1][3], t[2][3]
+        ori.x, ori.y, ori.z, ori.w = _quat_xyzw([t[0][:3], t[1][:3], t[2][:3]])
+    return poses
 
 
 # ----------------------------------------------------------------------------------------------------- fiducials

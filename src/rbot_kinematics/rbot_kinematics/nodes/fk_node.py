@@ -24,7 +24,7 @@ from __future__ import annotations
 import threading
 
 import numpy as np
-from geometry_msgs.msg import PoseArray, PoseStamped, TwistStamped
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped, TwistStamped
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
@@ -82,7 +82,7 @@ class FkNode(Node):
                   floating_range=(0.0, 10000.0))
         p.declare("twist_frame", "body", "Frame of ~/ee_twist and ~/jacobian: body (tip frame, V_b = J_b q̇) or "
                   "space (base frame, V_s = J_s q̇).", choices=TWIST_FRAMES)
-        p.declare("qos_depth", 100, "Queue depth of joint_states (sensor QoS: best effort, volatile) and of the "
+        p.declare("qos_depth", 1000, "Queue depth of joint_states (sensor QoS: best effort, volatile) and of the "
                   "outputs: every JointState is answered, so a burst of this many is absorbed.",
                   read_only=True, integer_range=(1, 100000))
 
@@ -101,6 +101,7 @@ class FkNode(Node):
             raise NodeConfigError(f"fk_node cannot load its robot model: {exc}") from None
 
         depth = p.value("qos_depth")
+        self._out_pose, self._out_links = PoseStamped(), PoseArray()
         self._pub_pose = self.create_publisher(PoseStamped, "~/ee_pose", depth)
         self._pub_links = self.create_publisher(PoseArray, "~/link_poses", depth)
         self._pub_twist = self.create_publisher(TwistStamped, "~/ee_twist", depth)
@@ -219,28 +220,45 @@ class FkNode(Node):
 
     # ------------------------------------------------------------------------------------------- publishing
     def _publish(self, model: RobotModel, merger: JointStateMerger, stamp_ns: int) -> None:
+        """Compute and publish what someone listens to (an output without subscribers costs nothing)."""
+        want_links = self._pub_links.get_subscription_count() > 0
+        want_jac = self._pub_jac.get_subscription_count() > 0
+        want_twist = self._has_velocity and self._pub_twist.get_subscription_count() > 0
         q = merger.positions
-        qdot = merger.velocities
         body = self._params.value("twist_frame") == "body"
         prefix = self._params.value("frame_prefix")
         base = prefix + model.base_frame
         twist_frame = prefix + (model.tip_frame if body else model.base_frame)
         try:
             T = fk_all(model, q)  # (k, 4, 4): T_base_frame for every frame of the chain (seed eq. 5.3.15)
-            J = jacobian_body(model, q) if body else jacobian_space(model, q)
-            # V = J q̇ (seed eq. 5.7.9 / 5.7.13): the same product rbot_kinematics.poe.ee_twists forms.
-            twist = J @ qdot if self._has_velocity and np.isfinite(qdot).all() else None
-            poses = matrices_to_poses(T)
-            header = Header(stamp=ns_to_time(stamp_ns), frame_id=base)
+            J = twist = None
+            if want_jac or want_twist:
+                J = jacobian_body(model, q) if body else jacobian_space(model, q)
+                qdot = merger.velocities
+                # V = J q̇ (seed eqs. 5.7.9, 5.7.13): the product rbot_kinematics.poe.ee_twists forms.
+                twist = J @ qdot if want_twist and np.isfinite(qdot).all() else None
+            links = self._out_links
+            if len(links.poses) != T.shape[0]:  # output buffers, refilled for every message
+                links.poses = [Pose() for _ in range(T.shape[0])]
+            if want_links:
+                matrices_to_poses(T, links.poses)
+            else:
+                matrices_to_poses(T[-1:], links.poses[-1:])
+            stamp = ns_to_time(stamp_ns)
         except ValueError as exc:  # KinematicsError, TimeError, a non-rigid pose: never into the executor
             self._diag.reject("forward kinematics", exc, ns_to_time(stamp_ns))
             return
-        self._pub_pose.publish(PoseStamped(header=header, pose=poses[-1]))
-        self._pub_links.publish(PoseArray(header=header, poses=poses))
-        self._pub_jac.publish(_jacobian_msg(J, twist_frame, model.joint_names))
+        links.header.stamp, links.header.frame_id = stamp, base
+        ee = self._out_pose
+        ee.header, ee.pose = links.header, links.poses[-1]
+        self._pub_pose.publish(ee)  # publish serialises at once, so the buffers can be refilled next time
+        if want_links:
+            self._pub_links.publish(links)
+        if want_jac:
+            self._pub_jac.publish(_jacobian_msg(J, twist_frame, model.joint_names))
         self._published += 1
         if twist is not None:
-            tw = TwistStamped(header=Header(stamp=header.stamp, frame_id=twist_frame))
+            tw = TwistStamped(header=Header(stamp=stamp, frame_id=twist_frame))
             tw.twist.angular.x, tw.twist.angular.y, tw.twist.angular.z = (float(v) for v in twist[:3])
             tw.twist.linear.x, tw.twist.linear.y, tw.twist.linear.z = (float(v) for v in twist[3:])
             self._pub_twist.publish(tw)
