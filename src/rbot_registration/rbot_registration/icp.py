@@ -43,7 +43,7 @@ from .degeneracy import DegeneracyReport, degeneracy_report
 from .errors import ConvergenceError, EmptyInputError, NonFiniteError, RegistrationError
 from .kdtree import KdTree, TrackedNearest, single_threaded_blas
 from .normals import estimate_normals
-from .preprocess import as_points, remove_nonfinite, voxel_downsample
+from .preprocess import as_points, finite_rows, remove_nonfinite, voxel_downsample
 
 __all__ = ["IcpSettings", "IcpIteration", "IcpResult", "Target", "prepare_target", "icp", "METHODS", "KERNELS"]
 
@@ -177,7 +177,7 @@ def prepare_target(model, normals=None, settings: IcpSettings = IcpSettings()) -
         d = np.divide(d, ln, out=np.zeros_like(d), where=ln > 0)
         return Target(kind="segments", points=model.a, surface=model, directions=_readonly(d))
     pts = as_points(model, "target")
-    finite = np.isfinite(pts).all(axis=1)
+    finite = finite_rows(pts)
     nrm = None
     if normals is not None:
         nrm = as_points(normals, "target normals")

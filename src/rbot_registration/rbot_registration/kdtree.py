@@ -101,9 +101,9 @@ class TrackedNearest:
     while the accumulated motion is below ``margin``.
 
     Searching two neighbours costs about 1.3x one, so while the points still move a lot (early ICP
-    iterations) a plain one-neighbour search is cheaper: the certificate is switched on when a sample of
-    ``sample`` points predicts that most queries would pass it, and off again when fewer than ``min_pass``
-    of them did. This choice changes the speed only; every answer is the exact nearest neighbour.
+    iterations) a plain one-neighbour search is cheaper: the certificate is switched on when, on a sample of
+    up to ``sample`` points, it would have passed for most of them over the last step, and off again when
+    fewer than ``min_pass`` of the queries pass. This choice changes the speed only; every answer is the exact nearest neighbour.
 
     Args:
         tree: the :class:`KdTree` of the target.
@@ -111,7 +111,7 @@ class TrackedNearest:
     """
 
     def __init__(self, tree: KdTree, max_distance: float = np.inf, sample: int = 2000,
-                 min_pass: float = 0.35) -> None:
+                 min_pass: float = 0.6) -> None:
         self.tree = tree
         self.max_distance = float(max_distance)
         self._bound = self.max_distance * 1.25 if np.isfinite(self.max_distance) else np.inf
@@ -132,14 +132,20 @@ class TrackedNearest:
         return j, lower, dist[:, 0] * dist[:, 0]
 
     def _worth_tracking(self, p: np.ndarray) -> bool:
+        """Would the certificate have passed for most points over the last step? (Checked on a sample: its
+        two neighbours at the previous positions, the certificate at the current ones.)"""
         if self._prev is None or self._prev.shape != p.shape:
             return False
-        take = np.linspace(0, p.shape[0] - 1, min(self._sample, p.shape[0])).astype(np.int64)
-        motion = np.linalg.norm(p[take] - self._prev[take], axis=1)
-        dist, _ = self.tree.query(p[take], k=2, max_distance=self._bound)
-        with np.errstate(invalid="ignore"):
-            gap = np.where(np.isfinite(dist[:, 1]), dist[:, 1] - dist[:, 0], np.inf)
-        return float(np.mean(2.0 * motion < gap)) > 0.5  # next step no larger than this one: these would pass
+        size = min(self._sample, max(200, p.shape[0] // 50), p.shape[0])  # a few % of a search's cost
+        take = np.linspace(0, p.shape[0] - 1, size).astype(np.int64)
+        j, lower, _ = self._search2(self._prev[take])
+        self.searched -= size  # a probe, not a search of these queries
+        now = p[take]
+        lower = lower - np.linalg.norm(now - self._prev[take], axis=1)
+        hit = j < self.tree.n
+        d2 = np.where(hit, np.sum((now - self.tree.points[np.where(hit, j, 0)]) ** 2, axis=1), np.inf)
+        passed = np.where(hit, (lower > 0) & (d2 < lower * lower), lower > self.max_distance)
+        return float(np.mean(passed)) > 0.75  # below that, the bookkeeping costs more than it saves
 
     def query(self, points: np.ndarray):
         """Nearest target point of each row of ``points`` (M, 3): ``(d2 (M,) squared distance, index (M,))``,
