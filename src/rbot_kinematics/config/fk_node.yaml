@@ -8,3 +8,4 @@ fk_node:
     frame_prefix: ""
     publish_frequency: 0.0    # 0 = publish for every JointState
     twist_frame: body         # body: V_b in tool0; space: V_s in base_link
+    qos_depth: 1000           # read-only: queue depth of joint_states and the outputs
