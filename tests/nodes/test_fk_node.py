@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import pathlib
+import time
 
 import numpy as np
 import pytest
@@ -215,3 +216,24 @@ def test_parameters_are_validated_on_set(fk, probe) -> None:
                               "an ee_pose after frame_prefix")
     assert got[0].header.frame_id == "left_base_link"
     assert probe.set_parameters(NODE, {"frame_prefix": ""})[0].successful
+
+
+def test_publish_frequency_throttles_and_zero_answers_every_message(fk, probe) -> None:
+    pub = probe.publisher(JointState, "/joint_states", 10)
+    poses = probe.collect(PoseStamped, "/fk_node/ee_pose")
+    probe.wait_matched(pub)
+    assert probe.set_parameters(NODE, {"publish_frequency": 10.0})[0].successful
+    try:
+        t0 = 7_000_000_000_000
+        stamps = [t0 + k * 2_000_000 for k in range(500)]
+        start = time.monotonic()
+        for k, s in enumerate(stamps):  # 500 JointStates over ~1 s
+            pub.publish(_good(s, q=0.001 * k))
+            time.sleep(max(0.0, start + (k + 1) * 0.002 - time.monotonic()))
+        time.sleep(0.5)
+        answered = [stamp_ns(m) for _, m in poses if stamp_ns(m) in set(stamps)]
+        assert 3 <= len(answered) <= 25, len(answered)  # ~10 Hz over ~1.5 s, not 500
+    finally:
+        assert probe.set_parameters(NODE, {"publish_frequency": 0.0})[0].successful
+    s = t0 + 10**9 * 100
+    probe.publish_until(pub, _good(s), lambda: [m for _, m in poses if stamp_ns(m) == s], 10, "an immediate ee_pose")
