@@ -70,7 +70,8 @@ def voxel_downsample(points, voxel_size: float, return_inverse: bool = False):
 
     The grid is anchored as Open3D's ``voxel_down_sample`` anchors it (origin at the cloud's minimum corner
     minus half a voxel), so the two give the same voxels; the output order differs (ours is sorted by voxel
-    key, Open3D's follows a hash map). Vectorised: integer voxel keys, one ``np.unique``, ``np.bincount`` sums.
+    key, Open3D's follows a hash map). Vectorised: integer voxel keys; a per-cell count when the grid is small
+    enough (no sort), else one ``np.unique``; ``np.bincount`` sums.
 
     Args:
         points: (N, 3) finite array-like (call :func:`remove_nonfinite` first).
@@ -98,13 +99,23 @@ def voxel_downsample(points, voxel_size: float, return_inverse: bool = False):
     origin = lo - 0.5 * voxel_size
     cells = ((arr - origin) / voxel_size).astype(np.int64)  # >= 0, so truncation is the floor
     dims = _column_min_max(cells)[1] + 1
-    if np.prod(dims.astype(np.float64)) < 2.0**62:
+    n_cells = float(np.prod(dims.astype(np.float64)))
+    if n_cells <= max(8.0 * arr.shape[0], 2.0**21):  # a dense grid: count per cell, no sort
         key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
-        _, inverse = np.unique(key, return_inverse=True)
-    else:  # a huge extent at a tiny voxel: unique rows instead of one packed integer
-        _, inverse = np.unique(cells, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    counts = np.bincount(inverse).astype(np.float64)
+        per_cell = np.bincount(key, minlength=int(n_cells))
+        occupied = np.flatnonzero(per_cell)
+        remap = np.empty(int(n_cells), dtype=np.int64)
+        remap[occupied] = np.arange(occupied.size)
+        inverse = remap[key]  # voxels numbered in key order, as np.unique would
+        counts = per_cell[occupied].astype(np.float64)
+    else:
+        if n_cells < 2.0**62:
+            key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+            _, inverse = np.unique(key, return_inverse=True)
+        else:  # a huge extent at a tiny voxel: unique rows instead of one packed integer
+            _, inverse = np.unique(cells, axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        counts = np.bincount(inverse).astype(np.float64)
     centroids = np.empty((counts.size, 3))
     for axis in range(3):
         centroids[:, axis] = np.bincount(inverse, weights=arr[:, axis], minlength=counts.size) / counts
