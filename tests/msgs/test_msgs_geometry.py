@@ -1,17 +1,20 @@
 """geometry_msgs <-> 4x4 / arrays, against scipy's Rotation (which uses x, y, z, w) and by hand."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped, Quaternion, Transform, TransformStamped
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
-from rbot_msgs_py.geometry import (PoseError, matrix_to_pose, matrix_to_pose_stamped, matrix_to_transform,
-                                   matrix_to_transform_stamped, numpy_to_pose_array, pose_array_to_numpy,
-                                   pose_stamped_to_matrix, pose_to_matrix, transform_stamped_to_matrix,
-                                   transform_to_matrix)
+from rbot_msgs_py.geometry import (PoseError, fiducials_from_pose_array, matrices_to_poses, matrix_to_pose,
+                                   matrix_to_pose_stamped, matrix_to_transform, matrix_to_transform_stamped,
+                                   numpy_to_pose_array, pose_array_to_numpy, pose_stamped_to_matrix, pose_to_matrix,
+                                   transform_stamped_to_matrix, transform_to_matrix)
 
 finite = st.floats(-1e3, 1e3, allow_nan=False)
 quat_xyzw = st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4).filter(
@@ -144,3 +147,62 @@ def test_pose_array_round_trip_and_errors():
         numpy_to_pose_array(np.zeros((2, 3)), np.array([[1.0, 0, 0, 0], [0, 0, 0, 0]]))
     with pytest.raises(PoseError, match=r"\(N, 3\)"):
         numpy_to_pose_array(np.zeros((2, 2)))
+
+
+# batched poses (fk_node's link frames) and the PoseArray fiducial reader
+small = st.floats(-10, 10, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(rotvec=arrays(np.float64, (5, 3), elements=st.floats(-4, 4)), t=arrays(np.float64, (5, 3), elements=small))
+def test_matrices_to_poses_agrees_with_scipy(rotvec, t) -> None:
+    R = Rotation.from_rotvec(rotvec)
+    T = np.tile(np.eye(4), (5, 1, 1))
+    T[:, :3, :3] = R.as_matrix()
+    T[:, :3, 3] = t
+    poses = matrices_to_poses(T)
+    ref = R.as_quat(canonical=True)  # (x, y, z, w), w >= 0
+    for pose, q_ref, p_ref in zip(poses, ref, t):
+        q = [pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w]
+        assert q[3] >= 0
+        # same rotation (q and -q are the same rotation when w == 0)
+        assert min(np.abs(np.subtract(q, q_ref)).max(), np.abs(np.add(q, q_ref)).max()) < 1e-12
+        np.testing.assert_allclose([pose.position.x, pose.position.y, pose.position.z], p_ref, atol=0)
+
+
+def test_matrices_to_poses_half_turns_and_out_buffers() -> None:
+    T = np.tile(np.eye(4), (4, 1, 1))
+    for i, axis in enumerate(np.eye(3)):
+        T[i + 1, :3, :3] = Rotation.from_rotvec(math.pi * axis).as_matrix()
+    out = matrices_to_poses(T)
+    again = matrices_to_poses(T[::-1], out)
+    assert again is out
+    for pose, M in zip(out, T[::-1]):
+        q = pose.orientation
+        np.testing.assert_allclose(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix(), M[:3, :3], atol=1e-12)
+
+
+@pytest.mark.parametrize("bad", ["nan", "bottom", "shear", "reflection"])
+def test_matrices_to_poses_rejects_non_rigid(bad) -> None:
+    T = np.tile(np.eye(4), (3, 1, 1))
+    if bad == "nan":
+        T[1, 0, 3] = math.nan
+    elif bad == "bottom":
+        T[1, 3, 0] = 0.5
+    elif bad == "shear":
+        T[1, 0, 1] = 0.1
+    else:
+        T[1, 2, 2] = -1.0
+    with pytest.raises(ValueError, match="transform 1 is not rigid"):
+        matrices_to_poses(T)
+
+
+def test_pose_array_ids_are_indices_and_nan_marks_unseen() -> None:
+    xyz = np.arange(15.0).reshape(5, 3)
+    msg = numpy_to_pose_array(xyz)
+    msg.poses[1].position.y = math.nan
+    msg.poses[3].position.x = math.inf
+    got, ids = fiducials_from_pose_array(msg)
+    assert ids.tolist() == [0, 2, 4]
+    np.testing.assert_array_equal(got, xyz[[0, 2, 4]])
+    assert math.isnan(msg.poses[1].position.y)  # the message is not modified

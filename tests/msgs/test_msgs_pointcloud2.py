@@ -18,7 +18,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
 from rbot_msgs_py.pointcloud2 import (PointCloudError, array_to_cloud, cloud_to_array, cloud_to_xyz, create_cloud,
-                                      create_cloud_xyz, pack_rgb, unpack_rgb, unpack_rgba)
+                                      create_cloud_xyz, fiducials_from_cloud, pack_rgb, unpack_rgb, unpack_rgba)
 
 # datatype -> (struct code, size), from the PointField message definition (not from the module under test)
 STRUCT = {1: ("b", 1), 2: ("B", 1), 3: ("h", 2), 4: ("H", 2), 5: ("i", 4), 6: ("I", 4), 7: ("f", 4), 8: ("d", 8)}
@@ -347,3 +347,18 @@ def test_create_cloud_rejects_bad_input():
     with pytest.raises(PointCloudError, match=r"points must be \(N, 3\)"):
         create_cloud("f", [PointField(name=c, offset=4 * i, datatype=7, count=1) for i, c in enumerate("xyz")],
                      np.zeros((4, 4)))
+
+
+def test_cloud_ids_from_an_id_field_or_the_index() -> None:
+    arr = np.zeros(3, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("id", "u2")])
+    arr["x"] = [1, 2, 3]
+    arr["id"] = [7, 2, 5]
+    xyz, ids, has = fiducials_from_cloud(array_to_cloud(arr))
+    assert has and ids.tolist() == [7, 2, 5] and xyz[:, 0].tolist() == [1, 2, 3]
+    xyz, ids, has = fiducials_from_cloud(create_cloud_xyz(np.array([[0, 0, 0], [np.nan, 0, 0], [1, 1, 1.0]])))
+    assert not has and ids.tolist() == [0, 2]
+    arr["id"] = [0, 0, 0]
+    arr = arr.astype([("x", "f4"), ("y", "f4"), ("z", "f4"), ("id", "f4")])
+    arr["id"] = [0.5, 1, 2]
+    with pytest.raises(PointCloudError, match="non-negative integers"):
+        fiducials_from_cloud(array_to_cloud(arr))

@@ -18,6 +18,7 @@ deviation. Quaternions written to messages are canonical (w >= 0).
 """
 from __future__ import annotations
 
+import math
 from typing import Optional
 
 import numpy as np
@@ -35,6 +36,7 @@ __all__ = [
     "check_rigid",
     "pose_to_matrix",
     "matrix_to_pose",
+    "matrices_to_poses",
     "transform_to_matrix",
     "matrix_to_transform",
     "pose_stamped_to_matrix",
@@ -42,6 +44,8 @@ __all__ = [
     "transform_stamped_to_matrix",
     "matrix_to_transform_stamped",
     "pose_array_to_numpy",
+    "pose_array_positions",
+    "fiducials_from_pose_array",
     "numpy_to_pose_array",
 ]
 
@@ -91,23 +95,90 @@ def _rotation_matrix(q_wxyz: np.ndarray) -> np.ndarray:
 # matrices
 # ---------------------------------------------------------------------------------------------------------------
 
+def _rigid_reason(t: list[list[float]], atol: float) -> str | None:
+    """Why the (4, 4) matrix with rows ``t`` (nested lists) is not a rigid transform, or None if it is.
+
+    The one rigidity check (:func:`check_rigid`, :func:`matrix_to_pose`, :func:`matrices_to_poses`): finite,
+    bottom row [0, 0, 0, 1] within ``atol``, ``max |R^T R - I| <= atol`` and ``det R > 0``. Plain Python on
+    nested lists, because for one 4x4 it is several times faster than numpy calls.
+    """
+    if not all(math.isfinite(v) for row in t for v in row):
+        return "transform has non-finite entries"
+    bottom = t[3]
+    if max(abs(bottom[0]), abs(bottom[1]), abs(bottom[2]), abs(bottom[3] - 1.0)) > atol:
+        return f"transform bottom row must be [0, 0, 0, 1], got {bottom}"
+    c = [[t[0][j], t[1][j], t[2][j]] for j in range(3)]  # columns of R
+    err = max(abs(c[i][0] * c[j][0] + c[i][1] * c[j][1] + c[i][2] * c[j][2] - (1.0 if i == j else 0.0))
+              for i in range(3) for j in range(i, 3))  # R^T R is symmetric: the upper triangle is all of it
+    if err > atol:
+        return f"rotation block is not orthonormal: max|R^T R - I| = {err:.3g} > atol {atol:.3g}"
+    det = (c[0][0] * (c[1][1] * c[2][2] - c[1][2] * c[2][1]) - c[0][1] * (c[1][0] * c[2][2] - c[1][2] * c[2][0])
+           + c[0][2] * (c[1][0] * c[2][1] - c[1][1] * c[2][0]))
+    if det <= 0:
+        return f"rotation block has det {det:.6g}; a reflection is not a rigid transform"
+    return None
+
+
+def _orthonormalised(r: list[list[float]]) -> list[list[float]]:
+    """``r`` (rows of a 3x3), or the nearest rotation ``U V^T`` of its SVD when ``R R^T`` is not the identity
+    to 1e-12 (absolute; 1e-5 relative on the diagonal): the rule scipy's ``Rotation.from_matrix`` applies, so a
+    rotation that is only orthonormal to ``atol`` (e.g. float32-rounded) gives scipy's quaternion too."""
+    for i in range(3):
+        a = r[i]
+        for j in range(i, 3):
+            b = r[j]
+            d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+            if abs(d - 1.0) > 1e-12 + 1e-5 if i == j else abs(d) > 1e-12:
+                U, _, Vt = np.linalg.svd(np.array(r))
+                return (U @ Vt).tolist()
+    return r
+
+
+def _quat_xyzw(r: list[list[float]]) -> tuple[float, float, float, float]:
+    """Unit quaternion ``(x, y, z, w)`` of a rotation matrix (rows ``r``), Shepperd's method, sign ``w >= 0``.
+
+    The one matrix -> quaternion path; it gives scipy's ``Rotation.from_matrix(...).as_quat(canonical=True)``
+    (the tests compare against it). Plain Python on nested lists: a scipy call costs more than the arithmetic
+    for one matrix.
+    """
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = _orthonormalised(r)
+    tr = m00 + m11 + m22
+    if tr >= m00 and tr >= m11 and tr >= m22:
+        w = 0.5 * math.sqrt(max(1.0 + tr, 0.0))
+        s = 0.25 / w
+        x, y, z = (m21 - m12) * s, (m02 - m20) * s, (m10 - m01) * s
+    elif m00 >= m11 and m00 >= m22:
+        x = 0.5 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
+        s = 0.25 / x
+        w, y, z = (m21 - m12) * s, (m01 + m10) * s, (m02 + m20) * s
+    elif m11 >= m22:
+        y = 0.5 * math.sqrt(max(1.0 - m00 + m11 - m22, 0.0))
+        s = 0.25 / y
+        w, x, z = (m02 - m20) * s, (m01 + m10) * s, (m12 + m21) * s
+    else:
+        z = 0.5 * math.sqrt(max(1.0 - m00 - m11 + m22, 0.0))
+        s = 0.25 / z
+        w, x, y = (m10 - m01) * s, (m02 + m20) * s, (m12 + m21) * s
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
+        n = -n
+    return x / n, y / n, z / n, w / n
+
+
+def _rows(T: np.ndarray) -> list[list[float]]:
+    """Rows of a (4, 4) matrix as nested float lists; PoseError if the shape is wrong."""
+    M = np.asarray(T, dtype=np.float64)
+    if M.shape != (4, 4):
+        raise PoseError(f"transform must be (4, 4), got shape {M.shape}")
+    return M.tolist()
+
+
 def check_rigid(T: np.ndarray, *, atol: float = RIGID_ATOL) -> np.ndarray:
     """T as a (4, 4) float64 copy after checking it is a rigid transform; raises PoseError saying why not."""
     M = np.array(T, dtype=np.float64)
-    if M.shape != (4, 4):
-        raise PoseError(f"transform must be (4, 4), got shape {M.shape}")
-    if not np.all(np.isfinite(M)):
-        raise PoseError("transform has non-finite entries")
-    bottom = M[3]
-    if np.max(np.abs(bottom - [0.0, 0.0, 0.0, 1.0])) > atol:
-        raise PoseError(f"transform bottom row must be [0, 0, 0, 1], got {bottom.tolist()}")
-    R = M[:3, :3]
-    err = float(np.max(np.abs(R.T @ R - np.eye(3))))
-    if err > atol:
-        raise PoseError(f"rotation block is not orthonormal: max|R^T R - I| = {err:.3g} > atol {atol:.3g}")
-    det = float(np.linalg.det(R))
-    if det <= 0:
-        raise PoseError(f"rotation block has det {det:.6g}; a reflection is not a rigid transform")
+    reason = _rigid_reason(_rows(M), atol)
+    if reason:
+        raise PoseError(reason)
     return M
 
 
@@ -125,10 +196,14 @@ def _position(p, what: str) -> np.ndarray:
     return v
 
 
-def _split(T: np.ndarray, atol: float) -> tuple[np.ndarray, Quaternion]:
-    M = check_rigid(T, atol=atol)
-    q = Rotation.from_matrix(M[:3, :3]).as_quat(canonical=True, scalar_first=True)
-    return M[:3, 3], Quaternion(w=float(q[0]), x=float(q[1]), y=float(q[2]), z=float(q[3]))
+def _split(T: np.ndarray, atol: float) -> tuple[list[float], Quaternion]:
+    """``(translation [x, y, z], orientation)`` of a rigid (4, 4) matrix; PoseError if it is not rigid."""
+    t = _rows(T)
+    reason = _rigid_reason(t, atol)
+    if reason:
+        raise PoseError(reason)
+    x, y, z, w = _quat_xyzw([t[0][:3], t[1][:3], t[2][:3]])
+    return [t[0][3], t[1][3], t[2][3]], Quaternion(x=x, y=y, z=z, w=w)
 
 
 def pose_to_matrix(pose: Pose) -> np.ndarray:
@@ -140,9 +215,35 @@ def matrix_to_pose(T: np.ndarray, *, atol: float = RIGID_ATOL) -> Pose:
     """geometry_msgs/Pose of a rigid (4, 4) ``T_frame_body``; raises PoseError if T is not rigid."""
     t, q = _split(T, atol)
     pose = Pose()
-    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in t)
+    pose.position.x, pose.position.y, pose.position.z = t
     pose.orientation = q
     return pose
+
+
+def matrices_to_poses(T: np.ndarray, out: list[Pose] | None = None, *, atol: float = RIGID_ATOL) -> list[Pose]:
+    """geometry_msgs/Pose for each of ``T (k, 4, 4)`` rigid transforms.
+
+    The batched :func:`matrix_to_pose` (the same rigidity check and the same quaternion, canonical sign
+    ``w >= 0``, written field by field x, y, z, w) for a node that publishes every link frame at 1 kHz.
+    ``out``: k Pose messages (the caller's own output buffers) to fill in place instead of building new ones.
+    Raises PoseError naming the first bad matrix, before any ``out`` message is touched.
+    """
+    M = np.asarray(T, dtype=np.float64)
+    if M.ndim != 3 or M.shape[1:] != (4, 4):
+        raise PoseError(f"transforms must be (k, 4, 4), got shape {M.shape}")
+    if out is not None and len(out) != M.shape[0]:
+        raise PoseError(f"out holds {len(out)} poses for {M.shape[0]} transforms")
+    rows = M.tolist()
+    for i, t in enumerate(rows):
+        reason = _rigid_reason(t, atol)
+        if reason:
+            raise PoseError(f"transform {i} is not rigid: {reason}: {t}")
+    poses = out if out is not None else [Pose() for _ in rows]
+    for pose, t in zip(poses, rows):
+        pos, ori = pose.position, pose.orientation
+        pos.x, pos.y, pos.z = t[0][3], t[1][3], t[2][3]
+        ori.x, ori.y, ori.z, ori.w = _quat_xyzw([t[0][:3], t[1][:3], t[2][:3]])
+    return poses
 
 
 def transform_to_matrix(tf: Transform) -> np.ndarray:
@@ -154,7 +255,7 @@ def matrix_to_transform(T: np.ndarray, *, atol: float = RIGID_ATOL) -> Transform
     """geometry_msgs/Transform of a rigid (4, 4) matrix; raises PoseError if T is not rigid."""
     t, q = _split(T, atol)
     tf = Transform()
-    tf.translation.x, tf.translation.y, tf.translation.z = (float(v) for v in t)
+    tf.translation.x, tf.translation.y, tf.translation.z = t
     tf.rotation = q
     return tf
 
@@ -188,29 +289,54 @@ def matrix_to_transform_stamped(T: np.ndarray, frame_id: str, child_frame_id: st
 # PoseArray
 # ---------------------------------------------------------------------------------------------------------------
 
+def pose_array_positions(msg: PoseArray, *, allow_nonfinite: bool = False) -> np.ndarray:
+    """(N, 3) float64 positions of a PoseArray's poses (orientations are not read).
+
+    Raises PoseError naming the index of the first non-finite position, unless ``allow_nonfinite`` (a tracker
+    sends an unseen marker as a NaN position: see :func:`fiducials_from_pose_array`).
+    """
+    positions = np.empty((len(msg.poses), 3))
+    for i, pose in enumerate(msg.poses):
+        p = pose.position
+        positions[i] = (p.x, p.y, p.z)
+    if not allow_nonfinite:
+        bad = ~np.isfinite(positions).all(axis=1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise PoseError(f"poses[{i}].position {positions[i].tolist()} is not finite")
+    return positions
+
+
 def pose_array_to_numpy(msg: PoseArray) -> tuple[np.ndarray, np.ndarray]:
     """``(positions (N, 3) float64, quats_wxyz (N, 4) float64 unit)`` of a PoseArray.
 
     Raises PoseError naming the index of the first pose with a non-finite position or a zero/non-finite
     quaternion.
     """
-    n = len(msg.poses)
-    positions = np.empty((n, 3))
-    quats = np.empty((n, 4))
+    positions = pose_array_positions(msg)
+    quats = np.empty((len(msg.poses), 4))
     for i, pose in enumerate(msg.poses):
-        p, q = pose.position, pose.orientation
-        positions[i] = (p.x, p.y, p.z)
+        q = pose.orientation
         quats[i] = (q.w, q.x, q.y, q.z)
-    bad = ~np.isfinite(positions).all(axis=1)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise PoseError(f"poses[{i}].position {positions[i].tolist()} is not finite")
     norms = np.linalg.norm(quats, axis=1)
     bad = ~np.isfinite(norms) | (norms < _MIN_QUAT_NORM)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise PoseError(f"poses[{i}].orientation (w, x, y, z) = {quats[i].tolist()} is zero or not finite")
     return positions, quats / norms[:, None]
+
+
+def fiducials_from_pose_array(msg: PoseArray) -> tuple[np.ndarray, np.ndarray]:
+    """Measured markers of a PoseArray: ``(xyz (M, 3) float64, ids (M,) int64)``.
+
+    Id convention (docs/NODES.md): ``poses[i]`` is marker ``i`` (the model's row i). A marker the tracker did not
+    see is sent with a NaN position, which keeps every other marker at its index; those rows (any non-finite
+    position) are left out here (``ids`` says which remain). Orientations are ignored (fiducials are points).
+    The message is not modified.
+    """
+    xyz = pose_array_positions(msg, allow_nonfinite=True)
+    finite = np.isfinite(xyz).all(axis=1)
+    return xyz[finite], np.flatnonzero(finite).astype(np.int64)
 
 
 def numpy_to_pose_array(positions: np.ndarray, quats_wxyz: Optional[np.ndarray] = None, frame_id: str = "",

@@ -6,13 +6,13 @@
 - :class:`Diagnostics` publishes one ``DiagnosticStatus`` at a time on ``/diagnostics``, stamped with the input
   message's stamp, and :meth:`Diagnostics.reject` is the one way a callback reports bad input: a throttled
   log line (one per error kind per period, with a count of the ones it held back) plus an ERROR status.
-- :func:`fiducials_from_pose_array` / :func:`fiducials_from_cloud` read a tracker's measured markers together with
-  their marker ids (the id conventions are below and in docs/NODES.md).
 - :func:`run_node` is the standard ``main()``: ``rclpy.init()``, spin, Ctrl-C and external shutdown are a clean
   exit, a configuration error is one line and exit code 1, and ``destroy_node()`` + ``rclpy.try_shutdown()``
   always run.
 
-This module imports rclpy, so it is not part of the ROS-free conversion layer; nothing in the cores imports it.
+Message <-> numpy conversions are not here: they live in :mod:`rbot_msgs_py.geometry`,
+:mod:`rbot_msgs_py.pointcloud2` and the other conversion modules. This module imports rclpy; nothing in the cores
+imports it.
 """
 from __future__ import annotations
 
@@ -22,21 +22,15 @@ import threading
 import time
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, Pose, PoseArray, Quaternion
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import PointCloud2
-
-from rbot_msgs_py.files import structured_to_xyz
-from rbot_msgs_py.pointcloud2 import PointCloudError, cloud_to_array
 
 __all__ = [
     "LATCHED_QOS",
@@ -48,9 +42,6 @@ __all__ = [
     "NodeConfigError",
     "Parameters",
     "describe",
-    "fiducials_from_cloud",
-    "fiducials_from_pose_array",
-    "matrices_to_poses",
     "run_node",
 ]
 
@@ -257,121 +248,6 @@ class Diagnostics:
         if values:
             vals.update(values)
         self.publish(ERROR, f"rejected {kind}: {reason}", vals, stamp)
-
-
-# ------------------------------------------------------------------------------------------------- batched poses
-def _quat_xyzw(r: list[list[float]]) -> tuple[float, float, float, float]:
-    """Unit quaternion ``(x, y, z, w)`` of a rotation matrix (rows ``r``), Shepperd's method, sign ``w >= 0``."""
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = r
-    tr = m00 + m11 + m22
-    if tr >= m00 and tr >= m11 and tr >= m22:
-        w = 0.5 * math.sqrt(max(1.0 + tr, 0.0))
-        s = 0.25 / w
-        x, y, z = (m21 - m12) * s, (m02 - m20) * s, (m10 - m01) * s
-    elif m00 >= m11 and m00 >= m22:
-        x = 0.5 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
-        s = 0.25 / x
-        w, y, z = (m21 - m12) * s, (m01 + m10) * s, (m02 + m20) * s
-    elif m11 >= m22:
-        y = 0.5 * math.sqrt(max(1.0 - m00 + m11 - m22, 0.0))
-        s = 0.25 / y
-        w, x, z = (m02 - m20) * s, (m01 + m10) * s, (m12 + m21) * s
-    else:
-        z = 0.5 * math.sqrt(max(1.0 - m00 - m11 + m22, 0.0))
-        s = 0.25 / z
-        w, x, y = (m10 - m01) * s, (m02 + m20) * s, (m12 + m21) * s
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if w < 0.0:
-        n = -n
-    return x / n, y / n, z / n, w / n
-
-
-def _rigid_reason(t: list[list[float]], atol: float) -> str | None:
-    if not all(math.isfinite(v) for row in t for v in row):
-        return "not finite"
-    if max(abs(t[3][0]), abs(t[3][1]), abs(t[3][2]), abs(t[3][3] - 1.0)) > atol:
-        return f"bottom row {t[3]} is not [0, 0, 0, 1]"
-    c = [[t[0][j], t[1][j], t[2][j]] for j in range(3)]  # columns of R
-    for i in range(3):
-        for j in range(i, 3):
-            d = c[i][0] * c[j][0] + c[i][1] * c[j][1] + c[i][2] * c[j][2] - (1.0 if i == j else 0.0)
-            if abs(d) > atol:
-                return f"rotation block is not orthonormal (|R^T R - I| = {abs(d):.3g} > {atol:.3g})"
-    det = (c[0][0] * (c[1][1] * c[2][2] - c[1][2] * c[2][1]) - c[0][1] * (c[1][0] * c[2][2] - c[1][2] * c[2][0])
-           + c[0][2] * (c[1][0] * c[2][1] - c[1][1] * c[2][0]))
-    return None if det > 0 else f"rotation block has det {det:.6g} (a reflection)"
-
-
-def matrices_to_poses(T: np.ndarray, out: list[Pose] | None = None, *, atol: float = 1e-6) -> list[Pose]:
-    """geometry_msgs/Pose for each of ``T (k, 4, 4)`` rigid transforms.
-
-    The batched twin of :func:`rbot_msgs_py.geometry.matrix_to_pose` (same rigidity checks, the same quaternion
-    with canonical sign ``w >= 0``, written field by field x, y, z, w) for a node that publishes every link frame
-    at 1 kHz. The chain here is a handful of 4x4s, so plain Python on ``tolist()`` (Shepperd's method, as scipy
-    uses) is several times faster than a numpy or scipy call per message; the tests check it against scipy.
-    ``out``: k Pose messages (the caller's own output buffers) to fill in place instead of building new ones.
-    Raises ValueError naming the first bad matrix, before any ``out`` message is touched.
-    """
-    M = np.asarray(T, dtype=np.float64)
-    if M.ndim != 3 or M.shape[1:] != (4, 4):
-        raise ValueError(f"transforms must be (k, 4, 4), got shape {M.shape}")
-    if out is not None and len(out) != M.shape[0]:
-        raise ValueError(f"out holds {len(out)} poses for {M.shape[0]} transforms")
-    rows = M.tolist()
-    for i, t in enumerate(rows):
-        reason = _rigid_reason(t, atol)
-        if reason:
-            raise ValueError(f"transform {i} is not rigid: {reason}: {t}")
-    poses = out if out is not None else [Pose() for _ in rows]
-    for pose, t in zip(poses, rows):
-        pos, ori = pose.position, pose.orientation
-        pos.x, pos.y, pos.z = t[0][3], t[1][3], t[2][3]
-        ori.x, ori.y, ori.z, ori.w = _quat_xyzw([t[0][:3], t[1][:3], t[2][:3]])
-    return poses
-
-
-# ----------------------------------------------------------------------------------------------------- fiducials
-def fiducials_from_pose_array(msg: PoseArray) -> tuple[np.ndarray, np.ndarray]:
-    """Measured markers of a PoseArray: ``(xyz (M, 3) float64, ids (M,) int64)``.
-
-    Id convention: ``poses[i]`` is marker ``i`` (the model's row i). A marker the tracker did not see is sent
-    with a NaN position, which keeps every other marker at its index; those rows are left out here (``ids``
-    says which remain). Orientations are ignored (fiducials are points). The message is not modified.
-    """
-    n = len(msg.poses)
-    xyz = np.empty((n, 3))
-    for i, pose in enumerate(msg.poses):
-        p = pose.position
-        xyz[i] = (p.x, p.y, p.z)
-    finite = np.isfinite(xyz).all(axis=1)
-    return xyz[finite], np.flatnonzero(finite).astype(np.int64)
-
-
-def fiducials_from_cloud(msg: PointCloud2, id_field: str = "id") -> tuple[np.ndarray, np.ndarray, bool]:
-    """Measured markers of a PointCloud2: ``(xyz (M, 3) float64, ids (M,) int64, has_ids)``.
-
-    Id convention: a numeric field named ``id_field`` (any integer type, or a float holding an integer) gives
-    each point's marker id (the model's row); without it point ``i`` is marker ``i`` and a NaN point marks an
-    unseen marker, as for a PoseArray. Non-finite points are left out. Raises PointCloudError for a malformed
-    cloud or ids that are not non-negative integers.
-    """
-    arr = cloud_to_array(msg).reshape(-1)
-    try:
-        xyz, finite = structured_to_xyz(arr, remove_nonfinite=False)
-    except ValueError as exc:
-        raise PointCloudError(f"fiducial cloud: {exc}") from None
-    has_ids = arr.dtype.names is not None and id_field in arr.dtype.names
-    if has_ids:
-        raw = np.asarray(arr[id_field], dtype=np.float64).reshape(-1)
-        if raw.shape[0] != xyz.shape[0]:
-            raise PointCloudError(f"fiducial cloud: field {id_field!r} must be scalar, got shape {arr[id_field].shape}")
-        good = raw[finite]
-        if not (np.isfinite(good).all() and (good >= 0).all() and (good == np.round(good)).all()):
-            raise PointCloudError(f"fiducial cloud: {id_field!r} must hold non-negative integers, got {good.tolist()}")
-        ids = good.astype(np.int64)
-    else:
-        ids = np.flatnonzero(finite).astype(np.int64)
-    return xyz[finite], ids, has_ids
 
 
 # ------------------------------------------------------------------------------------------------------- main()

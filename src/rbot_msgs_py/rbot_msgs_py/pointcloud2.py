@@ -39,6 +39,7 @@ __all__ = [
     "create_cloud",
     "create_cloud_xyz",
     "array_to_cloud",
+    "fiducials_from_cloud",
 ]
 
 _HOST_BIG = sys.byteorder == "big"
@@ -412,3 +413,35 @@ def create_cloud_xyz(
             raise PointCloudError(f"organized_shape {organized_shape} does not hold {n} points")
         arr = arr.reshape(h, w)
     return array_to_cloud(arr, frame_id, stamp_ns)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# fiducials
+# ---------------------------------------------------------------------------------------------------------------
+
+def fiducials_from_cloud(msg: PointCloud2, id_field: str = "id") -> tuple[np.ndarray, np.ndarray, bool]:
+    """Measured markers of a PointCloud2: ``(xyz (M, 3) float64, ids (M,) int64, has_ids)``.
+
+    Id convention (docs/NODES.md): a numeric field named ``id_field`` (any integer type, or a float holding an
+    integer) gives each point's marker id (the model's row); without it point ``i`` is marker ``i`` and a NaN point
+    marks an unseen marker, as for a PoseArray (:func:`rbot_msgs_py.geometry.fiducials_from_pose_array`).
+    Non-finite points are left out. Raises PointCloudError for a malformed cloud or ids that are not non-negative
+    integers.
+    """
+    arr = cloud_to_array(msg).reshape(-1)
+    try:
+        xyz, finite = structured_to_xyz(arr, remove_nonfinite=False)
+    except ValueError as exc:
+        raise PointCloudError(f"fiducial cloud: {exc}") from None
+    has_ids = arr.dtype.names is not None and id_field in arr.dtype.names
+    if has_ids:
+        raw = np.asarray(arr[id_field], dtype=np.float64).reshape(-1)
+        if raw.shape[0] != xyz.shape[0]:
+            raise PointCloudError(f"fiducial cloud: field {id_field!r} must be scalar, got shape {arr[id_field].shape}")
+        good = raw[finite]
+        if not (np.isfinite(good).all() and (good >= 0).all() and (good == np.round(good)).all()):
+            raise PointCloudError(f"fiducial cloud: {id_field!r} must hold non-negative integers, got {good.tolist()}")
+        ids = good.astype(np.int64)
+    else:
+        ids = np.flatnonzero(finite).astype(np.int64)
+    return xyz[finite], ids, has_ids

@@ -33,6 +33,7 @@ from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, String
 from rbot_kinematics.errors import KinematicsError
 from rbot_kinematics.model import RobotModel, load_model
 from rbot_kinematics.poe import fk_all, jacobian_body, jacobian_space
+from rbot_msgs_py.geometry import matrices_to_poses
 from rbot_msgs_py.joint_state import JointStateError, JointStateMerger
 from rbot_msgs_py.node_utils import (
     LATCHED_QOS,
@@ -41,7 +42,6 @@ from rbot_msgs_py.node_utils import (
     Diagnostics,
     NodeConfigError,
     Parameters,
-    matrices_to_poses,
     run_node,
 )
 from rbot_msgs_py.time import ns_to_time

@@ -30,7 +30,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float64, Header
 
 from rbot_msgs_py.files import read_points, structured_to_xyz
-from rbot_msgs_py.geometry import matrix_to_transform_stamped, pose_array_to_numpy
+from rbot_msgs_py.geometry import fiducials_from_pose_array, matrix_to_transform_stamped, pose_array_to_numpy
 from rbot_msgs_py.node_utils import (
     LATCHED_QOS,
     OK,
@@ -38,10 +38,9 @@ from rbot_msgs_py.node_utils import (
     Diagnostics,
     NodeConfigError,
     Parameters,
-    fiducials_from_cloud,
-    fiducials_from_pose_array,
     run_node,
 )
+from rbot_msgs_py.pointcloud2 import fiducials_from_cloud
 from rbot_msgs_py.time import time_to_ns
 from rbot_registration.errors import EmptyInputError, MismatchedPointsError, TooFewPointsError
 from rbot_registration.paired import PairedResult, register_paired
