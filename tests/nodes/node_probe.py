@@ -5,6 +5,7 @@ Every wait is bounded; every child is stopped (SIGINT, then SIGKILL) by the fixt
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import pathlib
 import sys
@@ -12,6 +13,9 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
 
 from rbot_msgs_py.bag.testing import NodeProcess
 
@@ -36,6 +40,18 @@ def start_node(argv: Sequence[str], ready: str = r"\bready\b", timeout: float = 
         proc.stop(5.0)
         raise
     return proc
+
+
+@contextlib.contextmanager
+def node_running(argv: Sequence[str], ready: str = r"\bready\b", timeout: float = 60.0) -> Iterator[NodeProcess]:
+    """:func:`start_node` for a ``with`` block (a module fixture's body); afterwards the node is stopped and its
+    output must hold no Python traceback."""
+    proc = start_node(argv, ready, timeout)
+    try:
+        yield proc
+    finally:
+        proc.stop(10.0)
+    assert "Traceback" not in proc.output_text(), proc.describe()
 
 
 class Probe:
@@ -151,3 +167,22 @@ def diag_status(items: list[tuple[int, Any]], node: str, stamp: int | None = Non
 
 def diag_values(status: Any) -> dict[str, str]:
     return {kv.key: kv.value for kv in status.values}
+
+
+# Reference readers for what the nodes publish: scipy's Rotation (x, y, z, w), not rbot_msgs_py's own conversion.
+def tf_matrix(msg: Any) -> np.ndarray:
+    """(4, 4) of a TransformStamped's transform."""
+    t, q = msg.transform.translation, msg.transform.rotation
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    T[:3, 3] = [t.x, t.y, t.z]
+    return T
+
+
+def pose_matrix(pose: Any) -> np.ndarray:
+    """(4, 4) of a geometry_msgs/Pose."""
+    T = np.eye(4)
+    q = pose.orientation
+    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()  # scipy: (x, y, z, w)
+    T[:3, 3] = [pose.position.x, pose.position.y, pose.position.z]
+    return T

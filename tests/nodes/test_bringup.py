@@ -11,7 +11,7 @@ from geometry_msgs.msg import PoseArray, PoseStamped, TransformStamped
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState, PointCloud2
 
-from node_probe import node_argv, stamp_ns, start_node
+from node_probe import node_argv, node_running, stamp_ns, start_node, tf_matrix
 from rbot_kinematics.model import load_model
 from rbot_kinematics.poe import fk_all
 from rbot_msgs_py.bag.testing import NodeProcess
@@ -49,21 +49,9 @@ def _bringup_argv(params) -> list[str]:
 def bringup(tmp_path_factory, data_dir):
     params = tmp_path_factory.mktemp("bringup") / "params.yaml"
     params.write_text(PARAMS.format(model=data_dir / "bun0.pcd"))
-    proc = start_node(_bringup_argv(params), ready=r"composed in one process")
-    try:
+    with node_running(_bringup_argv(params), ready=r"composed in one process") as proc:
         proc.wait_for_output(r"model prepared", 30)
         yield proc
-    finally:
-        proc.stop(10.0)
-    assert "Traceback" not in proc.output_text(), proc.describe()
-
-
-def _tf_matrix(msg) -> np.ndarray:
-    t, q = msg.transform.translation, msg.transform.rotation
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-    T[:3, 3] = [t.x, t.y, t.z]
-    return T
 
 
 def test_every_composed_node_answers_with_the_file_parameters(bringup, probe, data_dir) -> None:
@@ -93,7 +81,7 @@ def test_every_composed_node_answers_with_the_file_parameters(bringup, probe, da
     probe.wait_matched(meas)
     msg = numpy_to_pose_array(fid @ T[:3, :3].T + T[:3, 3], frame_id="tracker", stamp_ns=2000 * 10**9)
     got = probe.publish_until(meas, msg, lambda: [t for _, t in tfs if stamp_ns(t) == 2000 * 10**9], 20, "transform")
-    np.testing.assert_allclose(_tf_matrix(got[0]), np.linalg.inv(T), atol=1e-9)
+    np.testing.assert_allclose(tf_matrix(got[0]), np.linalg.inv(T), atol=1e-9)
     assert "ready: horn" in bringup.output_text()
 
     # icp_node: the bunny model from the file, point_to_point.
@@ -107,7 +95,7 @@ def test_every_composed_node_answers_with_the_file_parameters(bringup, probe, da
     cloud = create_cloud_xyz(xyz @ S[:3, :3].T + S[:3, 3], "cam", 3000 * 10**9)
     got = probe.publish_until(scan, cloud, lambda: [t for _, t in icp_tfs if stamp_ns(t) == 3000 * 10**9], 30,
                               "icp transform")
-    E = _tf_matrix(got[0]) @ S
+    E = tf_matrix(got[0]) @ S
     assert np.linalg.norm(E[:3, 3]) < 1e-3 and Rotation.from_matrix(E[:3, :3]).magnitude() < np.radians(0.1)
     assert "ready: point_to_point" in bringup.output_text()
 

@@ -16,11 +16,10 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, PoseStamped, TwistStamped
 from rosbags.highlevel import AnyReader
-from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from node_probe import FIXTURES, diag_status, node_argv, stamp_ns, start_node
+from node_probe import FIXTURES, diag_status, node_argv, node_running, pose_matrix, stamp_ns
 from rbot_kinematics.model import RobotModel
 from rbot_kinematics.poe import ee_twists, fk_all, jacobian_body
 from rbot_msgs_py.bag.testing import play_and_collect
@@ -55,23 +54,11 @@ def arm():
 
 @pytest.fixture(scope="module")
 def fk(probe, arm):
-    proc = start_node(node_argv("rbot_kinematics.nodes.fk_node"))
-    try:
+    with node_running(node_argv("rbot_kinematics.nodes.fk_node")) as proc:
         desc = probe.publisher(String, "/robot_description", LATCHED_QOS)
         desc.publish(String(data=arm["urdf"]))
         proc.wait_for_output(r"chain base_link -> tool0", 30)
         yield proc
-    finally:
-        proc.stop(10.0)
-    assert "Traceback" not in proc.output_text(), proc.describe()
-
-
-def _pose_matrix(pose) -> np.ndarray:
-    T = np.eye(4)
-    q = pose.orientation
-    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()  # scipy: (x, y, z, w)
-    T[:3, 3] = [pose.position.x, pose.position.y, pose.position.z]
-    return T
 
 
 def _expected_states(arm) -> dict[int, tuple[np.ndarray, np.ndarray | None]]:
@@ -106,7 +93,7 @@ def test_arm_bag_outputs_equal_the_core(fk, arm) -> None:
     for _, msg in poses:
         q, _ = expected[stamp_ns(msg)]
         assert msg.header.frame_id == "base_link"
-        np.testing.assert_allclose(_pose_matrix(msg.pose), fk_all(model, q)[-1], atol=1e-9, rtol=0)
+        np.testing.assert_allclose(pose_matrix(msg.pose), fk_all(model, q)[-1], atol=1e-9, rtol=0)
         checked += 1
     assert checked == len(poses)
 
@@ -115,7 +102,7 @@ def test_arm_bag_outputs_equal_the_core(fk, arm) -> None:
         T_all = fk_all(model, q)
         assert len(msg.poses) == len(model.frame_names) == T_all.shape[0]
         for pose, T in zip(msg.poses, T_all):
-            np.testing.assert_allclose(_pose_matrix(pose), T, atol=1e-9, rtol=0)
+            np.testing.assert_allclose(pose_matrix(pose), T, atol=1e-9, rtol=0)
 
     for _, msg in got["/fk_node/ee_twist"]:
         q, qd = expected[stamp_ns(msg)]
@@ -194,7 +181,7 @@ def test_partial_messages_merge_and_unknown_names_are_warned_once(fk, probe, arm
     got = probe.publish_until(pub, b, lambda: [m for _, m in poses if stamp_ns(m) == t0 + 10**9], 10,
                               "the merged ee_pose")
     q = np.array([0.1, -0.5, 0.7, 0.4, -0.2, 0.3])  # names[3:] were sent reversed
-    np.testing.assert_allclose(_pose_matrix(got[0].pose), fk_all(model, q)[-1], atol=1e-9, rtol=0)
+    np.testing.assert_allclose(pose_matrix(got[0].pose), fk_all(model, q)[-1], atol=1e-9, rtol=0)
     probe.wait_for(lambda: "gripper_finger_joint" in fk.output_text(), 5, "the unknown-name warning")
     assert fk.output_text().count("'gripper_finger_joint'") == 1, fk.output_text()[-3000:]
 

@@ -19,7 +19,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 
 from rosbags.highlevel import AnyReader
 
-from node_probe import FIXTURES, diag_status, diag_values, node_argv, stamp_ns, start_node, truth
+from node_probe import FIXTURES, diag_status, diag_values, node_argv, node_running, stamp_ns, tf_matrix, truth
 from rbot_msgs_py.bag.testing import play_and_collect
 from rbot_msgs_py.files import read_pcd, structured_to_xyz
 from rbot_msgs_py.pointcloud2 import cloud_to_xyz, create_cloud_xyz
@@ -51,21 +51,9 @@ def icp_proc(camera):
     argv = node_argv("rbot_registration.nodes.icp_node", "-r", f"~/scan:={SCAN}",
                      "-p", f"model_path:={camera['model_path']}", "-p", "method:=point_to_plane",
                      "-p", "max_correspondence_distance:=0.05", "-p", "publish_aligned:=true")
-    proc = start_node(argv)
-    try:
+    with node_running(argv) as proc:
         proc.wait_for_output(r"model prepared", 60)
         yield proc
-    finally:
-        proc.stop(10.0)
-    assert "Traceback" not in proc.output_text(), proc.describe()
-
-
-def _tf_matrix(msg: TransformStamped) -> np.ndarray:
-    t, q = msg.transform.translation, msg.transform.rotation
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-    T[:3, 3] = [t.x, t.y, t.z]
-    return T
 
 
 def _err(E: np.ndarray) -> tuple[float, float]:
@@ -88,10 +76,10 @@ def test_depth_bag_matches_the_truth(icp_proc, camera) -> None:
     for s in registered:
         msg = tfs[s]
         assert msg.header.frame_id == "model" and msg.child_frame_id == "camera_depth_optical_frame"
-        dt, dr = _err(_tf_matrix(msg) @ frames[s][1])
+        dt, dr = _err(tf_matrix(msg) @ frames[s][1])
         assert dt <= 1e-3 and dr <= 0.1, (s, dt * 1e3, dr)
     for scan in ("kinect_seq_1.pcd", "kinect_seq_2.pcd"):
-        motions = [_tf_matrix(tfs[s]) @ T for s, (sc, T) in frames.items() if sc == scan and s in tfs]
+        motions = [tf_matrix(tfs[s]) @ T for s, (sc, T) in frames.items() if sc == scan and s in tfs]
         assert len(motions) >= 3, scan
         for M in motions[1:]:
             dt, dr = _err(np.linalg.inv(motions[0]) @ M)
@@ -145,7 +133,7 @@ def test_only_the_newest_scan_is_processed(icp_proc, probe, scan0) -> None:
     last = probe.wait_for(lambda: [m for _, m in tfs if stamp_ns(m) == burst[-1]], 30, "the newest scan's transform")
     done = [stamp_ns(m) for _, m in tfs if stamp_ns(m) in burst]
     assert len(done) < len(burst), f"all {len(burst)} scans of the burst were processed: a backlog"
-    dt, dr = _err(_tf_matrix(last[0]) @ T)
+    dt, dr = _err(tf_matrix(last[0]) @ T)
     assert dt <= 1e-3 and dr <= 0.1
     # The node says how many scans it registered; the skipped ones never reached ICP.
     before = diag_values(diag_status(diags, NODE, base)[-1])
@@ -201,7 +189,7 @@ def test_bad_scan_is_rejected_and_the_node_answers_the_next(icp_proc, probe, sca
     good = create_cloud_xyz(xyz, "cam", base + 10**9, organized_shape=shape)
     got = probe.publish_until(pub, good, lambda: [m for _, m in tfs if stamp_ns(m) == base + 10**9], 30,
                               "the next good scan's transform")
-    dt, dr = _err(_tf_matrix(got[0]) @ T)
+    dt, dr = _err(tf_matrix(got[0]) @ T)
     assert dt <= 1e-3 and dr <= 0.1
     assert icp_proc.poll() is None, icp_proc.describe()
 

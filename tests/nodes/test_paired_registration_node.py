@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Float64
 
-from node_probe import FIXTURES, diag_status, diag_values, node_argv, stamp_ns, start_node, truth
+from node_probe import FIXTURES, diag_status, diag_values, node_argv, node_running, stamp_ns, tf_matrix, truth
 from rbot_msgs_py.bag.testing import play_and_collect
 from rbot_msgs_py.geometry import numpy_to_pose_array
 from rbot_msgs_py.node_utils import LATCHED_QOS
@@ -44,23 +44,11 @@ def tracker():
 def paired(probe, tracker):
     argv = node_argv("rbot_registration.nodes.paired_registration_node",
                      "-r", f"~/measured:={MEASURED}", "-r", f"~/model:={MODEL}", "-p", "fle:=0.000433")
-    proc = start_node(argv)
-    try:
+    with node_running(argv) as proc:
         model_pub = probe.publisher(PoseArray, MODEL, LATCHED_QOS)
         model_pub.publish(numpy_to_pose_array(tracker["model"], frame_id="model"))
         proc.wait_for_output(r"model: 7 fiducials in frame 'model'", 20)
         yield proc
-    finally:
-        proc.stop(10.0)
-    assert "Traceback" not in proc.output_text(), proc.describe()
-
-
-def _tf_matrix(msg: TransformStamped) -> np.ndarray:
-    t, q = msg.transform.translation, msg.transform.rotation
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-    T[:3, 3] = [t.x, t.y, t.z]
-    return T
 
 
 def test_tracker_bag_within_the_noise_bounds(paired, tracker) -> None:
@@ -77,7 +65,7 @@ def test_tracker_bag_within_the_noise_bounds(paired, tracker) -> None:
     for _, msg in tfs:
         assert msg.header.frame_id == "model" and msg.child_frame_id == "tracker"
         T_true = frames[stamp_ns(msg)]  # stamped with the measurement's stamp
-        E = _tf_matrix(msg) @ T_true  # T_model_tracker (estimated) @ T_tracker_model (true): identity if exact
+        E = tf_matrix(msg) @ T_true  # T_model_tracker (estimated) @ T_tracker_model (true): identity if exact
         t_err.append(np.linalg.norm(E[:3, :3] @ c + E[:3, 3] - c))
         r_err.append(Rotation.from_matrix(E[:3, :3]).magnitude())
     t_rms, r_rms = math.sqrt(np.mean(np.square(t_err))), math.sqrt(np.mean(np.square(r_err)))
@@ -130,7 +118,7 @@ def test_missing_markers_are_paired_by_id(paired, probe, tracker) -> None:
     msg.poses[2].position.x = msg.poses[2].position.y = msg.poses[2].position.z = math.nan
     got = probe.publish_until(poses_pub, msg, lambda: [m for _, m in tfs if stamp_ns(m) == 7_000_000_000_001], 10,
                               "a transform from a PoseArray with a dropped marker")
-    np.testing.assert_allclose(_tf_matrix(got[0]), np.linalg.inv(T_TRUE), atol=1e-9)
+    np.testing.assert_allclose(tf_matrix(got[0]), np.linalg.inv(T_TRUE), atol=1e-9)
     # PointCloud2 with an id field: a shuffled subset of 5 markers.
     ids = np.array([6, 0, 4, 1, 3], dtype=np.uint32)
     arr = np.zeros(ids.size, dtype=[("x", "f8"), ("y", "f8"), ("z", "f8"), ("id", "u4")])
@@ -139,7 +127,7 @@ def test_missing_markers_are_paired_by_id(paired, probe, tracker) -> None:
     stamp = 7_000_000_000_002
     got = probe.publish_until(cloud_pub, array_to_cloud(arr, "tracker", stamp),
                               lambda: [m for _, m in tfs if stamp_ns(m) == stamp], 10, "a transform from ids")
-    np.testing.assert_allclose(_tf_matrix(got[0]), np.linalg.inv(T_TRUE), atol=1e-9)
+    np.testing.assert_allclose(tf_matrix(got[0]), np.linalg.inv(T_TRUE), atol=1e-9)
 
 
 def _bad_inputs(model: np.ndarray) -> dict[str, tuple[str, object]]:
@@ -199,7 +187,7 @@ def test_bad_input_is_rejected_and_the_node_answers_the_next(paired, probe, trac
     good = numpy_to_pose_array(_measured(tracker["model"]), frame_id="tracker", stamp_ns=base + 2 * 10**9)
     pubs["poses"].publish(good)
     got = _wait_tf(probe, tfs, base + 2 * 10**9)
-    np.testing.assert_allclose(_tf_matrix(got[0]), np.linalg.inv(T_TRUE), atol=1e-9)
+    np.testing.assert_allclose(tf_matrix(got[0]), np.linalg.inv(T_TRUE), atol=1e-9)
     assert not [m for _, m in tfs if stamp_ns(m) == base + 10**9], f"{kind} was answered"
     assert paired.poll() is None, paired.describe()
 
