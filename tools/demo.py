@@ -42,6 +42,8 @@ from std_msgs.msg import Float64  # noqa: E402
 from rbot_kinematics.model import RobotModel  # noqa: E402
 from rbot_kinematics.poe import fk_all  # noqa: E402
 from rbot_msgs_py.bag.testing import NodeProcess, play_and_collect  # noqa: E402
+from rbot_msgs_py.geometry import pose_to_matrix, transform_to_matrix  # noqa: E402
+from rbot_msgs_py.time import time_to_ns  # noqa: E402
 
 PARAMS = """\
 # Written by tools/demo.py: the demo's rbot-bringup parameters (standard ROS 2 params file).
@@ -70,33 +72,15 @@ REMAPS = ["-r", "paired_registration_node:~/measured:=/tracker/fiducials",
           "-r", "icp_node:~/scan:=/camera/depth/points"]
 
 
-def _stamp(msg) -> int:
-    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-
-
-def _tf(msg) -> np.ndarray:
-    t, q = msg.transform.translation, msg.transform.rotation
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-    T[:3, 3] = [t.x, t.y, t.z]
-    return T
-
-
-def _pose(p) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w]).as_matrix()
-    T[:3, 3] = [p.position.x, p.position.y, p.position.z]
-    return T
-
-
 def _status(items, node: str):
     """{stamp: {key: value}} of the node's diagnostics (the last status per stamp)."""
     out = {}
     for _, arr in items:
         for s in arr.status:
             if s.name.startswith(node + ":"):
-                out[_stamp(arr)] = {"level": s.level[0] if isinstance(s.level, bytes) else s.level,
-                                    "message": s.message, **{kv.key: kv.value for kv in s.values}}
+                out[time_to_ns(arr.header.stamp)] = {
+                    "level": s.level[0] if isinstance(s.level, bytes) else s.level,
+                    "message": s.message, **{kv.key: kv.value for kv in s.values}}
     return out
 
 
@@ -119,7 +103,7 @@ def tracker_report(got, truth: dict) -> dict:
     c = model.mean(axis=0)
     t_err, r_err = [], []
     for _, msg in tfs:
-        E = _tf(msg) @ frames[_stamp(msg)]
+        E = transform_to_matrix(msg.transform) @ frames[time_to_ns(msg.header.stamp)]
         t_err.append(np.linalg.norm(E[:3, :3] @ c + E[:3, 3] - c))
         r_err.append(_rot_deg(E[:3, :3]))
     diags = _status(got["/diagnostics"], "paired_registration_node")
@@ -127,8 +111,8 @@ def tracker_report(got, truth: dict) -> dict:
                           for d in diags.values() if "residual[0]" in d])
     fre = np.array([m.data for _, m in got["/paired_registration_node/fre"]])
     last = tfs[-1][1]
-    T_est, T_true = _tf(last), np.linalg.inv(frames[_stamp(last)])
-    d_last = diags.get(_stamp(last), {})
+    T_est, T_true = transform_to_matrix(last.transform), np.linalg.inv(frames[time_to_ns(last.header.stamp)])
+    d_last = diags.get(time_to_ns(last.header.stamp), {})
     n = model.shape[0]
     print("== Tracker -> paired_registration_node (Kabsch), %d fiducials, noise %.2f mm per axis" % (n, sigma * 1e3))
     print(f"   frames answered: {len(tfs)} of {len(frames)} published")
@@ -153,7 +137,7 @@ def tracker_report(got, truth: dict) -> dict:
 
 def icp_report(got, truth: dict, model_scan: str) -> dict:
     frames = sorted((f["stamp_ns"], f["scan"], np.array(f["T_camera_scan"])) for f in truth["camera"]["frames"])
-    tfs = {_stamp(m): m for _, m in got["/icp_node/transform"]}
+    tfs = {time_to_ns(m.header.stamp): m for _, m in got["/icp_node/transform"]}
     diags = _status(got["/diagnostics"], "icp_node")
     if not tfs:
         raise DemoError("icp_node published no transform for the depth bag")
@@ -165,7 +149,7 @@ def icp_report(got, truth: dict, model_scan: str) -> dict:
         if s not in tfs:
             print(f"   {k:5d}  {scan:17s}  " + ("(skipped: newest-scan-only)" if d is None else d["message"]))
             continue
-        E = _tf(tfs[s]) @ T_cs
+        E = transform_to_matrix(tfs[s].transform) @ T_cs
         if scan == model_scan:
             err = f"{np.linalg.norm(E[:3, 3]) * 1e3:.4f} mm, {_rot_deg(E[:3, :3]):.5f} deg"
             rows.append((k, np.linalg.norm(E[:3, 3]) * 1e3, _rot_deg(E[:3, :3])))
@@ -194,11 +178,11 @@ def arm_report(got, urdf: str, bag_states) -> dict:
             expected[stamp] = np.array([pos[n] for n in model.joint_names])
     path = []
     for _, m in poses:
-        T = _pose(m.pose)
-        worst = max(worst, float(np.abs(T - fk_all(model, expected[_stamp(m)])[-1]).max()))
+        T = pose_to_matrix(m.pose)
+        worst = max(worst, float(np.abs(T - fk_all(model, expected[time_to_ns(m.header.stamp)])[-1]).max()))
         path.append(T[:3, 3])
     path = np.array(path)
-    first, last = _pose(poses[0][1].pose), _pose(poses[-1][1].pose)
+    first, last = pose_to_matrix(poses[0][1].pose), pose_to_matrix(poses[-1][1].pose)
     print(f"== Arm -> fk_node (UR5e from the bag's robot_description), {len(poses)} poses for {len(bag_states)} "
           "JointStates")
     for name, T in (("first", first), ("last", last)):
@@ -220,7 +204,7 @@ def _read_arm(bag: pathlib.Path):
             if conn.topic == "/robot_description":
                 urdf = msg.data
             else:
-                states.append((_stamp(msg), list(msg.name), list(msg.position)))
+                states.append((time_to_ns(msg.header.stamp), list(msg.name), list(msg.position)))
     return urdf, states
 
 

@@ -17,24 +17,9 @@ import subprocess
 import sys
 import tempfile
 
+from rbot_msgs_py.demo_nodes import spawn, stop
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
-
-
-def _node(which: str, params: dict, env: dict, out, err) -> subprocess.Popen:
-    args = [sys.executable, "-m", "rbot_msgs_py.demo_nodes", which, "--ros-args"]
-    for k, v in params.items():
-        args += ["-p", f"{k}:={v}"]
-    return subprocess.Popen(args, env=env, stdout=out, stderr=err, text=True, cwd=str(REPO))
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 def _text(f) -> str:
@@ -65,15 +50,16 @@ def main() -> int:
 
     with tempfile.TemporaryFile("w+") as s_out, tempfile.TemporaryFile("w+") as s_err, \
             tempfile.TemporaryFile("w+") as p_err:
-        summary = _node("summary", {"topic": "demo_cloud", "max_messages": opts.messages, "reliable": "true"}, env, s_out, s_err)
-        publisher = _node("publisher", pub_params, env, subprocess.DEVNULL, p_err)
+        summary = spawn("summary", {"topic": "demo_cloud", "max_messages": opts.messages, "reliable": "true"},
+                        env=env, stdout=s_out, stderr=s_err, cwd=str(REPO))
+        publisher = spawn("publisher", pub_params, env=env, stdout=subprocess.DEVNULL, stderr=p_err, cwd=str(REPO))
         try:
             summary.wait(timeout=opts.timeout)
         except subprocess.TimeoutExpired:
             print(f"[demo] fewer than {opts.messages} clouds within {opts.timeout:.0f} s", file=sys.stderr)
         finally:
-            _stop(summary)
-            _stop(publisher)
+            stop(summary)
+            stop(publisher)
         summary_out, summary_err, publisher_err = _text(s_out), _text(s_err), _text(p_err)
 
     got = [json.loads(line) for line in (summary_out or "").splitlines() if line.startswith("{")]

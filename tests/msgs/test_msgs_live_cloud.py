@@ -14,24 +14,9 @@ import sys
 import numpy as np
 import pytest
 
+from rbot_msgs_py.demo_nodes import spawn, stop
+
 pytestmark = [pytest.mark.live, pytest.mark.slow]
-
-
-def _spawn(which, params, out, err):
-    args = [sys.executable, "-m", "rbot_msgs_py.demo_nodes", which, "--ros-args"]
-    for k, v in params.items():
-        args += ["-p", f"{k}:={v}"]
-    return subprocess.Popen(args, stdout=out, stderr=err, env=dict(os.environ), text=True)
-
-
-def _kill(proc):
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
 
 
 def test_kinect_frame_over_dds_equals_file(tmp_path, data_dir):
@@ -42,17 +27,17 @@ def test_kinect_frame_over_dds_equals_file(tmp_path, data_dir):
     topic = f"live_cloud_{os.getpid()}"
     with open(tmp_path / "recv.out", "w+") as r_out, open(tmp_path / "recv.err", "w+") as r_err, \
             open(tmp_path / "pub.err", "w+") as p_err:
-        receiver = _spawn("summary", {"topic": topic, "reliable": "true", "max_messages": 1,
-                                      "save_xyz": str(out_npy)}, r_out, r_err)
-        publisher = _spawn("publisher", {"topic": topic, "reliable": "true", "rate_hz": 2.0, "path": str(pcd),
-                                         "frame_id": "kinect"}, subprocess.DEVNULL, p_err)
+        receiver = spawn("summary", {"topic": topic, "reliable": "true", "max_messages": 1,
+                                     "save_xyz": str(out_npy)}, stdout=r_out, stderr=r_err)
+        publisher = spawn("publisher", {"topic": topic, "reliable": "true", "rate_hz": 2.0, "path": str(pcd),
+                                        "frame_id": "kinect"}, stdout=subprocess.DEVNULL, stderr=p_err)
         try:
             rc = receiver.wait(timeout=90)
         except subprocess.TimeoutExpired:
             rc = None
         finally:
-            _kill(receiver)
-            _kill(publisher)
+            stop(receiver)
+            stop(publisher)
         r_out.seek(0), r_err.seek(0), p_err.seek(0)
         stdout, logs = r_out.read(), r_err.read() + "\n--- publisher ---\n" + p_err.read()
     assert rc == 0, f"receiver did not get a cloud within 90 s (rc={rc}):\n{logs[-3000:]}"

@@ -20,8 +20,9 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import subprocess
 import sys
-from typing import Optional
+from typing import Any, Mapping, Optional
 
 import numpy as np
 import rclpy
@@ -200,6 +201,27 @@ def publisher_main() -> int:
 def summary_main() -> int:
     """Entry point of ``cloud_summary_node``."""
     return _run(CloudSummary)
+
+
+def spawn(which: str, params: Mapping[str, Any], **popen: Any) -> subprocess.Popen:
+    """Start one demo node as its own process: ``python -m rbot_msgs_py.demo_nodes WHICH --ros-args -p k:=v ...``
+    with this interpreter. ``which`` is ``"publisher"`` or ``"summary"``; ``popen`` (stdout, stderr, env, cwd)
+    goes to ``subprocess.Popen`` (text mode)."""
+    args = [sys.executable, "-m", "rbot_msgs_py.demo_nodes", which, "--ros-args"]
+    for k, v in params.items():
+        args += ["-p", f"{k}:={v}"]
+    return subprocess.Popen(args, text=True, **popen)
+
+
+def stop(proc: subprocess.Popen, timeout: float = 5.0) -> None:
+    """SIGTERM a node started by :func:`spawn` if it still runs; SIGKILL it if it has not exited after ``timeout`` s."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=timeout)
 
 
 if __name__ == "__main__":  # python -m rbot_msgs_py.demo_nodes {publisher|summary} [--ros-args ...]
