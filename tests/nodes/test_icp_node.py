@@ -136,8 +136,10 @@ def test_only_the_newest_scan_is_processed(icp_proc, probe, scan0) -> None:
     dt, dr = _err(tf_matrix(last[0]) @ T)
     assert dt <= 1e-3 and dr <= 0.1
     # The node says how many scans it registered; the skipped ones never reached ICP.
-    before = diag_values(diag_status(diags, NODE, base)[-1])
-    after = diag_values(diag_status(diags, NODE, burst[-1])[-1])
+    # The diagnostic of a scan is published just after its transform: wait for it, don't race it.
+    before = diag_values(probe.wait_for(lambda: diag_status(diags, NODE, base), 10, "the first scan's diagnostic")[-1])
+    after = diag_values(probe.wait_for(lambda: diag_status(diags, NODE, burst[-1]), 10,
+                                       "the newest scan's diagnostic")[-1])
     assert int(after["processed_scans"]) - int(before["processed_scans"]) == len(done)
 
 
