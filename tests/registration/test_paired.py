@@ -22,7 +22,6 @@ from rbot_registration.paired import (
     horn_batched,
     kabsch,
     kabsch_batched,
-    quaternion_to_matrix,
     register_paired,
 )
 
@@ -150,11 +149,10 @@ def test_reflected_and_planar_inputs_give_proper_rotations(fn):
     np.testing.assert_allclose(res.R, R, atol=1e-10)
 
 
-def test_quaternion_to_matrix_matches_scipy():
-    q = Rotation.random(50, random_state=5)
-    np.testing.assert_allclose(quaternion_to_matrix(q.as_quat(scalar_first=True)), q.as_matrix(), atol=1e-14)
+def test_result_quaternion_matches_its_rotation():
     res = horn(*_problem(np.random.default_rng(5))[:2])
-    np.testing.assert_allclose(quaternion_to_matrix(res.quaternion_wxyz), res.R, atol=1e-14)
+    np.testing.assert_allclose(Rotation.from_quat(res.quaternion_wxyz, scalar_first=True).as_matrix(), res.R,
+                               atol=1e-14)
     k = kabsch(*_problem(np.random.default_rng(5))[:2])
     np.testing.assert_allclose(k.quaternion_wxyz, Rotation.from_matrix(k.R).as_quat(scalar_first=True, canonical=True),
                                atol=1e-12)

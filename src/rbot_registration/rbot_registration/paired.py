@@ -52,6 +52,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from rbot_kinematics.rotations import matrix_from_quaternion, quaternion_from_matrix
+
 from .errors import (
     DegenerateConfigurationError,
     InvalidWeightsError,
@@ -70,7 +72,6 @@ __all__ = [
     "kabsch_batched",
     "horn_batched",
     "expected_tre",
-    "quaternion_to_matrix",
     "DEGENERACY_TOL",
 ]
 
@@ -179,48 +180,6 @@ class BatchedPairedResult:
 
 
 # --------------------------------------------------------------------------------------------------- helpers
-def quaternion_to_matrix(q) -> np.ndarray:
-    """Rotation matrix of unit quaternion(s) ``q`` (..., 4), Hamilton, (w, x, y, z) -> (..., 3, 3).
-
-    The correct form of seed eq. 3.1.18 (see the module docstring for the two wrong entries there).
-    """
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    R = np.empty(q.shape[:-1] + (3, 3))
-    R[..., 0, 0] = w * w + x * x - y * y - z * z
-    R[..., 0, 1] = 2 * (x * y - w * z)
-    R[..., 0, 2] = 2 * (x * z + w * y)
-    R[..., 1, 0] = 2 * (x * y + w * z)
-    R[..., 1, 1] = w * w - x * x + y * y - z * z
-    R[..., 1, 2] = 2 * (y * z - w * x)
-    R[..., 2, 0] = 2 * (x * z - w * y)
-    R[..., 2, 1] = 2 * (y * z + w * x)
-    R[..., 2, 2] = w * w - x * x - y * y + z * z
-    return R
-
-
-def _matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation -> (4,) unit quaternion (w, x, y, z) with w >= 0 (Shepperd's stable branch choice)."""
-    tr = np.trace(R)
-    diag = np.diag(R)
-    k = int(np.argmax(np.concatenate([[tr], diag])))
-    if k == 0:
-        w = 0.5 * np.sqrt(max(1.0 + tr, 0.0))
-        q = np.array([w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)])
-    else:
-        i = k - 1
-        j, m = (i + 1) % 3, (i + 2) % 3
-        r = 0.5 * np.sqrt(max(1.0 + R[i, i] - R[j, j] - R[m, m], 0.0))
-        q = np.empty(4)
-        q[1 + i] = r
-        q[0] = (R[m, j] - R[j, m]) / (4 * r)
-        q[1 + j] = (R[j, i] + R[i, j]) / (4 * r)
-        q[1 + m] = (R[m, i] + R[i, m]) / (4 * r)
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
-
-
 def _horn_matrix(H: np.ndarray) -> np.ndarray:
     """Seed eq. 3.2.30 / Horn 1987's N, for cross-covariance(s) ``H = sum w q' m'^T`` (..., 3, 3) -> (..., 4, 4).
 
@@ -366,12 +325,12 @@ def _solve(model, measured, weights, with_scale, method, targets, fle, degenerac
     if method == "kabsch":
         dd = np.sign(np.linalg.det(Vt.T @ U.T))
         R = Vt.T @ np.diag([1.0, 1.0, dd if dd != 0 else 1.0]) @ U.T
-        q_wxyz = _matrix_to_quaternion(R)
+        q_wxyz = quaternion_from_matrix(R)
     else:  # horn
         N = _horn_matrix(H)
         evals, evecs = np.linalg.eigh(N)
         q_wxyz = evecs[:, -1] * (1.0 if evecs[0, -1] >= 0 else -1.0)
-        R = quaternion_to_matrix(q_wxyz)
+        R = matrix_from_quaternion(q_wxyz)
     sq = float(np.einsum("i,ij,ij->", w, qc, qc))  # sum w |q'|^2
     s = float(np.einsum("ij,ij->", mc, (qc * w[:, None]) @ R.T) / sq) if with_scale else 1.0  # eq. 3.2.27
     if with_scale and not s > 0:
@@ -589,7 +548,7 @@ def horn_batched(model, measured, weights=None, with_scale: bool = False, on_deg
     bt = _batched_cov(m, q, w)
     N = _horn_matrix(bt.H)
     lam, vec = np.linalg.eigh(N)  # ascending
-    R = quaternion_to_matrix(vec[..., -1])
+    R = matrix_from_quaternion(vec[..., -1])
     num = lam[:, 3] - lam[:, 0]
     den = lam[:, 3] - lam[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
