@@ -422,7 +422,7 @@ def create_cloud_xyz(
 def fiducials_from_cloud(msg: PointCloud2, id_field: str = "id") -> tuple[np.ndarray, np.ndarray, bool]:
     """Measured markers of a PointCloud2: ``(xyz (M, 3) float64, ids (M,) int64, has_ids)``.
 
-    Id convention (docs/NODES.md): a numeric field named ``id_field`` (any integer type, or a float holding an
+    Id convention (README, paired_registration_node): a numeric field named ``id_field`` (any integer type, or a float holding an
     integer) gives each point's marker id (the model's row); without it point ``i`` is marker ``i`` and a NaN point
     marks an unseen marker, as for a PoseArray (:func:`rbot_msgs_py.geometry.fiducials_from_pose_array`).
     Non-finite points are left out. Raises PointCloudError for a malformed cloud or ids that are not non-negative
