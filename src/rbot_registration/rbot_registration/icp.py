@@ -139,7 +139,9 @@ class Target:
     tree: KdTree | None = field(default=None, repr=False)
     surface: TriangleMesh | SegmentSet | None = field(default=None, repr=False)
     directions: np.ndarray | None = field(default=None, repr=False)
-    # (M, 6) [points | normals], so one gather fetches both; and whether every normal is usable.
+    # (6, M) rows [points; normals] (transposed), so one gather fetches both as contiguous rows (the
+    # point-to-plane arithmetic then runs on whole rows, ~3x faster than on the columns of an (n, 3) array);
+    # and whether every normal is usable.
     stacked: np.ndarray | None = field(default=None, repr=False)
     normals_all_valid: bool = field(default=False, repr=False)
 
@@ -200,7 +202,9 @@ def prepare_target(model, normals=None, settings: IcpSettings = IcpSettings()) -
         nrm = estimate_normals(pts, k=settings.normal_k, radius=settings.normal_radius, tree=tree)
     if nrm is None:
         return Target(kind="points", points=_readonly(pts), tree=tree)
-    stacked = _readonly(np.concatenate([pts, nrm], axis=1))
+    stacked = np.empty((6, pts.shape[0]))
+    stacked[:3], stacked[3:] = pts.T, nrm.T
+    stacked = _readonly(stacked)
     return Target(kind="points", points=_readonly(pts), normals=_readonly(nrm), tree=tree, stacked=stacked,
                   normals_all_valid=bool(np.isfinite(nrm).all()))
 
@@ -268,6 +272,7 @@ class _Matches(NamedTuple):
     feature: np.ndarray  # (n,) index of the target point / face / segment
     mse: float
     fitness: float
+    pT: np.ndarray | None = None  # (3, n) rows of the moved matched source points (point-to-plane)
 
 
 def _check_init(init) -> np.ndarray:
@@ -298,9 +303,12 @@ def _log_so3_norm(R: np.ndarray) -> float:
 
 
 def _cross_rows(p: np.ndarray, n: np.ndarray, out: np.ndarray) -> None:
-    out[:, 0] = p[:, 1] * n[:, 2] - p[:, 2] * n[:, 1]
-    out[:, 1] = p[:, 2] * n[:, 0] - p[:, 0] * n[:, 2]
-    out[:, 2] = p[:, 0] * n[:, 1] - p[:, 1] * n[:, 0]
+    """``out = p × n`` column by column, for (3, n) rows (contiguous rows: ~3x faster than on (n, 3))."""
+    tmp = np.empty(p.shape[1])
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        np.multiply(p[j], n[k], out=out[i])
+        np.multiply(p[k], n[j], out=tmp)
+        out[i] -= tmp
 
 
 def _kernel_weights(r: np.ndarray, settings: IcpSettings) -> np.ndarray | None:
@@ -319,13 +327,15 @@ def _kernel_weights(r: np.ndarray, settings: IcpSettings) -> np.ndarray | None:
 
 
 def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bool,
-           nearest: TrackedNearest | None = None) -> _Matches:
+           nearest: TrackedNearest | None = None, final: bool = False) -> _Matches:
+    """Correspondences of the moved source ``P`` (n, 3). ``final``: no later iteration will match again (the
+    neighbour tracker then skips the bookkeeping that only pays off at the next call)."""
     n_src = P.shape[0]
     maxd = settings.max_correspondence_distance
-    nrm = None
+    nT = pT = None
     if tgt.kind == "points":
         if nearest is not None:
-            d2, idx = nearest.query(P)
+            d2, idx = nearest.query(P, final=final)
         else:
             d2, idx = tgt.tree.query(P, k=1, max_distance=maxd, squared=True)
         found = idx < tgt.tree.n
@@ -336,8 +346,8 @@ def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bo
             feature = idx[sel]
             d2 = d2[sel]
         if point_to_plane:
-            g = np.take(tgt.stacked, feature, axis=0)
-            q, nrm = g[:, :3], g[:, 3:]
+            g = np.take(tgt.stacked, feature, axis=1)  # (6, n): rows q and normals, contiguous
+            qT, nT = g[:3], g[3:]
         else:
             q = np.take(tgt.points, feature, axis=0)
     else:
@@ -347,16 +357,16 @@ def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bo
         q = res.points[sel]
         d2 = res.distances[sel] ** 2
         if point_to_plane:
-            nrm = tgt.normals[feature]
+            qT, nT = np.ascontiguousarray(q.T), np.ascontiguousarray(tgt.normals[feature].T)
     if point_to_plane:
-        ok = None if tgt.normals_all_valid else np.isfinite(nrm[:, 0]) & (np.abs(nrm).sum(axis=1) > 0)
+        ok = None if tgt.normals_all_valid else np.isfinite(nT[0]) & (np.abs(nT).sum(axis=0) > 0)
         if ok is not None and not ok.all():
             keep = np.flatnonzero(ok)
             sel = keep if sel is None else sel[keep]
-            feature, q, nrm, d2 = feature[keep], q[keep], nrm[keep], d2[keep]
-        Ps = P if sel is None else P[sel]
-        e = Ps - q
-        r = np.einsum("ij,ij->i", e, nrm)
+            feature, qT, nT, d2 = feature[keep], qT[:, keep], nT[:, keep], d2[keep]
+        pT = np.ascontiguousarray((P if sel is None else P[sel]).T)  # (3, n) rows
+        e = pT - qT
+        r = np.einsum("ij,ij->j", e, nT)
         r2 = r * r
     else:
         r2 = d2
@@ -367,33 +377,54 @@ def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bo
             keep = np.argpartition(r2, keep_n - 1)[:keep_n]
             keep.sort()
             sel = keep if sel is None else sel[keep]
-            feature, q, d2, r2 = feature[keep], q[keep], d2[keep], r2[keep]
-            if nrm is not None:
-                nrm, r = nrm[keep], r[keep]
+            feature, d2, r2 = feature[keep], d2[keep], r2[keep]
+            if point_to_plane:
+                qT, nT, pT, r = qT[:, keep], nT[:, keep], pT[:, keep], r[keep]
+            else:
+                q = q[keep]
     if r is None:
         r = np.sqrt(r2)
     w = _kernel_weights(r, settings)
     if w is not None and not (w > 0).all():
         keep = np.flatnonzero(w > 0)
         sel = keep if sel is None else sel[keep]
-        feature, q, d2, r2, r, w = feature[keep], q[keep], d2[keep], r2[keep], r[keep], w[keep]
-        if nrm is not None:
-            nrm = nrm[keep]
+        feature, d2, r2, r, w = feature[keep], d2[keep], r2[keep], r[keep], w[keep]
+        if point_to_plane:
+            qT, nT, pT = qT[:, keep], nT[:, keep], pT[:, keep]
+        else:
+            q = q[keep]
+    if point_to_plane:
+        q = qT.T
     need = 6 if point_to_plane else 3
     if r.size < need:
         raise ConvergenceError(
             f"ICP found {r.size} correspondences (need >= {need}) among {n_src} source points within "
             f"max_correspondence_distance={maxd} m: the initial guess is too far off or the distance too small")
-    return _Matches(sel, q, nrm, r, d2, w, feature, float(r2.mean()), r.size / n_src)
+    return _Matches(sel, q, None if nT is None else nT.T, r, d2, w, feature, float(r2.mean()), r.size / n_src, pT)
 
 
-def _kabsch_step(src: np.ndarray, m: _Matches) -> np.ndarray:
-    """Weighted closed-form (Kabsch/Umeyama, seed 3.2.1) from the initial source points to their matches."""
+def _mean_rows(a: np.ndarray) -> np.ndarray:
+    """Mean of the rows of an (n, 3) array (a BLAS product: ~10x faster than ``a.mean(axis=0)``)."""
+    return np.ones(a.shape[0]) @ a / a.shape[0]
+
+
+def _kabsch_step(src: np.ndarray, m: _Matches, src_centred: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Weighted closed-form (Kabsch/Umeyama, seed 3.2.1) from the initial source points to their matches.
+
+    ``src_centred``: ``(centroid, src - centroid)`` of the whole source, reused across iterations when every
+    point is matched with unit weight."""
     p = src if m.sel is None else src[m.sel]
     q = m.q
     if m.w is None:
-        pc, qc = p.mean(axis=0), q.mean(axis=0)
-        C = (p - pc).T @ (q - qc)  # centred first: no cancellation for clouds far from the origin
+        # Centred first: no cancellation for clouds far from the origin. Σ (pᵢ - p̄)(qᵢ - q̄)ᵀ =
+        # Σ (pᵢ - p̄) qᵢᵀ - (Σ (pᵢ - p̄)) q̄ᵀ, and the last sum is ~0 (kept: it removes the rounding).
+        if m.sel is None and src_centred is not None:
+            pc, pcen = src_centred
+        else:
+            pc = _mean_rows(p)
+            pcen = p - pc
+        qc = _mean_rows(q)
+        C = pcen.T @ q - np.outer(np.ones(pcen.shape[0]) @ pcen, qc)
     else:
         wsum = float(m.w.sum())
         pc, qc = m.w @ p / wsum, m.w @ q / wsum
@@ -407,13 +438,11 @@ def _kabsch_step(src: np.ndarray, m: _Matches) -> np.ndarray:
     return T
 
 
-def _plane_rows(P: np.ndarray, m: _Matches, origin: np.ndarray | None = None) -> np.ndarray:
-    p = P if m.sel is None else P[m.sel]
-    if origin is not None:
-        p = p - origin
-    J = np.empty((p.shape[0], 6))
-    _cross_rows(p, m.n, J[:, :3])
-    J[:, 3:] = m.n
+def _plane_jacobian(pT: np.ndarray, nT: np.ndarray) -> np.ndarray:
+    """(6, n) point-to-plane Jacobian rows ``[p × n; n]`` from (3, n) rows of points and normals."""
+    J = np.empty((6, pT.shape[1]))
+    _cross_rows(pT, nT, J[:3])
+    J[3:] = nT
     return J
 
 
@@ -429,14 +458,15 @@ def _gauss_newton_step(P: np.ndarray, m: _Matches) -> np.ndarray:
 
     Linearised about the matched points' centroid ``c`` (well conditioned however far the cloud is from the
     origin): ``p' ≈ p + ω × (p - c) + v``, rows ``[(p - c) × n; n]``, residuals ``n · (p - y)``; then
-    ``U = (R(ω), c - R c + v)``, i.e. the rotation taken about ``c``.
+    ``U = (R(ω), c - R c + v)``, i.e. the rotation taken about ``c``. Uses the matches' (3, n) rows ``m.pT``
+    of the moved source points (``P`` is the whole moved source, for the signature's sake).
     """
-    p = P if m.sel is None else P[m.sel]
-    c = p.mean(axis=0)
-    J = _plane_rows(P, m, origin=c)
-    Jw = J if m.w is None else J * m.w[:, None]
-    H = Jw.T @ J
-    g = Jw.T @ m.r
+    pT = m.pT
+    c = pT.sum(axis=1) / pT.shape[1]
+    J = _plane_jacobian(pT - c[:, None], m.n.T)
+    Jw = J if m.w is None else J * m.w
+    H = Jw @ J.T
+    g = Jw @ m.r
     xi = -_solve_psd(H, g)
     R = _exp_so3(xi[:3])
     U = np.eye(4)
@@ -468,24 +498,23 @@ def _quality(P: np.ndarray, m: _Matches, tgt: Target, settings: IcpSettings):
     w = np.ones(p.shape[0]) if m.w is None else m.w
     wsum = float(w.sum())
     centroid = w @ p / wsum
-    length = math.sqrt(max(float(w @ ((p - centroid) ** 2).sum(axis=1)) / wsum, 1e-24))
+    e = p - centroid
+    length = math.sqrt(max(float(w @ np.einsum("ij,ij->i", e, e)) / wsum, 1e-24))
     n_match = p.shape[0]
     if m.n is not None or (tgt.kind in ("points", "mesh") and tgt.normals is not None):
-        nrm = m.n if m.n is not None else tgt.normals[m.feature]
-        nrm = np.where(np.isfinite(nrm), nrm, 0.0)
-        J = np.empty((n_match, 6))
-        _cross_rows(p, nrm, J[:, :3])
-        J[:, 3:] = nrm
-        H = (J * w[:, None]).T @ J
-        r = np.einsum("ij,ij->i", p - m.q, nrm)
+        nT = m.n.T if m.n is not None else np.ascontiguousarray(tgt.normals[m.feature].T)
+        if not np.isfinite(nT).all():
+            nT = np.where(np.isfinite(nT), nT, 0.0)
+        pT = m.pT if m.pT is not None else np.ascontiguousarray(p.T)
+        J = _plane_jacobian(pT, nT)
+        H = (J * w) @ J.T
+        r = np.einsum("ij,ij->j", pT - m.q.T, nT)
         dof = n_match - 6
         basis = "point-to-plane"
     elif tgt.kind == "segments":
         d = tgt.directions[m.feature]
-        u = np.empty((n_match, 6))
-        _cross_rows(p, d, u[:, :3])  # Jᵢᵀ d = [p × d; d]
-        u[:, 3:] = d
-        H = _p2p_hessian(p, w) - (u * w[:, None]).T @ u
+        u = _plane_jacobian(np.ascontiguousarray(p.T), np.ascontiguousarray(d.T))  # Jᵢᵀ d = [p × d; d]
+        H = _p2p_hessian(p, w) - (u * w) @ u.T
         e = p - m.q
         r = np.sqrt(np.maximum((e * e).sum(axis=1) - np.einsum("ij,ij->i", e, d) ** 2, 0.0))
         dof = 2 * n_match - 6
@@ -564,6 +593,10 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
         np.add(P, T_[:3, 3], out=P)
 
     move(T)
+    src_centred = None
+    if not p2plane:
+        c = _mean_rows(src)
+        src_centred = (c, src - c)
     nearest = TrackedNearest(tgt.tree, settings.max_correspondence_distance) if tgt.kind == "points" else None
     m = _match(P, tgt, settings, p2plane, nearest)
     history: list[IcpIteration] = []
@@ -573,12 +606,13 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
             U = _gauss_newton_step(P, m)
             T_new = U @ T
         else:
-            T_new = _kabsch_step(src, m)
+            T_new = _kabsch_step(src, m, src_centred)
             U = T_new @ np.linalg.inv(T)
         delta = math.hypot(_log_so3_norm(U[:3, :3]), float(np.linalg.norm(U[:3, 3])))
         T = T_new
         move(T)
-        m_new = _match(P, tgt, settings, p2plane, nearest)
+        final = delta < settings.transform_epsilon or it == settings.max_iterations
+        m_new = _match(P, tgt, settings, p2plane, nearest, final=final)
         record = IcpIteration(m_new.mse, m_new.fitness, delta)
         history.append(record)
         if progress is not None:

@@ -147,37 +147,58 @@ class TrackedNearest:
         passed = np.where(hit, (lower > 0) & (d2 < lower * lower), lower > self.max_distance)
         return float(np.mean(passed)) > 0.75  # below that, the bookkeeping costs more than it saves
 
-    def query(self, points: np.ndarray):
+    def query(self, points: np.ndarray, final: bool = False):
         """Nearest target point of each row of ``points`` (M, 3): ``(d2 (M,) squared distance, index (M,))``,
         index ``tree.n`` and ``d2 = inf`` where nothing lies within ``max_distance``. The same answer as
-        ``tree.query(points, 1, max_distance)`` (up to ties between equidistant points)."""
+        ``tree.query(points, 1, max_distance)`` (up to ties between equidistant points).
+
+        ``final=True`` says no call will follow (ICP's last match): the certificate is still used if it is on,
+        but nothing is searched or stored for a next call (re-searches are one-neighbour searches)."""
         p = np.ascontiguousarray(points, dtype=np.float64)
         self.calls += 1
         n = self.tree.n
+        gate = True
         if self._j is not None and self._prev is not None and self._prev.shape == p.shape:
-            step = p - self._prev
-            self._lower -= np.sqrt(np.einsum("ij,ij->i", step, step))
             j, lower = self._j, self._lower
+            step = p - self._prev
+            lower -= np.sqrt(np.einsum("ij,ij->i", step, step))
             hit = j < n
-            e = p - np.take(self.tree.points, np.where(hit, j, 0), axis=0)
-            d2 = np.where(hit, np.einsum("ij,ij->i", e, e), np.inf)
-            ok = np.where(hit, (lower > 0) & (d2 < lower * lower), lower > self.max_distance)
+            all_hit = bool(hit.all())
+            e = np.take(self.tree.points, j if all_hit else np.where(hit, j, 0), axis=0)
+            np.subtract(p, e, out=e)
+            d2 = np.einsum("ij,ij->i", e, e)
+            if all_hit:  # lower <= 0 certifies nothing: clamp it to 0, and d2 < 0 is never true
+                bound2 = np.maximum(lower, 0.0)
+                ok = d2 < np.multiply(bound2, bound2, out=bound2)
+            else:
+                d2[~hit] = np.inf
+                ok = np.where(hit, (lower > 0) & (d2 < lower * lower), lower > self.max_distance)
             redo = np.flatnonzero(~ok)
-            if redo.size:
+            if redo.size and final:
+                d2r, jr = self.tree.query(p[redo], k=1, max_distance=self.max_distance, squared=True)
+                j[redo], d2[redo] = jr, d2r
+                self.searched += redo.size
+            elif redo.size:
                 jr, lr, d2r = self._search2(p[redo])
                 j[redo], lower[redo], d2[redo] = jr, lr, d2r
-            idx = j.copy()
+            idx = j if final else j.copy()
             if redo.size > (1.0 - self._min_pass) * p.shape[0]:
                 self._j = self._lower = None  # mostly failing: plain searches until the motion settles
-        elif self._worth_tracking(p):
+        elif not final and self._worth_tracking(p):
             self._j, self._lower, d2 = self._search2(p)
             idx = self._j.copy()
         else:
             self._j = self._lower = None
             d2, idx = self.tree.query(p, k=1, max_distance=self.max_distance, squared=True)
             self.searched += p.shape[0]
-        self._prev = p.copy()
-        if np.isfinite(self.max_distance):
+            gate = False  # the search was bounded by max_distance itself
+        if final:
+            self._prev = self._j = self._lower = None
+        elif self._prev is not None and self._prev.shape == p.shape:
+            np.copyto(self._prev, p)
+        else:
+            self._prev = p.copy()
+        if gate and np.isfinite(self.max_distance):
             gated = ~(d2 <= self.max_distance * self.max_distance)
             if gated.any():
                 idx[gated] = n
