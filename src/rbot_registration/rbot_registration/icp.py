@@ -197,7 +197,7 @@ def prepare_target(model, normals=None, settings: IcpSettings = IcpSettings()) -
     tree = KdTree(pts)
     if nrm is not None:
         with np.errstate(invalid="ignore", divide="ignore"):
-            nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+            nrm = nrm * (1.0 / np.sqrt(np.einsum("ij,ij->i", nrm, nrm)))[:, None]
     elif settings.method == "point_to_plane":
         nrm = estimate_normals(pts, k=settings.normal_k, radius=settings.normal_radius, tree=tree)
     if nrm is None:
@@ -273,6 +273,9 @@ class _Matches(NamedTuple):
     mse: float
     fitness: float
     pT: np.ndarray | None = None  # (3, n) rows of the moved matched source points (point-to-plane)
+    # (9, n) point-to-plane work rows: q (0-2), normals (3-5), then three scratch rows that the Gauss-Newton
+    # step fills with p × n, so that rows 3-8 are its Jacobian [n; p × n] without a copy.
+    rows: np.ndarray | None = None
 
 
 def _check_init(init) -> np.ndarray:
@@ -332,7 +335,7 @@ def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bo
     neighbour tracker then skips the bookkeeping that only pays off at the next call)."""
     n_src = P.shape[0]
     maxd = settings.max_correspondence_distance
-    nT = pT = None
+    rows = pT = None
     if tgt.kind == "points":
         if nearest is not None:
             d2, idx = nearest.query(P, final=final)
@@ -346,8 +349,8 @@ def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bo
             feature = idx[sel]
             d2 = d2[sel]
         if point_to_plane:
-            g = np.take(tgt.stacked, feature, axis=1)  # (6, n): rows q and normals, contiguous
-            qT, nT = g[:3], g[3:]
+            rows = np.empty((9, feature.size))
+            np.take(tgt.stacked, feature, axis=1, out=rows[:6], mode="clip")  # q, n ("clip": no buffer)
         else:
             q = np.take(tgt.points, feature, axis=0)
     else:
@@ -357,20 +360,23 @@ def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bo
         q = res.points[sel]
         d2 = res.distances[sel] ** 2
         if point_to_plane:
-            qT, nT = np.ascontiguousarray(q.T), np.ascontiguousarray(tgt.normals[feature].T)
+            rows = np.empty((9, feature.size))
+            rows[:3], rows[3:6] = q.T, tgt.normals[feature].T
     if point_to_plane:
-        ok = None if tgt.normals_all_valid else np.isfinite(nT[0]) & (np.abs(nT).sum(axis=0) > 0)
+        ok = None if tgt.normals_all_valid else np.isfinite(rows[3]) & (np.abs(rows[3:6]).sum(axis=0) > 0)
         if ok is not None and not ok.all():
             keep = np.flatnonzero(ok)
             sel = keep if sel is None else sel[keep]
-            feature, qT, nT, d2 = feature[keep], qT[:, keep], nT[:, keep], d2[keep]
+            feature, rows, d2 = feature[keep], rows[:, keep], d2[keep]
         pT = np.ascontiguousarray((P if sel is None else P[sel]).T)  # (3, n) rows
-        e = pT - qT
-        r = np.einsum("ij,ij->j", e, nT)
-        r2 = r * r
+        e = np.subtract(pT, rows[:3], out=rows[6:])  # scratch rows
+        r = np.einsum("ij,ij->j", e, rows[3:6])
+        r2 = None  # r * r, formed only when needed
     else:
         r2 = d2
         r = None
+    if r2 is None and (settings.trim_fraction < 1.0 or settings.kernel != "none"):
+        r2 = r * r
     if settings.trim_fraction < 1.0 and r2.size:
         keep_n = max(1, int(math.ceil(settings.trim_fraction * r2.size)))
         if keep_n < r2.size:
@@ -379,7 +385,7 @@ def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bo
             sel = keep if sel is None else sel[keep]
             feature, d2, r2 = feature[keep], d2[keep], r2[keep]
             if point_to_plane:
-                qT, nT, pT, r = qT[:, keep], nT[:, keep], pT[:, keep], r[keep]
+                rows, pT, r = rows[:, keep], pT[:, keep], r[keep]
             else:
                 q = q[keep]
     if r is None:
@@ -390,17 +396,18 @@ def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bo
         sel = keep if sel is None else sel[keep]
         feature, d2, r2, r, w = feature[keep], d2[keep], r2[keep], r[keep], w[keep]
         if point_to_plane:
-            qT, nT, pT = qT[:, keep], nT[:, keep], pT[:, keep]
+            rows, pT = rows[:, keep], pT[:, keep]
         else:
             q = q[keep]
     if point_to_plane:
-        q = qT.T
+        q = rows[:3].T
     need = 6 if point_to_plane else 3
     if r.size < need:
         raise ConvergenceError(
             f"ICP found {r.size} correspondences (need >= {need}) among {n_src} source points within "
             f"max_correspondence_distance={maxd} m: the initial guess is too far off or the distance too small")
-    return _Matches(sel, q, None if nT is None else nT.T, r, d2, w, feature, float(r2.mean()), r.size / n_src, pT)
+    mse = float(r2.mean()) if r2 is not None else float(np.dot(r, r)) / r.size
+    return _Matches(sel, q, None if rows is None else rows[3:6].T, r, d2, w, feature, mse, r.size / n_src, pT, rows)
 
 
 def _mean_rows(a: np.ndarray) -> np.ndarray:
@@ -461,13 +468,14 @@ def _gauss_newton_step(P: np.ndarray, m: _Matches) -> np.ndarray:
     ``U = (R(ω), c - R c + v)``, i.e. the rotation taken about ``c``. Uses the matches' (3, n) rows ``m.pT``
     of the moved source points (``P`` is the whole moved source, for the signature's sake).
     """
-    pT = m.pT
+    pT, rows = m.pT, m.rows
     c = pT.sum(axis=1) / pT.shape[1]
-    J = _plane_jacobian(pT - c[:, None], m.n.T)
+    _cross_rows(pT - c[:, None], rows[3:6], rows[6:])
+    J = rows[3:]  # [n; (p - c) × n]: the Jacobian with v first, so the twist comes out as [v; ω]
     Jw = J if m.w is None else J * m.w
     H = Jw @ J.T
     g = Jw @ m.r
-    xi = -_solve_psd(H, g)
+    xi = -_solve_psd(H, g)[_V_LAST]
     R = _exp_so3(xi[:3])
     U = np.eye(4)
     U[:3, :3] = R
@@ -483,13 +491,16 @@ def _p2p_hessian(p: np.ndarray, w: np.ndarray) -> np.ndarray:
     """``Σ wᵢ Jᵢᵀ Jᵢ`` with ``Jᵢ = [−[pᵢ]×, I]`` (the derivative of ``exp(ξ^) pᵢ`` at ξ = 0)."""
     ws = float(w.sum())
     s = w @ p
-    S2 = (p * w[:, None]).T @ p
+    S2 = (p * w[:, None]).T @ p if w.min() != w.max() else w[0] * (p.T @ p)  # unit weights: no (n, 3) product
     H = np.zeros((6, 6))
     H[:3, :3] = np.trace(S2) * np.eye(3) - S2
     H[:3, 3:] = _skew(s)
     H[3:, :3] = _skew(s).T
     H[3:, 3:] = ws * np.eye(3)
     return H
+
+
+_V_LAST = [3, 4, 5, 0, 1, 2]  # reorders a [v; ω] quantity to [ω; v]
 
 
 def _quality(P: np.ndarray, m: _Matches, tgt: Target, settings: IcpSettings):
@@ -502,13 +513,19 @@ def _quality(P: np.ndarray, m: _Matches, tgt: Target, settings: IcpSettings):
     length = math.sqrt(max(float(w @ np.einsum("ij,ij->i", e, e)) / wsum, 1e-24))
     n_match = p.shape[0]
     if m.n is not None or (tgt.kind in ("points", "mesh") and tgt.normals is not None):
-        nT = m.n.T if m.n is not None else np.ascontiguousarray(tgt.normals[m.feature].T)
-        if not np.isfinite(nT).all():
-            nT = np.where(np.isfinite(nT), nT, 0.0)
-        pT = m.pT if m.pT is not None else np.ascontiguousarray(p.T)
-        J = _plane_jacobian(pT, nT)
-        H = (J * w) @ J.T
-        r = np.einsum("ij,ij->j", pT - m.q.T, nT)
+        if m.rows is not None:  # point-to-plane matches: finite normals, residuals at hand
+            _cross_rows(m.pT, m.rows[3:6], m.rows[6:])
+            J = m.rows[3:]  # [n; p × n], v first
+            H = ((J if m.w is None else J * w) @ J.T)[np.ix_(_V_LAST, _V_LAST)]
+            r = m.r
+        else:
+            nT = np.ascontiguousarray(tgt.normals[m.feature].T)
+            if not np.isfinite(nT).all():
+                nT = np.where(np.isfinite(nT), nT, 0.0)
+            pT = np.ascontiguousarray(p.T)
+            J = _plane_jacobian(pT, nT)
+            H = (J if m.w is None else J * w) @ J.T
+            r = np.einsum("ij,ij->j", pT - m.q.T, nT)
         dof = n_match - 6
         basis = "point-to-plane"
     elif tgt.kind == "segments":
@@ -525,7 +542,7 @@ def _quality(P: np.ndarray, m: _Matches, tgt: Target, settings: IcpSettings):
         dof = 3 * n_match - 6
         basis = "point-to-point (target without normals: sliding along a surface is not seen)"
     H = 0.5 * (H + H.T)
-    sigma2 = float(w @ (r * r)) / max(dof, 1) * (n_match / wsum)
+    sigma2 = float(np.dot(r, r) if m.w is None else w @ (r * r)) / max(dof, 1) * (n_match / wsum)
     report = degeneracy_report(H, centroid, length, wsum, settings.degeneracy_threshold, basis)
     # Covariance σ² H⁺, inverting only the constrained eigen-directions of the normalised Hessian.
     keep = report.eigenvalues > settings.degeneracy_threshold * report.eigenvalues[-1]
@@ -587,10 +604,11 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
             f"point_to_plane needs target normals; this {tgt.kind} target has none (build it with "
             "prepare_target(points, normals, IcpSettings(method='point_to_plane')) or use a mesh)")
     P = np.empty_like(src)
+    src_h = np.empty((src.shape[0], 4))  # [src | 1]: one product applies R and t
+    src_h[:, :3], src_h[:, 3] = src, 1.0
 
     def move(T_: np.ndarray) -> None:
-        np.matmul(src, T_[:3, :3].T, out=P)
-        np.add(P, T_[:3, 3], out=P)
+        np.dot(src_h, T_[:3].T, out=P)
 
     move(T)
     src_centred = None
@@ -599,6 +617,7 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
         src_centred = (c, src - c)
     nearest = TrackedNearest(tgt.tree, settings.max_correspondence_distance) if tgt.kind == "points" else None
     m = _match(P, tgt, settings, p2plane, nearest)
+    mse0 = m.mse
     history: list[IcpIteration] = []
     stop_reason = "max_iterations"
     for it in range(1, settings.max_iterations + 1):
@@ -611,7 +630,13 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
         delta = math.hypot(_log_so3_norm(U[:3, :3]), float(np.linalg.norm(U[:3, 3])))
         T = T_new
         move(T)
+        # Is this match the last? Certain for the transform test and the cap; for the tolerance test, a guess
+        # from the geometric decay of the last two changes of the error (a wrong guess costs speed only).
         final = delta < settings.transform_epsilon or it == settings.max_iterations
+        if not final and settings.tolerance > 0 and len(history) >= 2:
+            c1 = abs(history[-2].mse - history[-1].mse)
+            c0 = abs((history[-3].mse if len(history) >= 3 else mse0) - history[-2].mse)
+            final = c0 > 0 and c1 * c1 / c0 < settings.tolerance
         m_new = _match(P, tgt, settings, p2plane, nearest, final=final)
         record = IcpIteration(m_new.mse, m_new.fitness, delta)
         history.append(record)

@@ -137,7 +137,10 @@ class TrackedNearest:
         if self._prev is None or self._prev.shape != p.shape:
             return False
         size = min(self._sample, max(200, p.shape[0] // 50), p.shape[0])  # a few % of a search's cost
-        take = np.linspace(0, p.shape[0] - 1, size).astype(np.int64)
+        # Runs of consecutive rows (neighbours in a scan, so the tree walks share cache), spread over the set.
+        run = max(1, min(50, size // 20))
+        starts = np.linspace(0, p.shape[0] - run, max(1, size // run)).astype(np.int64)
+        take = (starts[:, None] + np.arange(run)).ravel()
         j, lower, _ = self._search2(self._prev[take])
         self.searched -= size  # a probe, not a search of these queries
         now = p[take]
@@ -145,15 +148,16 @@ class TrackedNearest:
         hit = j < self.tree.n
         d2 = np.where(hit, np.sum((now - self.tree.points[np.where(hit, j, 0)]) ** 2, axis=1), np.inf)
         passed = np.where(hit, (lower > 0) & (d2 < lower * lower), lower > self.max_distance)
-        return float(np.mean(passed)) > 0.75  # below that, the bookkeeping costs more than it saves
+        return float(np.mean(passed)) > self._min_pass + 0.1  # below, the bookkeeping costs more than it saves
 
     def query(self, points: np.ndarray, final: bool = False):
         """Nearest target point of each row of ``points`` (M, 3): ``(d2 (M,) squared distance, index (M,))``,
         index ``tree.n`` and ``d2 = inf`` where nothing lies within ``max_distance``. The same answer as
         ``tree.query(points, 1, max_distance)`` (up to ties between equidistant points).
 
-        ``final=True`` says no call will follow (ICP's last match): the certificate is still used if it is on,
-        but nothing is searched or stored for a next call (re-searches are one-neighbour searches)."""
+        ``final=True`` says no call is expected to follow (ICP's last match, or the one it guesses is last): the
+        certificate is still used if it is on, but nothing is searched or stored for a next call (re-searches
+        are one-neighbour searches), so a call that does follow is answered by a plain search."""
         p = np.ascontiguousarray(points, dtype=np.float64)
         self.calls += 1
         n = self.tree.n
