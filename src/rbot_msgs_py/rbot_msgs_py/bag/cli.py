@@ -48,6 +48,8 @@ def _parser() -> argparse.ArgumentParser:
                       help="before the first message, wait until every topic has N subscribers")
     play.add_argument("--wait-timeout", type=float, default=30.0, metavar="S")
     play.add_argument("--as-fast-as-possible", action="store_true", help="ignore the recorded timing")
+    play.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+                      help="publish from a SCHED_FIFO thread of this priority (1-99, needs CAP_SYS_NICE; off by default)")
 
     info = sub.add_parser("info", help="topics, types, counts, duration and time range")
     info.add_argument("bag")
@@ -80,7 +82,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                            delay=args.delay, clock_hz=args.clock,
                            qos_overrides=load_qos_overrides(args.qos_profile_overrides_path),
                            remap=parse_remaps(args.remap), wait_for_subscribers=args.wait_for_subscribers,
-                           wait_timeout=args.wait_timeout, as_fast_as_possible=args.as_fast_as_possible, stop=stop)
+                           wait_timeout=args.wait_timeout, as_fast_as_possible=args.as_fast_as_possible, stop=stop,
+                           realtime_priority=args.realtime)
             print(summary.report(), flush=True)
         elif args.command == "info":
             from rbot_msgs_py.bag.info import bag_info, format_info

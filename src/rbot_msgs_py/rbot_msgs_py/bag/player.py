@@ -5,6 +5,14 @@ monotonic clock, where ``t0`` is when playback starts (after ``delay`` and ``wai
 player sleeps until about ``spin_margin`` before the due time and busy-waits the rest, then publishes. The
 timing error of a message is (time ``publish()`` was called − due time); the summary gives its p50/p99/max.
 
+Where lateness comes from: the summary also gives how long the publishing thread was runnable but waiting for
+a CPU (``runqueue_wait_ms``, from Linux ``/proc/thread-self/schedstat``) and how long the garbage collector ran
+(``gc_ms``) during playback. On a loaded machine a p99 of tens of ms with a p50 of a few µs is the scheduler
+(a pure sleep+spin loop without ROS shows the same tail; see benchmarks/bench_bags.py), not the player, which
+does no I/O while it waits: a message's bytes are copied out of the memory-mapped bag (chunks are decompressed
+when the bag is opened) before the wait for its due time. ``realtime_priority`` (off by default; needs
+CAP_SYS_NICE) runs the publishing thread under SCHED_FIFO for the playback.
+
 QoS: each topic is offered the recorded profile (reliable if every recorded publisher was, transient local if
 every one was, so a latched topic stays latched). Volatile topics get a history of at least 100, so a fast
 replay does not overwrite samples in the writer queue; ``qos_overrides`` replaces any field per topic.
@@ -12,6 +20,8 @@ replay does not overwrite samples in the writer queue; ``qos_overrides`` replace
 from __future__ import annotations
 
 import dataclasses
+import gc
+import os
 import pathlib
 import threading
 import time
@@ -44,6 +54,9 @@ class PlaySummary:
     wall_s: float
     loops: int
     recovery_note: str
+    runqueue_wait_ms: float = float("nan")
+    gc_ms: float = 0.0
+    realtime_priority: int = 0
     timing_errors_ns: np.ndarray = dataclasses.field(repr=False, compare=False, default_factory=lambda: np.zeros(0, np.int64))
 
     @property
@@ -58,6 +71,11 @@ class PlaySummary:
         lines.append(
             f"timing error vs schedule: p50 {self.timing_error_p50_ms:.3f} ms, "
             f"p99 {self.timing_error_p99_ms:.3f} ms, max {self.timing_error_max_ms:.3f} ms"
+        )
+        lines.append(
+            f"publishing thread: waited {self.runqueue_wait_ms:.1f} ms for a CPU (runnable, not running), "
+            f"{self.gc_ms:.1f} ms in the garbage collector; "
+            + (f"SCHED_FIFO priority {self.realtime_priority}" if self.realtime_priority else "normal scheduling")
         )
         if self.recovery_note:
             lines.append("note: " + self.recovery_note.replace("\n", "\n      "))
@@ -124,6 +142,43 @@ def parse_remaps(remaps: Sequence[str] | Mapping[str, str] | None) -> dict[str, 
     return out
 
 
+def _runqueue_wait_ns() -> int | None:
+    """This thread's total time runnable but not running (Linux schedstat), or None where unavailable."""
+    try:
+        with open("/proc/thread-self/schedstat", "rb") as fh:
+            return int(fh.read().split()[1])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+class _GcTimer:
+    """Total time spent in garbage collections while installed (``gc.callbacks``)."""
+
+    def __init__(self) -> None:
+        self.total_ns = 0
+        self._start = 0
+
+    def __call__(self, phase: str, _info: dict) -> None:
+        if phase == "start":
+            self._start = time.perf_counter_ns()
+        else:
+            self.total_ns += time.perf_counter_ns() - self._start
+
+
+def _set_realtime(priority: int) -> tuple[int, Any] | None:
+    """Put the calling thread under SCHED_FIFO ``priority``; returns what to restore. PlayOptionError if refused."""
+    if not priority:
+        return None
+    if not 1 <= priority <= 99:
+        raise PlayOptionError(f"realtime priority must be 1..99, got {priority}")
+    try:
+        previous = (os.sched_getscheduler(0), os.sched_getparam(0))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, PermissionError, OSError) as exc:
+        raise PlayOptionError(f"cannot use SCHED_FIFO priority {priority}: {exc} (needs CAP_SYS_NICE)") from exc
+    return previous
+
+
 def _sleep_until(target_ns: int, spin_margin_ns: int) -> None:
     remaining = target_ns - time.perf_counter_ns()
     if remaining > spin_margin_ns:
@@ -182,7 +237,7 @@ class Player:
 
     def play(self, *, rate: float = 1.0, loop: bool = False, start_offset: float = 0.0, delay: float = 0.0,
              as_fast_as_possible: bool = False, spin_margin: float = 0.0008,
-             stop: threading.Event | None = None) -> PlaySummary:
+             stop: threading.Event | None = None, realtime_priority: int = 0) -> PlaySummary:
         """Publish the bag once (or until ``stop`` with ``loop``) and return the summary."""
         if rate <= 0:
             raise PlayOptionError(f"rate must be > 0, got {rate}")
@@ -200,6 +255,10 @@ class Player:
         margin = int(spin_margin * 1e9)
         if delay:
             stop.wait(delay)
+        restore = _set_realtime(realtime_priority)
+        gc_timer = _GcTimer()
+        gc.callbacks.append(gc_timer)
+        wait0 = _runqueue_wait_ns()
         wall0 = time.perf_counter_ns()
         loops = 0
         clock_thread = None
@@ -229,6 +288,10 @@ class Player:
                 if not loop or not schedule:
                     break
         finally:
+            wait1 = _runqueue_wait_ns()
+            gc.callbacks.remove(gc_timer)
+            if restore is not None:
+                os.sched_setscheduler(0, restore[0], restore[1])
             stop_clock = clock_thread is not None
             if stop_clock:
                 state["done"] = True
@@ -239,8 +302,10 @@ class Player:
                 pub.wait_for_all_acked(rclpy.duration.Duration(seconds=2.0))
         err_ms = errors[:n_err] / 1e6
         p50, p99, pmax = (np.percentile(err_ms, [50, 99, 100]) if n_err else (np.nan, np.nan, np.nan))
+        waited = (wait1 - wait0) / 1e6 if wait0 is not None and wait1 is not None else float("nan")
         return PlaySummary(counts, dict(self.skipped), float(p50), float(p99), float(pmax), wall, loops,
-                           self.bag.recovery.report(), errors[:n_err].copy())
+                           self.bag.recovery.report(), waited, gc_timer.total_ns / 1e6, realtime_priority,
+                           errors[:n_err].copy())
 
     def _clock_loop(self, state: dict, rate: float, stop: threading.Event) -> None:
         from rosgraph_msgs.msg import Clock
@@ -258,7 +323,7 @@ def play(bag_path: pathlib.Path | str, *, rate: float = 1.0, loop: bool = False,
          start_offset: float = 0.0, delay: float = 0.0, clock_hz: float | None = None,
          qos_overrides: Mapping[str, Mapping[str, Any]] | None = None, remap: Mapping[str, str] | None = None,
          wait_for_subscribers: int = 0, wait_timeout: float = 30.0, as_fast_as_possible: bool = False,
-         stop: threading.Event | None = None, args: list[str] | None = None) -> PlaySummary:
+         stop: threading.Event | None = None, args: list[str] | None = None, realtime_priority: int = 0) -> PlaySummary:
     """Play a bag in this process (initializes and shuts down its own rclpy context)."""
     from rclpy.context import Context
 
@@ -271,7 +336,8 @@ def play(bag_path: pathlib.Path | str, *, rate: float = 1.0, loop: bool = False,
             player = Player(node, bag, topics=topics, remap=remap, qos_overrides=qos_overrides, clock_hz=clock_hz)
             player.wait_for_subscribers(wait_for_subscribers, wait_timeout)
             return player.play(rate=rate, loop=loop, start_offset=start_offset, delay=delay,
-                               as_fast_as_possible=as_fast_as_possible, stop=stop)
+                               as_fast_as_possible=as_fast_as_possible, stop=stop,
+                               realtime_priority=realtime_priority)
     finally:
         if node is not None:
             node.destroy_node()
