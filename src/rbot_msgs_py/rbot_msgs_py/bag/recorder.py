@@ -11,6 +11,13 @@ Times: the log time of a message is its receive time on the recorder's host (the
 QoS: each topic's offered profiles (from ``get_publishers_info_by_topic``) go into the bag. The subscription
 is reliable if every publisher is reliable and transient local if every publisher is (so latched topics are
 received), as ``ros2 bag record`` does, with a deeper history so a slow disk does not drop messages.
+
+Large messages: where full depth clouds (~5 MB) share a host with 1 kHz topics, run the publishers and the
+recorder with ``FASTRTPS_DEFAULT_PROFILES_FILE`` set to :data:`rbot_msgs_py.bag.LARGE_DATA_PROFILE`. With Fast
+DDS's default 512 KiB shared-memory segment, a cloud's fragments recycle buffers the reader has not taken yet;
+the lost fragments and small messages are resent by the reliable protocol hundreds of ms later (the DDS
+receive stamps show it: the delay is before the recorder's callback, not in it), and a delay longer than the
+publisher's history (1000 messages = 1 s at 1 kHz) is a drop. See the profile's comment for the figures.
 """
 from __future__ import annotations
 
