@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseArray
+import rclpy.duration
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -216,6 +217,9 @@ class SimNode(Node):
                 self._arm_stop.set()
                 self._arm_thread.join(timeout=1.0)
             self.write_truth()
+            # Let reliable readers take what is still in flight: exiting drops the writers' histories with it.
+            for pub in self.sensor_pubs:
+                pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
             self.context.try_shutdown()
 
     # -- sensors
