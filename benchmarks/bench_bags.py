@@ -7,6 +7,10 @@ Targets (issue 5): play as fast as possible >= 20,000 small msg/s; play at 1x wi
 on JointState at 500 Hz; record 1 kHz JointState + 10 Hz full Kinect PointCloud2 (640x480) with 0 drops;
 read speed compared with rosbags' AnyReader and the mcap library (+ mcap-ros2-support) in the same run.
 
+The recording runs with rbot's Fast DDS large-data profile in the simulator and the recorder
+(rbot_msgs_py.bag.LARGE_DATA_PROFILE; --default-transport adds a run without it). The player's target is judged
+under normal scheduling; --realtime PRIO adds a run with the player's SCHED_FIFO option.
+
 Uses its own ROS_DOMAIN_ID (default 94), localhost discovery. Timings on a shared machine are noisy: the
 script prints the load average next to the figures.
 """
@@ -43,7 +47,13 @@ def load() -> str:
 def synthetic_bag(path: pathlib.Path, topic: str, msgtype: str, messages: list[bytes], rate_hz: float) -> None:
     writer = StreamingWriter(path, chunk_bytes=1 << 20, flush_interval=3600)
     writer.open()
-    conn = writer.add_connection(topic, msgtype, typestore=TYPESTORE)
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from rbot_msgs_py.bag.storage import qos_to_rosbags
+
+    # Recorded as offered by one reliable KEEP_LAST 100 publisher (without it the player would offer best effort).
+    offered = [qos_to_rosbags(QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))]
+    conn = writer.add_connection(topic, msgtype, typestore=TYPESTORE, offered_qos_profiles=offered)
     t0 = time.time_ns()
     for i, data in enumerate(messages):
         t = t0 + int(i * 1e9 / rate_hz)
@@ -87,38 +97,95 @@ def bench_play_fast(tmp: pathlib.Path, n: int) -> None:
     rate = summary.total / summary.wall_s
     print(f"play --as-fast-as-possible: {summary.total} std_msgs/String in {summary.wall_s:.3f} s = {rate:,.0f} msg/s "
           f"(target >= 20,000: {'PASS' if rate >= 20000 else 'FAIL'}); a recorder in another process received "
-          f"{received}/{summary.total} (reliable, depth 100 on both sides)")
+          f"{received}/{summary.total} (offered reliable KEEP_LAST 100: publishing faster than the reader "
+          f"acknowledges overwrites samples it has not received; throughput is the player side only)")
 
 
-def bench_play_timing(tmp: pathlib.Path, seconds: float) -> None:
+def _pacing_peer(period_ns: int, n: int, spin_margin_ns: int = 800_000) -> tuple[np.ndarray, float]:
+    """The player's sleep-then-spin pacing with no ROS, no bag and no publish: the machine's own floor.
+
+    Returns (errors in ms, ms the thread spent runnable but waiting for a CPU).
+    """
+    from rbot_msgs_py.bag.player import _runqueue_wait_ns, _sleep_until
+
+    errors = np.empty(n, np.int64)
+    wait0 = _runqueue_wait_ns()
+    t0 = time.perf_counter_ns()
+    for i in range(n):
+        target = t0 + i * period_ns
+        _sleep_until(target, spin_margin_ns)
+        errors[i] = time.perf_counter_ns() - target
+    wait1 = _runqueue_wait_ns()
+    return errors / 1e6, ((wait1 - wait0) / 1e6 if wait0 is not None and wait1 is not None else float("nan"))
+
+
+def bench_play_timing(tmp: pathlib.Path, seconds: float, realtime: int = 0) -> None:
+    """1x playback of 500 Hz JointState into a recorder in another process.
+
+    Timing error (the issue's figure) is measured in the player: time publish() is called minus the message's
+    due time on the schedule. As a check from the outside, the recorder's receive times (DDS reception stamps,
+    another process) are compared with the same schedule: jitter_i = (recv_i - sched_i) - min_j(recv_j - sched_j).
+    The peer is the same pacing loop without ROS, run in this process just before, over the same schedule.
+    """
     import rclpy
 
     n = int(500 * seconds)
     names = ["wrist_3_joint", "shoulder_pan_joint", "elbow_joint", "wrist_1_joint", "shoulder_lift_joint", "wrist_2_joint"]
     msgs = [serialize_message(JointState(name=names, position=[0.001 * i] * 6, velocity=[0.0] * 6)) for i in range(n)]
-    bag = tmp / "js500"
+    bag = tmp / f"js500_{realtime}"
     synthetic_bag(bag, "/joint_states", "sensor_msgs/msg/JointState", msgs, 500.0)
+    peer, peer_wait = _pacing_peer(2_000_000, n)
+    print(f"  peer (same sleep+spin loop, no ROS) at load {os.getloadavg()[0]:.2f}: p50 {np.percentile(peer, 50):.3f} ms, "
+          f"p99 {np.percentile(peer, 99):.3f} ms, max {peer.max():.3f} ms; waited {peer_wait:.0f} ms for a CPU")
+    rec_dir = tmp / f"js500_{realtime}_rec"
+    recorder = NodeProcess(bag_cli("record", "-o", rec_dir, "--topics", "/joint_states"), name="recorder").start()
     context, node, contents, player = _in_process_player(bag)
     try:
-        summary = player.play(rate=1.0)
+        player.wait_for_subscribers(1, timeout=60)
+        summary = player.play(rate=1.0, realtime_priority=realtime)
+        time.sleep(1.0)
     finally:
         contents.close()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
-    print(f"play 1x, JointState at 500 Hz for {seconds:.0f} s ({summary.total} msgs): timing error p50 "
+        recorder.stop(timeout=30)
+    with open_bag(bag) as sent, open_bag(rec_dir) as got:
+        sched = np.array([e[0] for e in sent.entries], np.int64)
+        recv = np.array([e[0] for e in got.entries], np.int64)
+    how = f"SCHED_FIFO {realtime} (an option, not the target's judge)" if realtime else "normal scheduling (the target's judge)"
+    verdict = ("PASS" if summary.timing_error_p99_ms <= 2.0 else "FAIL") if not realtime else "n/a"
+    print(f"play 1x, JointState at 500 Hz for {seconds:.0f} s ({summary.total} msgs), {how}: timing error p50 "
           f"{summary.timing_error_p50_ms:.3f} ms, p99 {summary.timing_error_p99_ms:.3f} ms, max "
-          f"{summary.timing_error_max_ms:.3f} ms (target p99 <= 2 ms: "
-          f"{'PASS' if summary.timing_error_p99_ms <= 2.0 else 'FAIL'})")
+          f"{summary.timing_error_max_ms:.3f} ms (target p99 <= 2 ms: {verdict}); ratio p99 player/peer "
+          f"{summary.timing_error_p99_ms / max(np.percentile(peer, 99), 1e-3):.2f}; player thread waited "
+          f"{summary.runqueue_wait_ms:.0f} ms for a CPU, {summary.gc_ms:.1f} ms in gc")
+    if len(recv) == len(sched):
+        d = (recv - sched) - np.min(recv - sched)
+        d = d / 1e6
+        print(f"  seen from the recorder process (receive time vs schedule, {len(recv)} msgs): jitter p50 "
+              f"{np.percentile(d, 50):.3f} ms, p99 {np.percentile(d, 99):.3f} ms, max {d.max():.3f} ms")
+    else:
+        print(f"  the recorder process received {len(recv)} of {len(sched)}: no receive-side figure")
 
 
-def bench_record(tmp: pathlib.Path, seconds: float) -> pathlib.Path:
-    bag, truth = tmp / "big", tmp / "big.truth.json"
+def bench_record(tmp: pathlib.Path, seconds: float, default_transport: bool = False) -> pathlib.Path:
+    """rbot-sim (1 kHz JointState + 10 Hz full Kinect clouds, reliable) into ``rbot-bag record``, both as children.
+
+    Drops are counted per topic from the publisher's side: the simulator's truth file lists every publish()
+    call in order (JointState by header stamp); a drop is a published message whose stamp is not in the bag.
+    Unless ``default_transport``, both processes use rbot's Fast DDS large-data profile (LARGE_DATA_PROFILE).
+    """
+    import rbot_msgs_py.bag as bagpkg
+
+    bag = tmp / ("big_default" if default_transport else "big")
+    truth = bag.with_suffix(".truth.json")
+    env = {} if default_transport else {"FASTRTPS_DEFAULT_PROFILES_FILE": str(bagpkg.LARGE_DATA_PROFILE)}
     recorder = NodeProcess(bag_cli("record", "-o", bag, "--topics", "/joint_states", "/camera/depth/points"),
-                           name="recorder").start()
+                           name="recorder", env=env).start()
     sim_argv = [sys.executable, "-m", "rbot_msgs_py.sim.sim_node", "--ros-args", "-p", "tracker:=false",
                 "-p", "arm_rate:=1000.0", "-p", "camera_decimation:=1", "-p", "wait_for_subscribers:=1",
                 "-p", f"duration:={seconds}", "-p", f"truth_path:={truth}", "-p", "arm_missing_every:=0"]
-    sim = NodeProcess(sim_argv, name="rbot-sim").start()
+    sim = NodeProcess(sim_argv, name="rbot-sim", env=env).start()
     t0 = time.monotonic()
     try:
         sim.wait(timeout=seconds + 120)
@@ -133,12 +200,26 @@ def bench_record(tmp: pathlib.Path, seconds: float) -> pathlib.Path:
     with open_bag(bag) as got:
         counts = {t: i.count for t, i in got.topics.items()}
         size = got.mcap_path.stat().st_size
+        stamps, lat = [], []
+        for m in got.messages(["/joint_states"]):
+            st = deserialize_message(m.data, JointState).header.stamp
+            stamps.append(st.sec * 10**9 + st.nanosec)
+            lat.append(m.log_time - stamps[-1])
     drops = {t: sent[t] - counts.get(t, 0) for t in sent}
+    sent_stamps = np.array([m["stamp_ns"] for m in published["arm"]["messages"]], np.int64)
+    missing = np.flatnonzero(~np.isin(sent_stamps, np.array(stamps, np.int64)))
+    lat_ms = np.array(lat, np.float64) / 1e6
     rates = {t: sent[t] / seconds for t in sent}
     print(f"record {seconds:.0f} s of JointState (sim sent {sent['/joint_states']}, {rates['/joint_states']:.0f} Hz) + "
           f"full 640x480 PointCloud2 (sent {sent['/camera/depth/points']}, {rates['/camera/depth/points']:.1f} Hz): "
           f"recorded {counts}, drops {drops} ({'PASS' if not any(drops.values()) else 'FAIL'}); "
-          f"bag {size / 2**20:.0f} MiB, {size / 2**20 / seconds:.1f} MiB/s; wall {wall:.0f} s")
+          f"bag {size / 2**20:.0f} MiB, {size / 2**20 / seconds:.1f} MiB/s; wall {wall:.0f} s; Fast DDS transport: "
+          f"{'default (512 KiB SHM segment)' if default_transport else 'rbot large-data profile in both processes'}")
+    print(f"  drops = published (sim truth: every publish() call) - recorded, per topic; JointStates missing by "
+          f"header stamp: {len(missing)}" + (f" (publish indices {missing[:5].tolist()}..{missing[-1]} of "
+                                             f"{len(sent_stamps)})" if len(missing) else "")
+          + (f"; JointState delivery (DDS receive time - stamp) p50 {np.percentile(lat_ms, 50):.1f} ms, p99 "
+             f"{np.percentile(lat_ms, 99):.1f} ms, max {lat_ms.max():.1f} ms" if len(lat_ms) else ""))
     if rates["/joint_states"] < 950:
         print(f"  note: the simulator itself only reached {rates['/joint_states']:.0f} Hz on this loaded machine")
     return bag
@@ -217,6 +298,10 @@ def main() -> int:
     parser.add_argument("--fast-messages", type=int, default=50_000)
     parser.add_argument("--timing-seconds", type=float, default=10.0)
     parser.add_argument("--skip-record", action="store_true")
+    parser.add_argument("--default-transport", action="store_true",
+                        help="also record once with Fast DDS's default transports (the before figure)")
+    parser.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+                        help="also play once with the player's SCHED_FIFO option (not used to judge the target)")
     parser.add_argument("--only-record", action="store_true")
     args = parser.parse_args()
     print(f"rbot-bag benchmarks ({load()}, ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']})")
@@ -227,11 +312,17 @@ def main() -> int:
             print(f"  ({load()})")
             bench_play_timing(tmp, args.timing_seconds)
             print(f"  ({load()})")
+            if args.realtime:
+                bench_play_timing(tmp, args.timing_seconds, realtime=args.realtime)
+                print(f"  ({load()})")
             fixtures = pathlib.Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "bags"
             bench_read(fixtures / "arm", "fixture arm (small JointState)")
         if not args.skip_record:
             big = bench_record(tmp, args.record_duration)
             print(f"  ({load()})")
+            if args.default_transport:
+                bench_record(tmp, args.record_duration, default_transport=True)
+                print(f"  ({load()})")
             bench_read(big, "the recorded 1 kHz JointState + full Kinect bag")
     return 0
 
