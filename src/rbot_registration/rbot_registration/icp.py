@@ -180,13 +180,14 @@ def prepare_target(model, normals=None, settings: IcpSettings = IcpSettings()) -
         return Target(kind="segments", points=model.a, surface=model, directions=_readonly(d))
     pts = as_points(model, "target")
     finite = finite_rows(pts)
+    all_finite = bool(finite.all())
     nrm = None
     if normals is not None:
         nrm = as_points(normals, "target normals")
         if nrm.shape != pts.shape:
             raise RegistrationError(f"target normals must match the points: normals {nrm.shape} vs points {pts.shape}")
-        nrm = nrm[finite]
-    pts = pts[finite]  # a copy: the caller's array is never referenced
+        nrm = nrm if all_finite else nrm[finite]  # normalised into a new array below
+    pts = pts.copy() if all_finite else pts[finite]  # a copy: the caller's array is never referenced
     if pts.shape[0] == 0:
         raise EmptyInputError(f"target has no finite points (received {finite.size}, all non-finite or none)")
     if settings.downsample_target and settings.voxel_size > 0:

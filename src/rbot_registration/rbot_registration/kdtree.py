@@ -102,8 +102,10 @@ class TrackedNearest:
 
     Searching two neighbours costs about 1.3x one, so while the points still move a lot (early ICP
     iterations) a plain one-neighbour search is cheaper: the certificate is switched on when, on a sample of
-    up to ``sample`` points, it would have passed for most of them over the last step, and off again when
-    fewer than ``min_pass`` of the queries pass. This choice changes the speed only; every answer is the exact nearest neighbour.
+    up to ``sample`` points (runs of consecutive rows), it would have passed for more than ``min_pass + 0.1``
+    of them over the last step, and off again when fewer than ``min_pass`` of the queries pass (with a
+    re-search at 1.3x and ~10 % bookkeeping, it pays from about 40 % passing). This choice changes the speed
+    only; every answer is the exact nearest neighbour.
 
     Args:
         tree: the :class:`KdTree` of the target.
@@ -111,7 +113,7 @@ class TrackedNearest:
     """
 
     def __init__(self, tree: KdTree, max_distance: float = np.inf, sample: int = 2000,
-                 min_pass: float = 0.6) -> None:
+                 min_pass: float = 0.45) -> None:
         self.tree = tree
         self.max_distance = float(max_distance)
         self._bound = self.max_distance * 1.25 if np.isfinite(self.max_distance) else np.inf

@@ -61,7 +61,7 @@ def remove_nonfinite(points, return_mask: bool = False):
     """
     arr = as_points(points)
     mask = finite_rows(arr)
-    kept = arr[mask]  # boolean indexing always copies
+    kept = arr.copy() if mask.all() else arr[mask]  # a copy either way (a plain one is 3x quicker)
     return (kept, mask) if return_mask else kept
 
 
@@ -95,13 +95,19 @@ def voxel_downsample(points, voxel_size: float, return_inverse: bool = False):
             f"voxel_downsample needs finite points; {int((~finite_rows(arr)).sum())} of "
             f"{arr.shape[0]} rows hold NaN/inf (call remove_nonfinite first)"
         )
-    lo, _ = _column_min_max(arr)
+    lo, hi = _column_min_max(arr)
     origin = lo - 0.5 * voxel_size
-    cells = ((arr - origin) / voxel_size).astype(np.int64)  # >= 0, so truncation is the floor
-    dims = _column_min_max(cells)[1] + 1
+    # Per axis, on contiguous columns; >= 0, so truncation is the floor. The largest cell index is that of
+    # the largest coordinate (subtraction and division are monotone), so the grid's extent needs no pass.
+    cells = [((arr[:, axis] - origin[axis]) / voxel_size).astype(np.int64) for axis in range(3)]
+    dims = ((hi - origin) / voxel_size).astype(np.int64) + 1
     n_cells = float(np.prod(dims.astype(np.float64)))
+    if n_cells < 2.0**62:
+        key = cells[0] * dims[1]
+        key += cells[1]
+        key *= dims[2]
+        key += cells[2]
     if n_cells <= max(8.0 * arr.shape[0], 2.0**21):  # a dense grid: count per cell, no sort
-        key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
         per_cell = np.bincount(key, minlength=int(n_cells))
         occupied = np.flatnonzero(per_cell)
         remap = np.empty(int(n_cells), dtype=np.int64)
@@ -110,10 +116,9 @@ def voxel_downsample(points, voxel_size: float, return_inverse: bool = False):
         counts = per_cell[occupied].astype(np.float64)
     else:
         if n_cells < 2.0**62:
-            key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
             _, inverse = np.unique(key, return_inverse=True)
         else:  # a huge extent at a tiny voxel: unique rows instead of one packed integer
-            _, inverse = np.unique(cells, axis=0, return_inverse=True)
+            _, inverse = np.unique(np.stack(cells, axis=1), axis=0, return_inverse=True)
         inverse = inverse.reshape(-1)
         counts = np.bincount(inverse).astype(np.float64)
     centroids = np.empty((counts.size, 3))
