@@ -12,6 +12,12 @@
      + ``icp``. Open3D: building the two ``PointCloud``s from numpy (+ normals) + ``registration_icp`` (which
      builds its kd-tree inside). At 1 cm the voxel downsampling of both clouds is in the stage too (ours
      ``voxel_downsample``, Open3D ``voxel_down_sample``; they give the same voxels, see the tests).
+     Checked both ways: Open3D's stage does no work that ours skips (it finds the correspondences, fitness
+     and RMSE, as ours does); ours does more than Open3D's — it normalises the given normals, and at the
+     solution it forms the 6x6 Gauss–Newton Hessian, the covariance and the degeneracy report (~10 ms at
+     full resolution; Open3D would need a separate ``get_information_matrix_from_point_clouds``, which
+     searches the correspondences again, so it is not added to its stage). The ratios are therefore, if
+     anything, slightly against us.
    - Two regimes: "fixed" (stopping off for both, exactly N iterations: the per-iteration cost), and
      "converged" (each with its own stopping rule: ours ``tolerance`` 5e-9 m² / ``transform_epsilon`` 1e-6,
      Open3D's relative fitness / RMSE 1e-6 — a 1e-6 m change of an RMSE of ~2.4 mm is a change of
