@@ -332,8 +332,9 @@ def _kernel_weights(r: np.ndarray, settings: IcpSettings) -> np.ndarray | None:
 
 def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bool,
            nearest: TrackedNearest | None = None, final: bool = False) -> _Matches:
-    """Correspondences of the moved source ``P`` (n, 3). ``final``: no later iteration will match again (the
-    neighbour tracker then skips the bookkeeping that only pays off at the next call)."""
+    """Correspondences of the moved source ``P`` (n, 3). ``final``: no later iteration is expected to match
+    again (the neighbour tracker then skips the bookkeeping that only pays off at a next call; the answer is
+    the same either way)."""
     n_src = P.shape[0]
     maxd = settings.max_correspondence_distance
     rows = pT = None
