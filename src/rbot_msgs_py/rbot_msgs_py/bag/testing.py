@@ -274,6 +274,14 @@ def play_and_collect(bag: pathlib.Path | str, collect: Mapping[str, type], *, ra
         while time.monotonic() < wait_end and len(subscribed) < len(collect):
             executor.spin_once(timeout_sec=0.05)
             subscribe_new()
+        # A publisher in the graph is not yet a matched one: DDS matching of a new subscription takes a while,
+        # and outputs published before it completes never arrive. Wait for the match, then a short grace for
+        # the writer side (matching is not simultaneous on both ends).
+        while time.monotonic() < wait_end and not all(sub.get_publisher_count() > 0 for sub in subscribed.values()):
+            executor.spin_once(timeout_sec=0.05)
+        grace_end = min(wait_end, time.monotonic() + 0.3)
+        while time.monotonic() < grace_end:
+            executor.spin_once(timeout_sec=0.05)
         argv = play_args(bag, rate=rate, wait_for_subscribers=wait_for_subscribers,
                          wait_timeout=max(1.0, deadline - time.monotonic()), remap=remap, topics=topics,
                          start_offset=start_offset, clock_hz=clock_hz, as_fast_as_possible=as_fast_as_possible)
