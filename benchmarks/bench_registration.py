@@ -24,6 +24,11 @@
      2 * 2.4e-3 * 1e-6 ≈ 5e-9 m² in the mean-square error, so the two rules are alike), where the answer's distance from a tightly converged reference is printed
      next to the time, so the time ratio is at equal accuracy.
    - Best of ``--repeats`` runs, ours and Open3D interleaved so that both see the same machine load.
+   - Warm-up, stated: with numba installed, ours runs a few per-point loops compiled by numba (cached on
+     disk, ``cache=True``). Before anything is timed, :func:`_warm_up` runs both ICP methods once, untimed, on
+     the 1 cm clouds, which loads (or, the first time on a machine, compiles) them: ~0.2 s once per process
+     (several seconds for a first-ever compile), a one-off like importing a library, not a per-call cost;
+     Open3D's code is compiled ahead of time. Without numba, ours uses the same numpy code as before.
 2. Paired registration: 100,000 six-point problems, batched ``kabsch_batched`` / ``horn_batched`` against a
    per-problem loop of ``scipy.spatial.transform.Rotation.align_vectors`` on centred points.
 
@@ -141,6 +146,15 @@ def bench_icp(source, target, voxel, repeats, rows):
             _print_row(rows[-1])
 
 
+def _warm_up(source, target):
+    """Load ours' numba-compiled loops (see the module docstring): one untimed run of each method."""
+    s, t = voxel_downsample(source, 0.01), voxel_downsample(target, 0.01)
+    for method in ("point_to_plane", "point_to_point"):
+        settings = IcpSettings(method=method, max_correspondence_distance=MAX_DIST, max_iterations=30,
+                               tolerance=0.0, transform_epsilon=0.0)
+        icp(s, prepare_target(t, None, settings), settings)
+
+
 def bench_normals(target, repeats, rows):
     t_ours, _ = _best(lambda: estimate_normals(target, k=30), repeats)
 
@@ -200,6 +214,9 @@ def main(argv=None) -> int:
           f"open3d {o3d.__version__}, numpy {np.__version__}")
     source, target = _load("kinect_seq_0"), _load("kinect_seq_1")
     print(f"Kinect pair: {source.shape[0]} and {target.shape[0]} finite points")
+    t0 = time.perf_counter()
+    _warm_up(source, target)
+    print(f"warm-up (untimed; loads ours' numba-compiled loops): {time.perf_counter() - t0:.2f} s")
     rows: list = []
     if not args.skip_full:
         bench_icp(source, target, 0.0, args.repeats, rows)

@@ -26,6 +26,11 @@ Correspondences: a source point is matched when its closest target point lies wi
 With ``kernel_scale=None`` the kernel scale follows the residuals at each iteration:
 ``c = k·1.4826·median|r|`` with the textbook ``k = 1.345`` (Huber) or ``4.685`` (Tukey).
 
+Speed: with numba installed, the per-point loops of point-cloud matching (gathers, point-to-plane rows, the
+normal equations, the cross-covariance, moving the source) run as compiled ``*_loop`` functions (``cache=True``:
+compiled once per machine, loaded in ~0.2 s per process); without it, the same sums run in numpy. Both give
+the same answer up to rounding.
+
 Quality figures at the solution: ``fitness`` = matched (non-zero-weight) source points / source points
 used; ``inlier_rmse`` = RMS point-to-point distance of those matches (Open3D's definition, whatever the
 method); the Gauss–Newton ``hessian`` of the point-to-surface cost, its ``covariance`` ``σ²·H⁻¹`` and a
@@ -38,6 +43,12 @@ from dataclasses import dataclass, field
 from typing import Callable, NamedTuple
 
 import numpy as np
+
+try:  # pragma: no cover - which branch runs depends on the environment
+    import numba as _numba
+except ImportError:  # pragma: no cover
+    _numba = None
+
 from .closest import SegmentSet, TriangleMesh
 from .degeneracy import DegeneracyReport, degeneracy_report
 from .errors import ConvergenceError, EmptyInputError, NonFiniteError, RegistrationError
@@ -330,6 +341,142 @@ def _kernel_weights(r: np.ndarray, settings: IcpSettings) -> np.ndarray | None:
     return np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
 
 
+def _plane_rows_loop(P, feature, sel, stacked):
+    """Point-to-plane work rows of the matches in one pass (compiled by numba when installed): ``rows`` (9, n)
+    = [q; n; p - q], ``pT`` (3, n) the moved source points, ``r`` (n,) = n · (p - q). ``sel`` are the source
+    rows of the matches, or empty for all of them in order. The same numbers as the numpy path of
+    :func:`_match` (the gather, the difference, then the dot product summed in axis order)."""
+    m = feature.size
+    rows = np.empty((9, m))
+    pT = np.empty((3, m))
+    r = np.empty(m)
+    all_rows = sel.size == 0
+    for i in range(m):
+        s = i if all_rows else sel[i]
+        j = feature[i]
+        acc = 0.0
+        for a in range(3):
+            q = stacked[a, j]
+            nv = stacked[a + 3, j]
+            p = P[s, a]
+            e = p - q
+            rows[a, i] = q
+            rows[a + 3, i] = nv
+            rows[a + 6, i] = e
+            pT[a, i] = p
+            acc += e * nv
+        r[i] = acc
+    return rows, pT, r
+
+
+_plane_rows = _numba.njit(cache=True, nogil=True)(_plane_rows_loop) if _numba is not None else None
+_NO_SEL = np.empty(0, dtype=np.int64)
+
+
+def _cross_covariance_loop(src, sel, q):
+    """Centroids ``p̄``, ``q̄`` and ``C = Σ (pᵢ - p̄)(qᵢ - q̄)ᵀ`` of the matched source rows ``src[sel]`` (all
+    rows, in order, when ``sel`` is empty) and their matches ``q`` (compiled by numba when installed; two
+    passes, centred in the second, so no cancellation for clouds far from the origin)."""
+    m = q.shape[0]
+    all_rows = sel.size == 0
+    pc = np.zeros(3)
+    qc = np.zeros(3)
+    for i in range(m):
+        s = i if all_rows else sel[i]
+        for a in range(3):
+            pc[a] += src[s, a]
+            qc[a] += q[i, a]
+    pc /= m
+    qc /= m
+    C = np.zeros((3, 3))
+    for i in range(m):
+        s = i if all_rows else sel[i]
+        p0, p1, p2 = src[s, 0] - pc[0], src[s, 1] - pc[1], src[s, 2] - pc[2]
+        for b in range(3):
+            qb = q[i, b] - qc[b]
+            C[0, b] += p0 * qb
+            C[1, b] += p1 * qb
+            C[2, b] += p2 * qb
+    return pc, qc, C
+
+
+_cross_covariance = _numba.njit(cache=True, nogil=True)(_cross_covariance_loop) if _numba is not None else None
+
+
+def _gather_matches_loop(idx, d2, n, points):
+    """The found neighbours (``idx < n``) in one pass (compiled by numba when installed): their source rows,
+    target indices, squared distances and (k, 3) target points, in source order."""
+    m = idx.size
+    k = 0
+    for i in range(m):
+        if idx[i] < n:
+            k += 1
+    sel = np.empty(k, dtype=np.int64)
+    feature = np.empty(k, dtype=np.int64)
+    d2k = np.empty(k)
+    q = np.empty((k, 3))
+    k = 0
+    for i in range(m):
+        j = idx[i]
+        if j < n:
+            sel[k] = i
+            feature[k] = j
+            d2k[k] = d2[i]
+            q[k, 0], q[k, 1], q[k, 2] = points[j, 0], points[j, 1], points[j, 2]
+            k += 1
+    return sel, feature, d2k, q
+
+
+_gather_matches = _numba.njit(cache=True, nogil=True)(_gather_matches_loop) if _numba is not None else None
+
+
+def _plane_normal_equations_loop(pT, rows, r):
+    """The Gauss–Newton normal equations of :func:`_gauss_newton_step` with unit weights, in two passes
+    (compiled by numba when installed): the centroid ``c`` of the (3, n) points ``pT``, then ``H = Σ J Jᵀ``
+    and ``g = Σ J r`` with ``J = [n; (p - c) × n]`` (normals in ``rows[3:6]``) accumulated point by point."""
+    m = pT.shape[1]
+    c0 = c1 = c2 = 0.0
+    for i in range(m):
+        c0 += pT[0, i]
+        c1 += pT[1, i]
+        c2 += pT[2, i]
+    c0, c1, c2 = c0 / m, c1 / m, c2 / m
+    H = np.zeros((6, 6))
+    g = np.zeros(6)
+    J = np.empty(6)
+    for i in range(m):
+        n0, n1, n2 = rows[3, i], rows[4, i], rows[5, i]
+        x0, x1, x2 = pT[0, i] - c0, pT[1, i] - c1, pT[2, i] - c2
+        J[0], J[1], J[2] = n0, n1, n2
+        J[3], J[4], J[5] = x1 * n2 - x2 * n1, x2 * n0 - x0 * n2, x0 * n1 - x1 * n0
+        ri = r[i]
+        for a in range(6):
+            g[a] += J[a] * ri
+            for b in range(a, 6):
+                H[a, b] += J[a] * J[b]
+    for a in range(6):
+        for b in range(a):
+            H[a, b] = H[b, a]
+    c = np.empty(3)
+    c[0], c[1], c[2] = c0, c1, c2
+    return c, H, g
+
+
+_plane_normal_equations = _numba.njit(cache=True, nogil=True)(_plane_normal_equations_loop) \
+    if _numba is not None else None
+
+
+def _transform_points_loop(src, T, out):
+    """``out = R src + t`` row by row (compiled by numba when installed; one pass, no (N, 4) product)."""
+    for i in range(src.shape[0]):
+        x, y, z = src[i, 0], src[i, 1], src[i, 2]
+        for a in range(3):
+            out[i, a] = T[a, 0] * x + T[a, 1] * y + T[a, 2] * z + T[a, 3]
+
+
+_transform_points = _numba.njit(cache=True, nogil=True)(_transform_points_loop) if _numba is not None else None
+
+
 def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bool,
            nearest: TrackedNearest | None = None, final: bool = False) -> _Matches:
     """Correspondences of the moved source ``P`` (n, 3). ``final``: no later iteration is expected to match
@@ -343,18 +490,24 @@ def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bo
             d2, idx = nearest.query(P, final=final)
         else:
             d2, idx = tgt.tree.query(P, k=1, max_distance=maxd, squared=True)
-        found = idx < tgt.tree.n
-        if found.all():
-            sel, feature = None, idx
+        if not point_to_plane and _gather_matches is not None:  # compiled: one pass
+            sel, feature, d2, q = _gather_matches(idx, d2, tgt.tree.n, tgt.points)
+            sel = None if sel.size == idx.size else sel
         else:
-            sel = np.flatnonzero(found)
-            feature = idx[sel]
-            d2 = d2[sel]
-        if point_to_plane:
-            rows = np.empty((9, feature.size))
-            np.take(tgt.stacked, feature, axis=1, out=rows[:6], mode="clip")  # q, n ("clip": no buffer)
-        else:
-            q = np.take(tgt.points, feature, axis=0)
+            found = idx < tgt.tree.n
+            if found.all():
+                sel, feature = None, idx
+            else:
+                sel = np.flatnonzero(found)
+                feature = idx[sel]
+                d2 = d2[sel]
+            if point_to_plane and _plane_rows is not None and tgt.normals_all_valid:
+                rows, pT, r = _plane_rows(P, feature, _NO_SEL if sel is None else sel, tgt.stacked)
+            elif point_to_plane:
+                rows = np.empty((9, feature.size))
+                np.take(tgt.stacked, feature, axis=1, out=rows[:6], mode="clip")  # q, n ("clip": no buffer)
+            else:
+                q = np.take(tgt.points, feature, axis=0)
     else:
         res = tgt.surface.closest(P, max_distance=maxd)
         sel = np.flatnonzero(res.index >= 0)
@@ -364,7 +517,9 @@ def _match(P: np.ndarray, tgt: Target, settings: IcpSettings, point_to_plane: bo
         if point_to_plane:
             rows = np.empty((9, feature.size))
             rows[:3], rows[3:6] = q.T, tgt.normals[feature].T
-    if point_to_plane:
+    if point_to_plane and pT is not None:  # done by the compiled kernel
+        r2 = None
+    elif point_to_plane:
         ok = None if tgt.normals_all_valid else np.isfinite(rows[3]) & (np.abs(rows[3:6]).sum(axis=0) > 0)
         if ok is not None and not ok.all():
             keep = np.flatnonzero(ok)
@@ -422,9 +577,11 @@ def _kabsch_step(src: np.ndarray, m: _Matches, src_centred: tuple[np.ndarray, np
 
     ``src_centred``: ``(centroid, src - centroid)`` of the whole source, reused across iterations when every
     point is matched with unit weight."""
-    p = src if m.sel is None else src[m.sel]
     q = m.q
-    if m.w is None:
+    if m.w is None and _cross_covariance is not None:
+        pc, qc, C = _cross_covariance(src, _NO_SEL if m.sel is None else m.sel, q)
+    elif m.w is None:
+        p = src if m.sel is None else src[m.sel]
         # Centred first: no cancellation for clouds far from the origin. Σ (pᵢ - p̄)(qᵢ - q̄)ᵀ =
         # Σ (pᵢ - p̄) qᵢᵀ - (Σ (pᵢ - p̄)) q̄ᵀ, and the last sum is ~0 (kept: it removes the rounding).
         if m.sel is None and src_centred is not None:
@@ -435,6 +592,7 @@ def _kabsch_step(src: np.ndarray, m: _Matches, src_centred: tuple[np.ndarray, np
         qc = _mean_rows(q)
         C = pcen.T @ q - np.outer(np.ones(pcen.shape[0]) @ pcen, qc)
     else:
+        p = src if m.sel is None else src[m.sel]
         wsum = float(m.w.sum())
         pc, qc = m.w @ p / wsum, m.w @ q / wsum
         C = ((p - pc) * m.w[:, None]).T @ (q - qc)
@@ -471,12 +629,15 @@ def _gauss_newton_step(P: np.ndarray, m: _Matches) -> np.ndarray:
     of the moved source points (``P`` is the whole moved source, for the signature's sake).
     """
     pT, rows = m.pT, m.rows
-    c = pT.sum(axis=1) / pT.shape[1]
-    _cross_rows(pT - c[:, None], rows[3:6], rows[6:])
-    J = rows[3:]  # [n; (p - c) × n]: the Jacobian with v first, so the twist comes out as [v; ω]
-    Jw = J if m.w is None else J * m.w
-    H = Jw @ J.T
-    g = Jw @ m.r
+    if m.w is None and _plane_normal_equations is not None:
+        c, H, g = _plane_normal_equations(pT, rows, m.r)
+    else:
+        c = pT.sum(axis=1) / pT.shape[1]
+        _cross_rows(pT - c[:, None], rows[3:6], rows[6:])
+        J = rows[3:]  # [n; (p - c) × n]: the Jacobian with v first, so the twist comes out as [v; ω]
+        Jw = J if m.w is None else J * m.w
+        H = Jw @ J.T
+        g = Jw @ m.r
     xi = -_solve_psd(H, g)[_V_LAST]
     R = _exp_so3(xi[:3])
     U = np.eye(4)
@@ -606,11 +767,15 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
             f"point_to_plane needs target normals; this {tgt.kind} target has none (build it with "
             "prepare_target(points, normals, IcpSettings(method='point_to_plane')) or use a mesh)")
     P = np.empty_like(src)
-    src_h = np.empty((src.shape[0], 4))  # [src | 1]: one product applies R and t
-    src_h[:, :3], src_h[:, 3] = src, 1.0
+    if _transform_points is None:
+        src_h = np.empty((src.shape[0], 4))  # [src | 1]: one product applies R and t
+        src_h[:, :3], src_h[:, 3] = src, 1.0
 
     def move(T_: np.ndarray) -> None:
-        np.dot(src_h, T_[:3].T, out=P)
+        if _transform_points is not None:
+            _transform_points(src, T_, P)
+        else:
+            np.dot(src_h, T_[:3].T, out=P)
 
     move(T)
     src_centred = None

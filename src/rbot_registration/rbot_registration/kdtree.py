@@ -2,7 +2,8 @@
 
 Uses ``pykdtree`` (OpenMP-parallel queries; about 1.5x faster than scipy's ``cKDTree`` on a 271k-point
 Kinect frame here) when it is installed, else ``scipy.spatial.cKDTree``. Both are exact, so the choice
-changes speed only, never an answer beyond ties between equidistant points.
+changes speed only, never an answer beyond ties between equidistant points. With numba installed, the
+certificate test of :class:`TrackedNearest` runs as one compiled pass (``_certify_loop``), else in numpy.
 
 :func:`single_threaded_blas` keeps numpy's BLAS on one thread while ICP runs. The kd-tree query owns the
 cores; OpenBLAS worker threads keep spinning for a while after each matrix product, and on a 2-core machine
@@ -15,6 +16,10 @@ import contextlib
 
 import numpy as np
 
+try:  # pragma: no cover - which branch runs depends on the environment
+    import numba as _numba
+except ImportError:  # pragma: no cover
+    _numba = None
 try:  # pragma: no cover - which branch runs depends on the environment
     from pykdtree.kdtree import KDTree as _PyKDTree
 except ImportError:  # pragma: no cover
@@ -86,6 +91,36 @@ class KdTree:
         if squared:
             dist = dist * dist
         return dist, np.asarray(idx, dtype=np.int64)
+
+
+def _certify_loop(p, prev, j, lower, points, n, max_distance):
+    """The certificate of :class:`TrackedNearest` in one pass (compiled by numba when installed): lowers
+    ``lower`` in place by each point's motion since ``prev``, and returns the squared distance of each point
+    to its kept neighbour ``j`` (``inf`` for a miss, ``j == n``) and the rows whose certificate fails."""
+    m = p.shape[0]
+    d2 = np.empty(m)
+    redo = np.empty(m, dtype=np.int64)
+    k = 0
+    for i in range(m):
+        s0, s1, s2 = p[i, 0] - prev[i, 0], p[i, 1] - prev[i, 1], p[i, 2] - prev[i, 2]
+        lo = lower[i] - np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+        lower[i] = lo
+        ji = j[i]
+        if ji < n:
+            e0, e1, e2 = p[i, 0] - points[ji, 0], p[i, 1] - points[ji, 1], p[i, 2] - points[ji, 2]
+            dd = e0 * e0 + e1 * e1 + e2 * e2
+            d2[i] = dd
+            ok = lo > 0.0 and dd < lo * lo
+        else:
+            d2[i] = np.inf
+            ok = lo > max_distance
+        if not ok:
+            redo[k] = i
+            k += 1
+    return d2, redo[:k]
+
+
+_certify = _numba.njit(cache=True, nogil=True)(_certify_loop) if _numba is not None else None
 
 
 class TrackedNearest:
@@ -164,8 +199,12 @@ class TrackedNearest:
         self.calls += 1
         n = self.tree.n
         gate = True
-        if self._j is not None and self._prev is not None and self._prev.shape == p.shape:
+        tracking = self._j is not None and self._prev is not None and self._prev.shape == p.shape
+        if tracking:
             j, lower = self._j, self._lower
+        if tracking and _certify is not None:
+            d2, redo = _certify(p, self._prev, j, lower, self.tree.points, n, self.max_distance)
+        elif tracking:
             step = p - self._prev
             lower -= np.sqrt(np.einsum("ij,ij->i", step, step))
             hit = j < n
@@ -180,6 +219,7 @@ class TrackedNearest:
                 d2[~hit] = np.inf
                 ok = np.where(hit, (lower > 0) & (d2 < lower * lower), lower > self.max_distance)
             redo = np.flatnonzero(~ok)
+        if tracking:
             if redo.size and final:
                 d2r, jr = self.tree.query(p[redo], k=1, max_distance=self.max_distance, squared=True)
                 j[redo], d2[redo] = jr, d2r
