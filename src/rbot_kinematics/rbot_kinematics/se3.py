@@ -63,13 +63,7 @@ def exp(xi_theta) -> np.ndarray:
     """
     x = as_array(xi_theta, (6,), "xi_theta")
     w, v = x[..., :3], x[..., 3:]
-    theta2 = np.einsum("...i,...i->...", w, w)
-    theta = np.sqrt(theta2)
-    small = theta < _SMALL
-    safe = np.where(small, 1.0, theta)
-    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
-    c = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (safe - np.sin(safe)) / (safe * safe * safe))
+    a, b, c = so3.rodrigues_coefficients(w)
     K = so3.hat(w)
     K2 = K @ K
     eye = np.eye(3)

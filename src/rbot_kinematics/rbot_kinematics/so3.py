@@ -47,6 +47,22 @@ def vee(W) -> np.ndarray:
     )
 
 
+def rodrigues_coefficients(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(sin θ / θ, (1 - cos θ) / θ², (θ - sin θ) / θ³)`` for ``θ = |w|``, w (..., 3) -> three (...,) arrays.
+
+    The coefficients of Rodrigues' formula (:func:`exp`) and of the SE(3) exponential's ``V`` matrix
+    (:func:`rbot_kinematics.se3.exp`), with Taylor series below ``_SMALL`` so that θ -> 0 needs no division.
+    """
+    theta2 = np.einsum("...i,...i->...", w, w)
+    theta = np.sqrt(theta2)
+    small = theta < _SMALL
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+    c = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (safe - np.sin(safe)) / (safe * safe * safe))
+    return a, b, c
+
+
 def exp(omega_theta) -> np.ndarray:
     """Rotation matrix of the rotation vector ``ω θ`` by Rodrigues' formula (seed eq. 5.2.6).
 
@@ -58,12 +74,7 @@ def exp(omega_theta) -> np.ndarray:
     omega_theta: (..., 3) float64 -> (..., 3, 3) float64.
     """
     w = as_array(omega_theta, (3,), "omega_theta")
-    theta2 = np.einsum("...i,...i->...", w, w)
-    theta = np.sqrt(theta2)
-    small = theta < _SMALL
-    safe = np.where(small, 1.0, theta)
-    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+    a, b, _ = rodrigues_coefficients(w)
     K = hat(w)
     return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
