@@ -1,9 +1,15 @@
 """Exact nearest-neighbour search over a fixed point set, for ICP matching and normal estimation.
 
-Uses ``pykdtree`` (OpenMP-parallel queries; about 1.5x faster than scipy's ``cKDTree`` on a 271k-point
-Kinect frame here) when it is installed, else ``scipy.spatial.cKDTree``. Both are exact, so the choice
-changes speed only, never an answer beyond ties between equidistant points. With numba installed, the
-certificate test of :class:`TrackedNearest` runs as one compiled pass (``_certify_loop``), else in numpy.
+Backends, in order of preference (all exact, so the choice changes speed only, never an answer beyond ties
+between equidistant points):
+
+1. with numba installed, our compiled kd-tree (:mod:`rbot_registration._kdtree_numba`: about 1.5x faster
+   than pykdtree for ICP's k=1 queries on a 271k-point Kinect frame, 1.4x for k=2);
+2. ``pykdtree`` (C, OpenMP; about 1.5x faster than scipy's ``cKDTree`` on that frame);
+3. ``scipy.spatial.cKDTree``.
+
+With numba installed, the certificate test of :class:`TrackedNearest` also runs as one compiled pass
+(``_certify_loop``), else in numpy.
 
 :func:`single_threaded_blas` keeps numpy's BLAS on one thread while ICP runs. The kd-tree query owns the
 cores; OpenBLAS worker threads keep spinning for a while after each matrix product, and on a 2-core machine
@@ -24,6 +30,9 @@ try:  # pragma: no cover - which branch runs depends on the environment
     from pykdtree.kdtree import KDTree as _PyKDTree
 except ImportError:  # pragma: no cover
     _PyKDTree = None
+_compiled = None
+if _numba is not None:  # pragma: no cover - which branch runs depends on the environment
+    from . import _kdtree_numba as _compiled
 from scipy.spatial import cKDTree
 
 try:  # pragma: no cover
@@ -45,34 +54,45 @@ def single_threaded_blas():
         _controller = ThreadpoolController()
     return _controller.limit(limits=1, user_api="blas")
 
-BACKEND = "pykdtree" if _PyKDTree is not None else "scipy.cKDTree"
+BACKEND = "numba" if _compiled is not None else "pykdtree" if _PyKDTree is not None else "scipy.cKDTree"
 
 
 class KdTree:
     """A kd-tree over ``points`` (N, 3) float64 (kept by reference: do not modify them afterwards).
 
     Args:
-        points: (N, 3) finite float64, C-contiguous preferred.
-        leafsize: points per leaf.
+        points: (N, 3) finite float64, C-contiguous preferred; N = 0 gives a tree where every query misses.
+        leafsize: at most this many points per leaf.
+        backend: ``"numba"``, ``"pykdtree"`` or ``"scipy.cKDTree"``; ``None`` = the fastest installed
+            (:data:`BACKEND`).
     """
 
-    def __init__(self, points: np.ndarray, leafsize: int = 16) -> None:
+    def __init__(self, points: np.ndarray, leafsize: int | None = None, backend: str | None = None) -> None:
         self.points = np.ascontiguousarray(points, dtype=np.float64)
         self.n = self.points.shape[0]
-        if _PyKDTree is not None:
-            self._tree = _PyKDTree(self.points, leafsize=leafsize)
-            self._scipy = None
+        self.backend = BACKEND if backend is None else backend
+        available = {"numba": _compiled is not None, "pykdtree": _PyKDTree is not None, "scipy.cKDTree": True}
+        if not available.get(self.backend, False):
+            raise ValueError(f"kd-tree backend {self.backend!r} is not installed here; installed: "
+                             f"{[name for name, ok in available.items() if ok]}")
+        self._tree = self._scipy = self._compiled = None
+        if self.n == 0:
+            return
+        if self.backend == "numba":  # leaves of 16-32 points: the fastest ICP matching on a Kinect frame
+            self._compiled = _compiled.build(self.points, 32 if leafsize is None else leafsize)
+        elif self.backend == "pykdtree":
+            self._tree = _PyKDTree(self.points, leafsize=16 if leafsize is None else leafsize)
         else:
-            self._tree = None
-            self._scipy = cKDTree(self.points, leafsize=leafsize, balanced_tree=False, compact_nodes=False)
+            self._scipy = cKDTree(self.points, leafsize=16 if leafsize is None else leafsize,
+                                  balanced_tree=False, compact_nodes=False)
 
     def query(self, query: np.ndarray, k: int = 1, max_distance: float = np.inf, squared: bool = False):
-        """The ``k`` nearest points of each query within ``max_distance``.
+        """The ``k`` nearest points of each query within ``max_distance``, nearest first.
 
         Args:
             query: (M, 3) float64.
-            k: neighbours per query.
-            max_distance: ignore points farther than this (metres); ``inf`` = no bound.
+            k: neighbours per query (>= 1).
+            max_distance: ignore points this far or farther (metres); ``inf`` = no bound.
             squared: return squared distances (saves a square root).
 
         Returns:
@@ -80,13 +100,25 @@ class KdTree:
             (``self.n`` for a miss), as ``cKDTree.query`` gives them.
         """
         q = np.ascontiguousarray(query, dtype=np.float64)
-        if q.shape[0] == 0:
-            shape = (0,) if k == 1 else (0, k)
-            return np.empty(shape), np.empty(shape, dtype=np.int64)
+        shape = (q.shape[0],) if k == 1 else (q.shape[0], k)
+        if q.shape[0] == 0 or self.n == 0:
+            return np.full(shape, np.inf), np.full(shape, self.n, dtype=np.int64)
+        if self._compiled is not None:
+            dist, idx = np.empty(shape), np.empty(shape, dtype=np.int64)
+            max_d2 = float(max_distance) ** 2
+            if k == 1:
+                _compiled.query1(*self._compiled, q, max_d2, dist, idx)
+            else:
+                _compiled.query_k(*self._compiled, q, k, max_d2, dist, idx)
+            return (dist if squared else np.sqrt(dist, out=dist)), idx
         if self._tree is not None:
             bound = None if not np.isfinite(max_distance) else float(max_distance)
             dist, idx = self._tree.query(q, k=k, distance_upper_bound=bound, sqr_dists=squared)
-            return dist, idx.astype(np.int64)
+            idx = idx.astype(np.int64)
+            miss = idx >= self.n  # pykdtree 1.4 marks a missing k-th neighbour (k > n) by 2**32 - 1 and 1e154
+            if miss.any():
+                idx[miss], dist[miss] = self.n, np.inf
+            return dist, idx
         dist, idx = self._scipy.query(q, k=k, distance_upper_bound=max_distance, workers=-1)
         if squared:
             dist = dist * dist
