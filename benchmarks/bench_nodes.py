@@ -1,6 +1,6 @@
 """Live node figures over real DDS (localhost, own ROS_DOMAIN_ID), each next to a peer measured in the same run.
 
-    .venv/bin/python benchmarks/bench_nodes.py [--fk-seconds 10] [--fk-rate 1000] [--icp-seconds 10] [--skip-icp]
+    .venv/bin/python benchmarks/bench_nodes.py [--fk-seconds 10] [--fk-rate 1000] [--icp-seconds 10] [--skip-fk] [--skip-icp]
 
 fk      fk_node (UR5e from model_path) fed JointState at 1 kHz for 10 s by a paced thread here; latency = the
         ee_pose's DDS receive time here minus the JointState's header stamp (both this host's system clock).
@@ -33,6 +33,7 @@ os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseStamped, TransformStamped  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -212,6 +213,16 @@ def bench_icp(rx: Receiver, seconds: float, data_dir: pathlib.Path) -> None:
 
     pub = rx.node.create_publisher(PointCloud2, "/bench/scan", QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE))
     rec = rx.listen(TransformStamped, "/icp_node/transform")
+    node_side: dict[int, tuple[float, int]] = {}  # stamp -> (the node's own latency_ms, ICP iterations)
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            if st.name.startswith("icp_node") and "latency_ms" in values:
+                stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+                node_side[stamp] = (float(values["latency_ms"]), int(values.get("iterations", -1)))
+
+    rx.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, QoSProfile(depth=1000))
     argv = [sys.executable, "-m", "rbot_registration.nodes.icp_node", "--ros-args", "-r", "~/scan:=/bench/scan",
             "-p", f"model_path:={model_path}", "-p", "method:=point_to_plane",
             "-p", "max_correspondence_distance:=0.05", "-p", "max_iterations:=30"]
@@ -233,6 +244,15 @@ def bench_icp(rx: Receiver, seconds: float, data_dir: pathlib.Path) -> None:
     e2e = np.array([(r - s) / 1e6 for s, r in got])
     print(f"  icp_node  : {sent} frames at 10 Hz (160x120, ~17k finite points), answered {len(got)} "
           f"({100 * len(got) / sent:.0f} %), end to end p50 {pct(e2e, 50):.1f} ms  p99 {pct(e2e, 99):.1f} ms  ({load()})")
+    inside = [node_side[s] for s, _ in got if s in node_side]
+    if inside:
+        own = [ms for ms, _ in inside]
+        print(f"  icp_node's own latency (scan received -> transform published, from its diagnostics): p50 "
+              f"{pct(own, 50):.1f} ms  p99 {pct(own, 99):.1f} ms; ICP iterations p50 "
+              f"{pct([it for _, it in inside], 50):.0f}")
+        worst = sorted(((r - s) / 1e6, node_side.get(s, (float("nan"), -1))) for s, r in got)[-3:]
+        print("  slowest frames end to end: " + ", ".join(
+            f"{e:.1f} ms (inside the node {ms:.1f} ms, {it} iterations)" for e, (ms, it) in reversed(worst)))
 
     # Peer: Open3D point-to-plane ICP on the same frames, same distance, the same model normals, from the
     # previous frame's result (as icp_node's tracking does).
@@ -261,13 +281,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fk-seconds", type=float, default=10.0)
     ap.add_argument("--fk-rate", type=float, default=1000.0)
     ap.add_argument("--icp-seconds", type=float, default=10.0)
+    ap.add_argument("--skip-fk", action="store_true")
     ap.add_argument("--skip-icp", action="store_true")
     ap.add_argument("--data-dir", type=pathlib.Path, default=REPO.parent / "shared" / "data" / "pcl")
     args = ap.parse_args(argv)
     rx = Receiver()
     try:
-        print(f"fk_node latency, {args.fk_rate:.0f} Hz for {args.fk_seconds:.0f} s (ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']})")
-        ok = bench_fk(rx, args.fk_seconds, args.fk_rate)
+        ok = True
+        if not args.skip_fk:
+            print(f"fk_node latency, {args.fk_rate:.0f} Hz for {args.fk_seconds:.0f} s "
+                  f"(ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']})")
+            ok = bench_fk(rx, args.fk_seconds, args.fk_rate)
         if not args.skip_icp:
             print(f"icp_node at 10 Hz for {args.icp_seconds:.0f} s")
             bench_icp(rx, args.icp_seconds, args.data_dir)

@@ -39,17 +39,17 @@ icp_node:
 """
 
 
-def _bringup_argv(params) -> list[str]:
-    return [sys.executable, "-m", "rbot_registration.nodes.bringup", str(params), "--ros-args",
+def _bringup_argv(params, executor: str) -> list[str]:
+    return [sys.executable, "-m", "rbot_registration.nodes.bringup", str(params), "--executor", executor, "--ros-args",
             "-r", "paired_registration_node:~/measured:=/bringup_test/fiducials",
             "-r", "icp_node:~/scan:=/bringup_test/scan"]
 
 
-@pytest.fixture(scope="module")
-def bringup(tmp_path_factory, data_dir):
+@pytest.fixture(scope="module", params=["single", "multi"])
+def bringup(request, tmp_path_factory, data_dir):
     params = tmp_path_factory.mktemp("bringup") / "params.yaml"
     params.write_text(PARAMS.format(model=data_dir / "bun0.pcd"))
-    with node_running(_bringup_argv(params), ready=r"composed in one process") as proc:
+    with node_running(_bringup_argv(params, request.param), ready=r"composed in one process") as proc:
         proc.wait_for_output(r"model prepared", 30)
         yield proc
 

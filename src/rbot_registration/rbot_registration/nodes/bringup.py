@@ -1,6 +1,7 @@
-"""rbot-bringup: every rbot node composed in one process, spun by a MultiThreadedExecutor.
+"""rbot-bringup: every rbot node composed in one process, spun by one executor.
 
-    rbot-bringup PARAMS.yaml [--nodes fk_node,icp_node] [--threads N] [--ros-args -r NODE:FROM:=TO ...]
+    rbot-bringup PARAMS.yaml [--nodes fk_node,icp_node] [--executor single|multi [--threads N]]
+                 [--ros-args -r NODE:FROM:=TO ...]
 
 PARAMS.yaml is the standard ROS 2 params file (``node_name: ros__parameters: {...}``, ``/**`` wildcards and
 namespaced keys allowed); it is handed to rclpy as ``--params-file``, so each node gets exactly the parameters a
@@ -8,8 +9,13 @@ standalone run with the same file would. The nodes started are those given by ``
 names, else all three. Remaps for one node use rcl's node-prefixed form, e.g.
 ``--ros-args -r paired_registration_node:~/measured:=/tracker/fiducials``.
 
-Each node keeps its default (mutually exclusive) callback group, so the nodes run in parallel while each node's
-callbacks stay serial; icp_node registers in its own worker thread and never holds an executor thread.
+The default executor is rclpy's SingleThreadedExecutor: every callback here is short (icp_node registers in its
+own worker thread and never holds the executor), and rclpy's MultiThreadedExecutor costs more per callback than
+these callbacks do. Measured by replaying the tracker bag (267 PoseArrays at 54 Hz, best-effort sensor QoS) into
+paired_registration_node composed alone: single-threaded answered 266 and 267 of 267 in two runs,
+``--executor multi`` 63 and 106 (its subscriptions' 5-deep queues overflow while it schedules). With
+``--executor multi`` each node keeps its default (mutually exclusive) callback group, so the nodes run in
+parallel while each node's callbacks stay serial.
 """
 from __future__ import annotations
 
@@ -18,7 +24,7 @@ import pathlib
 import sys
 
 import yaml
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 
 from rbot_kinematics.nodes.fk_node import FkNode
@@ -50,11 +56,16 @@ def nodes_in_params_file(path: pathlib.Path) -> list[str]:
     return [n for n in NODES if n in named]
 
 
+EXECUTORS = {"single": SingleThreadedExecutor, "multi": MultiThreadedExecutor}
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rbot-bringup", description=__doc__.split("\n\n")[0])
     ap.add_argument("params", nargs="?", type=pathlib.Path, help="ROS 2 params file (node_name: ros__parameters)")
     ap.add_argument("--nodes", help=f"comma-separated subset of {','.join(NODES)}")
-    ap.add_argument("--threads", type=int, default=None, help="executor threads (default: CPU count)")
+    ap.add_argument("--executor", choices=sorted(EXECUTORS), default="single",
+                    help="how callbacks are spun (default: single, see the module docstring)")
+    ap.add_argument("--threads", type=int, default=None, help="threads of --executor multi (default: CPU count)")
     return ap
 
 
@@ -93,7 +104,9 @@ def main(argv: list[str] | None = None) -> int:
         nodes[0].get_logger().info(f"rbot-bringup: {', '.join(names)} composed in one process")
         return nodes
 
-    return run_node(build, rcl_args, lambda: MultiThreadedExecutor(num_threads=args.threads))
+    if args.executor == "multi":
+        return run_node(build, rcl_args, lambda: MultiThreadedExecutor(num_threads=args.threads))
+    return run_node(build, rcl_args, EXECUTORS[args.executor])
 
 
 if __name__ == "__main__":
