@@ -5,15 +5,19 @@
 fk      fk_node (UR5e from model_path) fed JointState at 1 kHz for 10 s by a paced thread here; latency = the
         ee_pose's DDS receive time here minus the JointState's header stamp (both this host's system clock).
         Reports p50/p99/max and lost messages (the run fails if any JointState goes unanswered).
-        Peer: a bare rclpy relay node (JointState in, PoseStamped with the same header out, no maths), the floor
-        that DDS + rclpy put under any Python node; ratio = fk_node / relay.
+        Peers: a bare rclpy relay node (JointState in, PoseStamped with the same header out, no maths), the floor
+        that DDS + rclpy put under any Python node (ratio = fk_node / relay); and, with no ROS at all, a loop
+        in a process of its own that wakes on the same 1 kHz schedule, whose lateness is the floor this machine puts under any
+        latency figure.
         Target (issue 6): p99 <= 1 ms, no loss.
 icp     icp_node (point-to-plane, model = the real scan kinect_seq_0.pcd, 271k points) fed the Kinect frames the
         depth bag holds (160x120 decimated, moved by rbot-sim's camera trajectory, all three captures in turn) at
         10 Hz for 10 s; per frame end to end = ~/transform receive time minus the scan's stamp. Reports p50/p99,
         the share of frames answered (the node skips, never queues) and the node's own ICP latency.
-        Peer: Open3D's registration_icp (point-to-plane, same distance, same model normals) on the same frames
-        in this process, per frame; ratio = icp_node end to end / Open3D ICP alone.
+        Peers: Open3D's registration_icp (point-to-plane, same distance, same model normals) on the same frames
+        in this process, per frame (ratio = icp_node end to end / Open3D ICP alone); and our own core with no
+        ROS, the same frames paced at 10 Hz in a process of its own (finish time - scheduled time): what the machine
+        adds at p99 without any ROS.
         Target (issue 6): <= 100 ms per frame end to end.
 The machine is shared (2 cores, several engineers): the 1-min load average is printed with each figure.
 """
@@ -30,6 +34,8 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 os.environ.setdefault("ROS_DOMAIN_ID", str(170 + os.getpid() % 30))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+# Open3D bundles a TBB older than numba accepts: numba would try it first, warn, and fall back to OpenMP.
+os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp tbb workqueue")
 
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
@@ -147,6 +153,9 @@ def bench_fk(rx: Receiver, seconds: float, rate: float) -> bool:
         return m
 
     pub = rx.node.create_publisher(JointState, "/joint_states", QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    late = run_alone("floor", str(rate), str(seconds))  # the floor, no ROS, in a process of its own
+    print(f"  no-ROS 1 kHz wake-up loop: lateness p50 {pct(late, 50):.3f} ms  p99 {pct(late, 99):.3f} ms  max "
+          f"{max(late):.1f} ms  ({load()})")
     ok = True
     for label, argv, topic in (
         ("relay peer", [sys.executable, "-c", RELAY], "/relay_peer/ee_pose"),
@@ -182,23 +191,68 @@ def bench_fk(rx: Receiver, seconds: float, rate: float) -> bool:
     return ok
 
 
-def bench_icp(rx: Receiver, seconds: float, data_dir: pathlib.Path) -> None:
-    import open3d as o3d
-
-    from rbot_registration.icp import IcpSettings, prepare_target
-
-    model_path = data_dir / "kinect_seq_0.pcd"
+def icp_frames(data_dir: pathlib.Path, n: int) -> list[tuple[np.ndarray, tuple[int, int]]]:
+    """The depth bag's frames: the three Kinect captures in turn, 160x120, moved by rbot-sim's camera path."""
     scans = []
     for name in ("kinect_seq_0.pcd", "kinect_seq_1.pcd", "kinect_seq_2.pcd"):
         arr = read_pcd(data_dir / name)[::4, ::4]
         xyz, _ = structured_to_xyz(arr, remove_nonfinite=False)
         scans.append((xyz, arr.shape))
     traj = gt.camera_trajectory(7)
-    frames = []
+    return [(gt.transform_points(traj.at(k / 10.0), scans[k % 3][0]), scans[k % 3][1]) for k in range(n)]
+
+
+def floor_loop(rate: float, seconds: float) -> list[float]:
+    """No ROS: wake on a ``rate`` Hz schedule; the lateness (ms) of each wake-up."""
+    late = []
+    t0 = time.monotonic_ns() + 10**6
+    for k in range(int(rate * seconds)):
+        due = t0 + k * 1e9 / rate
+        while (d := due - time.monotonic_ns()) > 0:
+            time.sleep(d / 1e9)
+        late.append((time.monotonic_ns() - due) / 1e6)
+    return late
+
+
+def icp_alone(data_dir: pathlib.Path, seconds: float) -> list[float]:
+    """No ROS: our core on the depth frames paced at 10 Hz, tracking as icp_node does; per frame, finish time
+    minus the frame's scheduled time (ms)."""
+    from rbot_registration.icp import IcpSettings, icp, prepare_target
+
+    settings = IcpSettings(method="point_to_plane", max_correspondence_distance=0.05, max_iterations=30)
+    target = prepare_target(structured_to_xyz(read_pcd(data_dir / "kinect_seq_0.pcd"))[0], settings=settings)
+    frames = icp_frames(data_dir, int(10 * seconds))
+    icp(frames[1][0], target, settings)  # warm-up, as the node gets
+    T, out = np.eye(4), []
+    t0 = time.monotonic() + 0.1
+    for k, (xyz, _) in enumerate(frames):
+        due = t0 + k * 0.1
+        while time.monotonic() < due:
+            time.sleep(max(0.0, min(0.01, due - time.monotonic())))
+        res = icp(xyz, target, settings, T)
+        out.append((time.monotonic() - due) * 1e3)
+        if res.converged:
+            T = np.array(res.T_target_source)
+    return out
+
+
+def run_alone(*args: str) -> list[float]:
+    """One of the no-ROS peers above, in a fresh process of its own (no executor thread beside it)."""
+    import json
+    import subprocess
+
+    out = subprocess.run([sys.executable, __file__, "--peer", *args], check=True, capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def bench_icp(rx: Receiver, seconds: float, data_dir: pathlib.Path) -> None:
+    import open3d as o3d
+
+    from rbot_registration.icp import IcpSettings, prepare_target
+
+    model_path = data_dir / "kinect_seq_0.pcd"
     n = int(10 * seconds)
-    for k in range(n):
-        xyz, shape = scans[k % 3]
-        frames.append((gt.transform_points(traj.at(k / 10.0), xyz), shape))
+    frames = icp_frames(data_dir, n)
 
     def make(k: int, stamp: int) -> PointCloud2:
         xyz, shape = frames[k]
@@ -272,6 +326,9 @@ def bench_icp(rx: Receiver, seconds: float, data_dir: pathlib.Path) -> None:
         times.append((time.perf_counter() - t) * 1e3)
         T = res.transformation
     print(f"  Open3D ICP: p50 {pct(times, 50):.1f} ms per frame (in process, no DDS)  ({load()})")
+    alone = run_alone("icp", str(data_dir), str(seconds))
+    print(f"  rbot ICP alone, paced at 10 Hz (own process, no ROS): p50 {pct(alone, 50):.1f} ms  p99 "
+          f"{pct(alone, 99):.1f} ms  ({load()})")
     print(f"  ratio icp_node end to end / Open3D ICP: p50 {pct(e2e, 50) / pct(times, 50):.2f}x   "
           f"target <= 100 ms: {'met' if pct(e2e, 99) <= 100 else 'NOT met'} (p99)")
 
@@ -284,7 +341,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-fk", action="store_true")
     ap.add_argument("--skip-icp", action="store_true")
     ap.add_argument("--data-dir", type=pathlib.Path, default=REPO.parent / "shared" / "data" / "pcl")
+    ap.add_argument("--peer", nargs="+", help=argparse.SUPPRESS)  # internal: run one no-ROS peer, print JSON
     args = ap.parse_args(argv)
+    if args.peer:
+        import json
+
+        kind, *rest = args.peer
+        print(json.dumps(floor_loop(float(rest[0]), float(rest[1])) if kind == "floor"
+                         else icp_alone(pathlib.Path(rest[0]), float(rest[1]))))
+        return 0
     rx = Receiver()
     try:
         ok = True

@@ -43,6 +43,9 @@ import pathlib
 import sys
 import time
 
+# Open3D bundles a TBB older than numba accepts: numba would try it first, warn, and fall back to OpenMP.
+os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp tbb workqueue")
+
 import open3d as o3d  # imported first, so its OpenMP runtime starts with its own defaults
 import numpy as np
 from scipy.spatial.transform import Rotation

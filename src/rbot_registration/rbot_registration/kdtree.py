@@ -167,12 +167,13 @@ class TrackedNearest:
     needs no search. Only the others are searched again. Misses (nothing within the bound) stay misses
     while the accumulated motion is below ``margin``.
 
-    Searching two neighbours costs about 1.3x one, so while the points still move a lot (early ICP
-    iterations) a plain one-neighbour search is cheaper: the certificate is switched on when, on a sample of
-    up to ``sample`` points (runs of consecutive rows), it would have passed for more than ``min_pass + 0.1``
-    of them over the last step, and off again when fewer than ``min_pass`` of the queries pass (with a
-    re-search at 1.3x and ~10 % bookkeeping, it pays from about 40 % passing). This choice changes the speed
-    only; every answer is the exact nearest neighbour.
+    Searching two neighbours costs about 1.3x one with pykdtree and 1.6x with the numba tree (271k-point
+    Kinect frame: 48 ms against 30 ms), so while the points still move a lot (early ICP iterations) a plain
+    one-neighbour search is cheaper: the certificate is switched on when, on a sample of up to ``sample``
+    points (runs of consecutive rows), it would have passed for more than ``min_pass + 0.1`` of them over the
+    last step, and off again when fewer than ``min_pass`` of the queries pass (with a re-search at 1.3-1.6x
+    and ~10 % bookkeeping, it pays from about 35-40 % passing). This choice changes the speed only; every
+    answer is the exact nearest neighbour.
 
     Args:
         tree: the :class:`KdTree` of the target.
