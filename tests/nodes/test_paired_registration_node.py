@@ -215,7 +215,7 @@ def test_fre_above_max_fre_is_flagged_not_published(paired, probe, tracker) -> N
 
 def test_parameters_are_validated_on_set(paired, probe) -> None:
     for name, value in {"method": "svd", "min_points": 2, "max_fre": -1.0, "model_points": "/nonexistent/model.csv",
-                        "target_points": [0.0, 1.0], "with_scale": "yes"}.items():
+                        "target_points": [0.0, 1.0], "with_scale": "yes", "qos_depth": 10}.items():
         (result,) = probe.set_parameters(NODE, {name: value})
         assert not result.successful and result.reason, (name, result)
     assert probe.set_parameters(NODE, {"method": "horn"})[0].successful

@@ -11,3 +11,4 @@ paired_registration_node:
     model_points: ""          # .csv/.pcd/.ply; empty: the latched ~/model PoseArray
     output_frame_id: ""       # empty: the model's frame_id
     child_frame_id: ""        # empty: the measurement's frame_id
+    qos_depth: 50             # read-only: queue depth of ~/measured and ~/measured_cloud (sensor QoS)

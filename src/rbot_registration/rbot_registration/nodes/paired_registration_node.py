@@ -25,7 +25,7 @@ import threading
 import numpy as np
 from geometry_msgs.msg import PoseArray, TransformStamped
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import HistoryPolicy, QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float64, Header
 
@@ -117,6 +117,11 @@ class PairedRegistrationNode(Node):
         p.declare("output_frame_id", "", "header.frame_id of ~/transform (the model frame). Empty: the ~/model "
                   "message's frame_id, or 'model' for a file model.")
         p.declare("child_frame_id", "", "child_frame_id of ~/transform. Empty: the measurement's frame_id.")
+        p.declare("qos_depth", 50, "Queue depth of ~/measured and ~/measured_cloud (sensor QoS: best effort, "
+                  "volatile). Each measurement is solved in about a millisecond, so a deep queue costs no lag "
+                  "in steady state and absorbs a stall of depth / rate seconds (50 at a 60 Hz tracker: 0.8 s) "
+                  "instead of dropping measurements; the sensor-QoS default of 5 lost 4 % of a 54 Hz tracker "
+                  "bag on a busy machine.", read_only=True, integer_range=(1, 100000))
         path = p.value("model_points")
         if path:
             try:
@@ -128,8 +133,11 @@ class PairedRegistrationNode(Node):
         self._pub_fre = self.create_publisher(Float64, "~/fre", 10)
         self._diag = Diagnostics(self, "paired registration")
         self.create_subscription(PoseArray, "~/model", self._on_model, LATCHED_QOS)
-        self.create_subscription(PoseArray, "~/measured", self._on_measured_poses, qos_profile_sensor_data)
-        self.create_subscription(PointCloud2, "~/measured_cloud", self._on_measured_cloud, qos_profile_sensor_data)
+        sensor_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p.value("qos_depth"),
+                                reliability=qos_profile_sensor_data.reliability,
+                                durability=qos_profile_sensor_data.durability)
+        self.create_subscription(PoseArray, "~/measured", self._on_measured_poses, sensor_qos)
+        self.create_subscription(PointCloud2, "~/measured_cloud", self._on_measured_cloud, sensor_qos)
         p.ready()
         self.get_logger().info(f"ready: {p.value('method')}"
                                f"{' with scale' if p.value('with_scale') else ''}, model "
