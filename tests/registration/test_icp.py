@@ -273,3 +273,36 @@ def test_tracked_nearest_neighbours_equal_a_fresh_scipy_search_at_every_step(max
         np.testing.assert_allclose(np.sqrt(d2[found]), ref_d[found], rtol=0, atol=1e-12)
         assert np.isinf(d2[~found]).all()
     assert tracked.searched < tracked.calls * P.shape[0]  # and it did skip work
+
+
+_COMPILED = {"rbot_registration.icp": ("_plane_rows", "_cross_covariance", "_gather_matches",
+                                       "_plane_normal_equations", "_transform_points"),
+             "rbot_registration.kdtree": ("_certify",), "rbot_registration.preprocess": ("_voxel_groups",)}
+
+
+@pytest.mark.parametrize("method", ["point_to_point", "point_to_plane"])
+def test_numpy_fallbacks_give_the_compiled_answer(monkeypatch, method):
+    """Without numba, every compiled per-point loop has a numpy twin: switch them all off (and the kd-tree to
+    pykdtree or scipy) and ICP must give the same result to rounding, from the same data."""
+    import importlib
+
+    from rbot_registration import kdtree
+
+    pytest.importorskip("numba")
+    target = _blob(3000)
+    T_true = _transform([0.05, -0.08, 0.03], [0.01, -0.004, 0.006])
+    source = _apply(np.linalg.inv(T_true), target[::2]) + np.random.default_rng(2).normal(scale=5e-4, size=(1500, 3))
+    settings = IcpSettings(method=method, max_correspondence_distance=0.02, max_iterations=40, voxel_size=0.004)
+    compiled = icp(source, prepare_target(target, settings=settings), settings)
+    for module, names in _COMPILED.items():
+        mod = importlib.import_module(module)
+        for name in names:
+            assert getattr(mod, name) is not None, f"{module}.{name} is not compiled here"
+            monkeypatch.setattr(mod, name, None)
+    monkeypatch.setattr(kdtree, "BACKEND", "pykdtree" if kdtree._PyKDTree is not None else "scipy.cKDTree")
+    fallback = icp(source, prepare_target(target, settings=settings), settings)
+    assert fallback.iterations == compiled.iterations and fallback.num_inliers == compiled.num_inliers
+    np.testing.assert_allclose(fallback.T_target_source, compiled.T_target_source, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fallback.hessian, compiled.hessian, rtol=1e-9, atol=1e-12)
+    rot, trans = _errors(compiled.T_target_source, T_true)
+    assert rot < 0.1 and trans < 1e-3  # and the shared answer is right (0.5 mm noise, 4 mm voxels)
