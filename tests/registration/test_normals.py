@@ -112,3 +112,22 @@ def test_closed_form_flags_lines_and_points():
     line = np.diag([1.0, 0.0, 0.0])[None]
     zero = np.zeros((1, 3, 3))
     assert not smallest_eigenpairs(line)[2][0] and not smallest_eigenpairs(zero)[2][0]
+
+
+@pytest.mark.parametrize("radius", [None, 0.004])
+def test_compiled_and_numpy_normals_agree(data_dir, monkeypatch, radius):
+    """With numba the normals come from one compiled pass; without it from numpy stacks. Same formulas:
+    the same normals and curvature to rounding, NaN in the same places."""
+    from rbot_registration import normals as mod
+
+    if mod._normals is None:
+        pytest.skip("numba is not installed: only the numpy path exists")
+    pts = structured_to_xyz(read_points(data_dir / "bun0.pcd"))[0]
+    n1, c1 = estimate_normals(pts, k=20, radius=radius, return_curvature=True)
+    monkeypatch.setattr(mod, "_normals", None)
+    n2, c2 = estimate_normals(pts, k=20, radius=radius, return_curvature=True)
+    np.testing.assert_array_equal(np.isnan(n1), np.isnan(n2))
+    np.testing.assert_allclose(n1[~np.isnan(n1)], n2[~np.isnan(n2)], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(c1[~np.isnan(c1)], c2[~np.isnan(c2)], rtol=1e-9, atol=1e-15)
+    if radius is not None:
+        assert np.isnan(n1).any()  # the radius leaves some points isolated: both paths say so
