@@ -120,8 +120,8 @@ def test_compiled_and_numpy_normals_agree(data_dir, monkeypatch, radius):
     the same normals and curvature to rounding, NaN in the same places."""
     from rbot_registration import normals as mod
 
-    if mod._normals is None:
-        pytest.skip("numba is not installed: only the numpy path exists")
+    pytest.importorskip("numba")  # without it only the numpy path exists
+    assert mod._normals is not None
     pts = structured_to_xyz(read_points(data_dir / "bun0.pcd"))[0]
     n1, c1 = estimate_normals(pts, k=20, radius=radius, return_curvature=True)
     monkeypatch.setattr(mod, "_normals", None)

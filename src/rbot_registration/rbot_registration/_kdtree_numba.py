@@ -115,6 +115,24 @@ def build(points, leafsize):
     return tp, perm, dim, val, start, end, depth
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _descend(dim, val, node, lb, bound, q0, q1, q2, s_node, s_lb, sp):
+    """From ``node`` (whose points are at least ``sqrt(lb)`` from the query) down to the query's leaf, pushing
+    each far child whose splitting plane is nearer than ``sqrt(bound)`` (it may hold a nearer point: visited
+    later, with that plane distance as its lower bound). Returns the leaf and the new stack size."""
+    while dim[node] >= 0:
+        d = dim[node]
+        diff = (q0 if d == 0 else (q1 if d == 1 else q2)) - val[node]
+        near = 2 * node + 1 + (diff >= 0)
+        dd = diff * diff
+        if dd < bound:
+            s_node[sp] = 4 * node + 3 - near
+            s_lb[sp] = max(dd, lb)
+            sp += 1
+        node = near
+    return node, sp
+
+
 @njit(parallel=True, cache=True, nogil=True)
 def query1(tp, perm, dim, val, start, end, depth, q, max_d2, out_d2, out_j):
     """Nearest neighbour of each row of ``q`` (M, 3): fills ``out_d2`` (M,) with its squared distance and
@@ -132,17 +150,7 @@ def query1(tp, perm, dim, val, start, end, depth, q, max_d2, out_d2, out_j):
                 lb = s_lb[sp]
                 if lb >= best:
                     continue
-                node = s_node[sp]
-                while dim[node] >= 0:
-                    d = dim[node]
-                    diff = (q0 if d == 0 else (q1 if d == 1 else q2)) - val[node]
-                    near = 2 * node + 1 + (diff >= 0)
-                    dd = diff * diff
-                    if dd < best:  # the far side may hold a nearer point: visit it later
-                        s_node[sp] = 4 * node + 3 - near
-                        s_lb[sp] = max(dd, lb)
-                        sp += 1
-                    node = near
+                node, sp = _descend(dim, val, s_node[sp], lb, best, q0, q1, q2, s_node, s_lb, sp)
                 for r in range(start[node], end[node]):
                     e0, e1, e2 = tp[r, 0] - q0, tp[r, 1] - q1, tp[r, 2] - q2
                     d2 = e0 * e0 + e1 * e1 + e2 * e2
@@ -176,17 +184,7 @@ def query_k(tp, perm, dim, val, start, end, depth, q, k, max_d2, out_d2, out_j):
                 lb = s_lb[sp]
                 if lb >= bd[last]:
                     continue
-                node = s_node[sp]
-                while dim[node] >= 0:
-                    d = dim[node]
-                    diff = (q0 if d == 0 else (q1 if d == 1 else q2)) - val[node]
-                    near = 2 * node + 1 + (diff >= 0)
-                    dd = diff * diff
-                    if dd < bd[last]:
-                        s_node[sp] = 4 * node + 3 - near
-                        s_lb[sp] = max(dd, lb)
-                        sp += 1
-                    node = near
+                node, sp = _descend(dim, val, s_node[sp], lb, bd[last], q0, q1, q2, s_node, s_lb, sp)
                 for r in range(start[node], end[node]):
                     e0, e1, e2 = tp[r, 0] - q0, tp[r, 1] - q1, tp[r, 2] - q2
                     d2 = e0 * e0 + e1 * e1 + e2 * e2
