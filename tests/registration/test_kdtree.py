@@ -79,9 +79,23 @@ def test_empty_tree_and_empty_query(backend):
     assert d.shape == (0,) and i.shape == (0,)
 
 
-def test_unknown_backend_is_named():
-    with pytest.raises(ValueError, match="'faiss'"):
+def test_bad_input_is_named():
+    from rbot_registration.errors import NonFiniteError, RegistrationError
+
+    with pytest.raises(RegistrationError, match="'faiss'"):
         KdTree(SETS["blob"], backend="faiss")
+    with pytest.raises(RegistrationError, match=r"\(5, 2\)"):
+        KdTree(np.zeros((5, 2)))
+    bad = SETS["blob"].copy()
+    bad[[3, 9]] = np.nan
+    with pytest.raises(NonFiniteError, match="2 of 3000 rows"):
+        KdTree(bad)
+    tree = KdTree(SETS["blob"])
+    with pytest.raises(RegistrationError, match=r"\(4,\)"):
+        tree.query(np.zeros(4))
+    for k in (0, 1.5, True):
+        with pytest.raises(RegistrationError, match="k must be"):
+            tree.query(np.zeros((2, 3)), k=k)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

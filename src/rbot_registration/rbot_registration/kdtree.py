@@ -35,6 +35,8 @@ if _numba is not None:  # pragma: no cover - which branch runs depends on the en
     from . import _kdtree_numba as _compiled
 from scipy.spatial import cKDTree
 
+from .errors import NonFiniteError, RegistrationError
+
 try:  # pragma: no cover
     from threadpoolctl import ThreadpoolController
 except ImportError:  # pragma: no cover
@@ -57,24 +59,39 @@ def single_threaded_blas():
 BACKEND = "numba" if _compiled is not None else "pykdtree" if _PyKDTree is not None else "scipy.cKDTree"
 
 
+def _as_xyz(points, what: str) -> np.ndarray:
+    """``points`` as C-contiguous (N, 3) float64, or a RegistrationError naming the shape received (the
+    compiled search reads rows of exactly three coordinates)."""
+    a = np.ascontiguousarray(points, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise RegistrationError(f"{what} must be (N, 3) float64, got shape {a.shape}")
+    return a
+
+
 class KdTree:
     """A kd-tree over ``points`` (N, 3) float64 (kept by reference: do not modify them afterwards).
 
     Args:
         points: (N, 3) finite float64, C-contiguous preferred; N = 0 gives a tree where every query misses.
+            Non-finite rows raise :class:`~rbot_registration.errors.NonFiniteError`.
         leafsize: at most this many points per leaf.
         backend: ``"numba"``, ``"pykdtree"`` or ``"scipy.cKDTree"``; ``None`` = the fastest installed
             (:data:`BACKEND`).
     """
 
     def __init__(self, points: np.ndarray, leafsize: int | None = None, backend: str | None = None) -> None:
-        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self.points = _as_xyz(points, "kd-tree points")
+        if not np.isfinite(self.points).all():
+            raise NonFiniteError(f"kd-tree points must be finite; {int((~np.isfinite(self.points)).any(axis=1).sum())}"
+                                 f" of {self.points.shape[0]} rows are not (call remove_nonfinite first)")
         self.n = self.points.shape[0]
         self.backend = BACKEND if backend is None else backend
         available = {"numba": _compiled is not None, "pykdtree": _PyKDTree is not None, "scipy.cKDTree": True}
         if not available.get(self.backend, False):
-            raise ValueError(f"kd-tree backend {self.backend!r} is not installed here; installed: "
-                             f"{[name for name, ok in available.items() if ok]}")
+            raise RegistrationError(f"kd-tree backend {self.backend!r} is not installed here; installed: "
+                                    f"{[name for name, ok in available.items() if ok]}")
+        if leafsize is not None and (int(leafsize) != leafsize or leafsize < 1):
+            raise RegistrationError(f"leafsize must be an integer >= 1, got {leafsize!r}")
         self._tree = self._scipy = self._compiled = None
         if self.n == 0:
             return
@@ -99,7 +116,10 @@ class KdTree:
             ``(dist, index)``: (M,) or (M, k) float64 distances (``inf`` for a miss) and int64 indices
             (``self.n`` for a miss), as ``cKDTree.query`` gives them.
         """
-        q = np.ascontiguousarray(query, dtype=np.float64)
+        q = _as_xyz(query, "kd-tree query")
+        if isinstance(k, bool) or int(k) != k or k < 1:
+            raise RegistrationError(f"k must be an integer >= 1 neighbours, got {k!r}")
+        k = int(k)
         shape = (q.shape[0],) if k == 1 else (q.shape[0], k)
         if q.shape[0] == 0 or self.n == 0:
             return np.full(shape, np.inf), np.full(shape, self.n, dtype=np.int64)
