@@ -30,10 +30,11 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 __all__ = [
     "LATCHED_QOS",
+    "sensor_qos",
     "OK",
     "WARN",
     "ERROR",
@@ -57,6 +58,14 @@ LATCHED_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+
+
+def sensor_qos(depth: int) -> QoSProfile:
+    """rclpy's ``qos_profile_sensor_data`` (best effort, volatile, keep last) with a queue of ``depth``: a
+    best-effort subscription matches reliable and best-effort publishers alike."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
+                      reliability=qos_profile_sensor_data.reliability,
+                      durability=qos_profile_sensor_data.durability)
 
 
 class NodeConfigError(ValueError):

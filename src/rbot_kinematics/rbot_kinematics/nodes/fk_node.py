@@ -26,7 +26,6 @@ import threading
 import numpy as np
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped, TwistStamped
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, String
 
@@ -43,6 +42,7 @@ from rbot_msgs_py.node_utils import (
     NodeConfigError,
     Parameters,
     run_node,
+    sensor_qos,
 )
 from rbot_msgs_py.time import ns_to_time
 
@@ -107,10 +107,8 @@ class FkNode(Node):
         self._pub_twist = self.create_publisher(TwistStamped, "~/ee_twist", depth)
         self._pub_jac = self.create_publisher(Float64MultiArray, "~/jacobian", depth)
         self._diag = Diagnostics(self, "forward kinematics")
-        sensor_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                                reliability=qos_profile_sensor_data.reliability,
-                                durability=qos_profile_sensor_data.durability)
-        self._sub_js = self.create_subscription(JointState, "joint_states", self._on_joint_state, sensor_qos)
+        self._sub_js = self.create_subscription(JointState, "joint_states", self._on_joint_state,
+                                                sensor_qos(depth))
         self._sub_desc = self.create_subscription(String, "robot_description", self._on_description,
                                                   LATCHED_QOS)
         if self._model is None:

@@ -56,14 +56,11 @@ def nodes_in_params_file(path: pathlib.Path) -> list[str]:
     return [n for n in NODES if n in named]
 
 
-EXECUTORS = {"single": SingleThreadedExecutor, "multi": MultiThreadedExecutor}
-
-
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rbot-bringup", description=__doc__.split("\n\n")[0])
     ap.add_argument("params", nargs="?", type=pathlib.Path, help="ROS 2 params file (node_name: ros__parameters)")
     ap.add_argument("--nodes", help=f"comma-separated subset of {','.join(NODES)}")
-    ap.add_argument("--executor", choices=sorted(EXECUTORS), default="single",
+    ap.add_argument("--executor", choices=["single", "multi"], default="single",
                     help="how callbacks are spun (default: single, see the module docstring)")
     ap.add_argument("--threads", type=int, default=None, help="threads of --executor multi (default: CPU count)")
     return ap
@@ -104,9 +101,10 @@ def main(argv: list[str] | None = None) -> int:
         nodes[0].get_logger().info(f"rbot-bringup: {', '.join(names)} composed in one process")
         return nodes
 
-    if args.executor == "multi":
-        return run_node(build, rcl_args, lambda: MultiThreadedExecutor(num_threads=args.threads))
-    return run_node(build, rcl_args, EXECUTORS[args.executor])
+    def executor():
+        return MultiThreadedExecutor(num_threads=args.threads) if args.executor == "multi" else SingleThreadedExecutor()
+
+    return run_node(build, rcl_args, executor)
 
 
 if __name__ == "__main__":

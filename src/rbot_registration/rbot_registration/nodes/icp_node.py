@@ -26,7 +26,6 @@ import time
 import numpy as np
 from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 
@@ -39,6 +38,7 @@ from rbot_msgs_py.node_utils import (
     NodeConfigError,
     Parameters,
     run_node,
+    sensor_qos,
 )
 from rbot_msgs_py.pointcloud2 import cloud_to_xyz, create_cloud_xyz
 from rbot_msgs_py.time import time_to_ns
@@ -50,9 +50,7 @@ __all__ = ["IcpNode", "initial_guess_matrix", "main"]
 _DEFAULTS = IcpSettings()  # the core's defaults are the node's defaults
 #: Parameters that change how the model is prepared (normals, downsampling): the target is rebuilt for them.
 _TARGET_PARAMS = {"method", "voxel_size", "downsample_target", "normal_k", "normal_radius", "model_path"}
-_SCAN_QOS = QoSProfile(history=qos_profile_sensor_data.history, depth=1,
-                       reliability=qos_profile_sensor_data.reliability,
-                       durability=qos_profile_sensor_data.durability)
+_SCAN_QOS = sensor_qos(1)
 
 
 def initial_guess_matrix(values) -> np.ndarray:

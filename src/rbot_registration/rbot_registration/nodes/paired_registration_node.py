@@ -25,7 +25,6 @@ import threading
 import numpy as np
 from geometry_msgs.msg import PoseArray, TransformStamped
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float64, Header
 
@@ -39,6 +38,7 @@ from rbot_msgs_py.node_utils import (
     NodeConfigError,
     Parameters,
     run_node,
+    sensor_qos,
 )
 from rbot_msgs_py.pointcloud2 import fiducials_from_cloud
 from rbot_msgs_py.time import time_to_ns
@@ -133,11 +133,9 @@ class PairedRegistrationNode(Node):
         self._pub_fre = self.create_publisher(Float64, "~/fre", 10)
         self._diag = Diagnostics(self, "paired registration")
         self.create_subscription(PoseArray, "~/model", self._on_model, LATCHED_QOS)
-        sensor_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p.value("qos_depth"),
-                                reliability=qos_profile_sensor_data.reliability,
-                                durability=qos_profile_sensor_data.durability)
-        self.create_subscription(PoseArray, "~/measured", self._on_measured_poses, sensor_qos)
-        self.create_subscription(PointCloud2, "~/measured_cloud", self._on_measured_cloud, sensor_qos)
+        self.create_subscription(PoseArray, "~/measured", self._on_measured_poses, sensor_qos(p.value("qos_depth")))
+        self.create_subscription(PointCloud2, "~/measured_cloud", self._on_measured_cloud,
+                                 sensor_qos(p.value("qos_depth")))
         p.ready()
         self.get_logger().info(f"ready: {p.value('method')}"
                                f"{' with scale' if p.value('with_scale') else ''}, model "
