@@ -7,17 +7,18 @@ fk      fk_node (UR5e from model_path) fed JointState at 1 kHz for 10 s by a pac
         Reports p50/p99/max and lost messages (the run fails if any JointState goes unanswered).
         Peers: a bare rclpy relay node (JointState in, PoseStamped with the same header out, no maths), the floor
         that DDS + rclpy put under any Python node (ratio = fk_node / relay); and, with no ROS at all, a loop
-        in a process of its own that wakes on the same 1 kHz schedule, whose lateness is the floor this machine puts under any
-        latency figure.
+        in a process of its own that wakes on the same 1 kHz schedule, whose lateness is the floor this
+        machine puts under any latency figure.
         Target (issue 6): p99 <= 1 ms, no loss.
 icp     icp_node (point-to-plane, model = the real scan kinect_seq_0.pcd, 271k points) fed the Kinect frames the
         depth bag holds (160x120 decimated, moved by rbot-sim's camera trajectory, all three captures in turn) at
         10 Hz for 10 s; per frame end to end = ~/transform receive time minus the scan's stamp. Reports p50/p99,
-        the share of frames answered (the node skips, never queues) and the node's own ICP latency.
+        the share of frames answered (the node skips, never queues), the node's own latency from its
+        /diagnostics, and the slowest frames.
         Peers: Open3D's registration_icp (point-to-plane, same distance, same model normals) on the same frames
         in this process, per frame (ratio = icp_node end to end / Open3D ICP alone); and our own core with no
-        ROS, the same frames paced at 10 Hz in a process of its own (finish time - scheduled time): what the machine
-        adds at p99 without any ROS.
+        ROS, the same frames paced at 10 Hz in a process of its own (finish time - scheduled time): what the
+        machine adds at p99 without any ROS.
         Target (issue 6): <= 100 ms per frame end to end.
 The machine is shared (2 cores, several engineers): the 1-min load average is printed with each figure.
 """
