@@ -36,6 +36,7 @@ if _numba is not None:  # pragma: no cover - which branch runs depends on the en
 from scipy.spatial import cKDTree
 
 from .errors import NonFiniteError, RegistrationError
+from .preprocess import as_points, finite_rows
 
 try:  # pragma: no cover
     from threadpoolctl import ThreadpoolController
@@ -59,15 +60,6 @@ def single_threaded_blas():
 BACKEND = "numba" if _compiled is not None else "pykdtree" if _PyKDTree is not None else "scipy.cKDTree"
 
 
-def _as_xyz(points, what: str) -> np.ndarray:
-    """``points`` as C-contiguous (N, 3) float64, or a RegistrationError naming the shape received (the
-    compiled search reads rows of exactly three coordinates)."""
-    a = np.ascontiguousarray(points, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 3:
-        raise RegistrationError(f"{what} must be (N, 3) float64, got shape {a.shape}")
-    return a
-
-
 class KdTree:
     """A kd-tree over ``points`` (N, 3) float64 (kept by reference: do not modify them afterwards).
 
@@ -80,10 +72,11 @@ class KdTree:
     """
 
     def __init__(self, points: np.ndarray, leafsize: int | None = None, backend: str | None = None) -> None:
-        self.points = _as_xyz(points, "kd-tree points")
-        if not np.isfinite(self.points).all():
-            raise NonFiniteError(f"kd-tree points must be finite; {int((~np.isfinite(self.points)).any(axis=1).sum())}"
-                                 f" of {self.points.shape[0]} rows are not (call remove_nonfinite first)")
+        self.points = np.ascontiguousarray(as_points(points, "kd-tree points"))
+        finite = finite_rows(self.points)
+        if not finite.all():
+            raise NonFiniteError(f"kd-tree points must be finite; {int((~finite).sum())} of {self.points.shape[0]}"
+                                 " rows are not (call remove_nonfinite first)")
         self.n = self.points.shape[0]
         self.backend = BACKEND if backend is None else backend
         available = {"numba": _compiled is not None, "pykdtree": _PyKDTree is not None, "scipy.cKDTree": True}
@@ -116,7 +109,7 @@ class KdTree:
             ``(dist, index)``: (M,) or (M, k) float64 distances (``inf`` for a miss) and int64 indices
             (``self.n`` for a miss), as ``cKDTree.query`` gives them.
         """
-        q = _as_xyz(query, "kd-tree query")
+        q = np.ascontiguousarray(as_points(query, "kd-tree query"))
         if isinstance(k, bool) or int(k) != k or k < 1:
             raise RegistrationError(f"k must be an integer >= 1 neighbours, got {k!r}")
         k = int(k)
