@@ -126,18 +126,21 @@ def wait(pred, timeout: float, what: str) -> None:
     raise RuntimeError(f"timed out waiting for {what}")
 
 
+def paced(rate: float, n: int, start_delay_s: float = 0.0):
+    """Yield ``(k, due_ns)`` for k = 0..n-1 at ``rate`` Hz, each once ``time.monotonic_ns()`` has reached its
+    due time (a late step is yielded at once: the schedule does not slip)."""
+    t0 = time.monotonic_ns() + int(start_delay_s * 1e9)
+    for k in range(n):
+        due = t0 + int(k * 1e9 / rate)
+        while (d := due - time.monotonic_ns()) > 0:
+            time.sleep(d / 1e9)
+        yield k, due
+
+
 def paced_publish(pub, make, rate: float, seconds: float) -> int:
     """Publish make(k, stamp_ns) at ``rate`` Hz for ``seconds`` from this thread; returns the count sent."""
-    period = 1e9 / rate
     n = int(rate * seconds)
-    t0 = time.monotonic_ns()
-    for k in range(n):
-        target = t0 + k * period
-        while True:
-            d = target - time.monotonic_ns()
-            if d <= 0:
-                break
-            time.sleep(d / 1e9)
+    for k, _ in paced(rate, n):
         pub.publish(make(k, time.time_ns()))
     return n
 
@@ -205,14 +208,7 @@ def icp_frames(data_dir: pathlib.Path, n: int) -> list[tuple[np.ndarray, tuple[i
 
 def floor_loop(rate: float, seconds: float) -> list[float]:
     """No ROS: wake on a ``rate`` Hz schedule; the lateness (ms) of each wake-up."""
-    late = []
-    t0 = time.monotonic_ns() + 10**6
-    for k in range(int(rate * seconds)):
-        due = t0 + k * 1e9 / rate
-        while (d := due - time.monotonic_ns()) > 0:
-            time.sleep(d / 1e9)
-        late.append((time.monotonic_ns() - due) / 1e6)
-    return late
+    return [(time.monotonic_ns() - due) / 1e6 for _, due in paced(rate, int(rate * seconds), 0.001)]
 
 
 def icp_alone(data_dir: pathlib.Path, seconds: float) -> list[float]:
@@ -225,13 +221,9 @@ def icp_alone(data_dir: pathlib.Path, seconds: float) -> list[float]:
     frames = icp_frames(data_dir, int(10 * seconds))
     icp(frames[1][0], target, settings)  # warm-up, as the node gets
     T, out = np.eye(4), []
-    t0 = time.monotonic() + 0.1
-    for k, (xyz, _) in enumerate(frames):
-        due = t0 + k * 0.1
-        while time.monotonic() < due:
-            time.sleep(max(0.0, min(0.01, due - time.monotonic())))
-        res = icp(xyz, target, settings, T)
-        out.append((time.monotonic() - due) * 1e3)
+    for k, due in paced(10.0, len(frames), 0.1):
+        res = icp(frames[k][0], target, settings, T)
+        out.append((time.monotonic_ns() - due) / 1e6)
         if res.converged:
             T = np.array(res.T_target_source)
     return out
