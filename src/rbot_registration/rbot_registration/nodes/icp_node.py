@@ -237,6 +237,7 @@ class IcpNode(Node):
         except (ValueError, OSError) as exc:
             self._diag.reject("model", exc)
             return
+        _warm_up(target, settings)
         with self._lock:
             self._target, self._model_frame = target, frame
         self.get_logger().info(f"model prepared: {target.kind}, {target.points.shape[0]} points"
@@ -279,6 +280,17 @@ class IcpNode(Node):
             self._lock.notify()
         self._worker.join(timeout=5.0)
         super().destroy_node()
+
+
+def _warm_up(target: Target, settings: IcpSettings) -> None:
+    """One small untimed registration of the model against itself, so that the compiled loops are loaded
+    (or, on a machine's first run, compiled: seconds) here rather than while the first scan waits, when
+    newer scans would be skipped. Its result is discarded; a model it cannot register still serves."""
+    sample = target.points[:: max(1, target.points.shape[0] // 500)]
+    try:
+        icp(sample, target, dataclasses.replace(settings, max_iterations=2, voxel_size=0.0))
+    except ValueError:  # e.g. too few matches on a sparse model: the first real scan reports its own errors
+        return
 
 
 def _reason(fn, value) -> str | None:
