@@ -8,7 +8,7 @@ on JointState at 500 Hz; record 1 kHz JointState + 10 Hz full Kinect PointCloud2
 read speed compared with rosbags' AnyReader and the mcap library (+ mcap-ros2-support) in the same run.
 
 The recording runs with rbot's Fast DDS large-data profile in the simulator and the recorder
-(rbot_msgs_py.bag.LARGE_DATA_PROFILE; --default-transport adds a run without it). The player's target is judged
+(rbot_bag.LARGE_DATA_PROFILE; --default-transport adds a run without it). The player's target is judged
 under normal scheduling; --realtime PRIO adds a run with the player's SCHED_FIFO option.
 
 Uses its own ROS_DOMAIN_ID (default 94), localhost discovery. Timings on a shared machine are noisy: the
@@ -34,8 +34,8 @@ from rosbags.typesys import Stores, get_typestore  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from rbot_msgs_py.bag.storage import StreamingWriter, open_bag  # noqa: E402
-from rbot_msgs_py.bag.testing import NodeProcess, bag_cli  # noqa: E402
+from rbot_bag.storage import StreamingWriter, open_bag  # noqa: E402
+from rbot_bag.testing import NodeProcess, bag_cli  # noqa: E402
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -49,7 +49,7 @@ def synthetic_bag(path: pathlib.Path, topic: str, msgtype: str, messages: list[b
     writer.open()
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from rbot_msgs_py.bag.storage import qos_to_rosbags
+    from rbot_bag.storage import qos_to_rosbags
 
     # Recorded as offered by one reliable KEEP_LAST 100 publisher (without it the player would offer best effort).
     offered = [qos_to_rosbags(QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))]
@@ -66,7 +66,7 @@ def _in_process_player(bag: pathlib.Path):
     from rclpy.context import Context
     from rclpy.node import Node
 
-    from rbot_msgs_py.bag.player import Player
+    from rbot_bag.player import Player
 
     context = Context()
     rclpy.init(context=context)
@@ -106,7 +106,7 @@ def _pacing_peer(period_ns: int, n: int, spin_margin_ns: int = 800_000) -> tuple
 
     Returns (errors in ms, ms the thread spent runnable but waiting for a CPU).
     """
-    from rbot_msgs_py.bag.player import _runqueue_wait_ns, _sleep_until
+    from rbot_bag.player import _runqueue_wait_ns, _sleep_until
 
     errors = np.empty(n, np.int64)
     wait0 = _runqueue_wait_ns()
@@ -175,14 +175,14 @@ def bench_record(tmp: pathlib.Path, seconds: float, default_transport: bool = Fa
     call in order (JointState by header stamp); a drop is a published message whose stamp is not in the bag.
     Unless ``default_transport``, both processes use rbot's Fast DDS large-data profile (LARGE_DATA_PROFILE).
     """
-    import rbot_msgs_py.bag as bagpkg
+    import rbot_bag as bagpkg
 
     bag = tmp / ("big_default" if default_transport else "big")
     truth = bag.with_suffix(".truth.json")
     env = {} if default_transport else {"FASTRTPS_DEFAULT_PROFILES_FILE": str(bagpkg.LARGE_DATA_PROFILE)}
     recorder = NodeProcess(bag_cli("record", "-o", bag, "--topics", "/joint_states", "/camera/depth/points"),
                            name="recorder", env=env).start()
-    sim_argv = [sys.executable, "-m", "rbot_msgs_py.sim.sim_node", "--ros-args", "-p", "tracker:=false",
+    sim_argv = [sys.executable, "-m", "rbot_sim.sim_node", "--ros-args", "-p", "tracker:=false",
                 "-p", "arm_rate:=1000.0", "-p", "camera_decimation:=1", "-p", "wait_for_subscribers:=1",
                 "-p", f"duration:={seconds}", "-p", f"truth_path:={truth}", "-p", "arm_missing_every:=0"]
     sim = NodeProcess(sim_argv, name="rbot-sim", env=env).start()

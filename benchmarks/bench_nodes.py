@@ -46,10 +46,10 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState, PointCloud2  # noqa: E402
 
-from rbot_msgs_py.bag.testing import NodeProcess  # noqa: E402
+from rbot_bag.testing import NodeProcess  # noqa: E402
 from rbot_msgs_py.files import read_pcd, structured_to_xyz  # noqa: E402
 from rbot_msgs_py.pointcloud2 import create_cloud_xyz  # noqa: E402
-from rbot_msgs_py.sim import ground_truth as gt  # noqa: E402
+from rbot_sim import ground_truth as gt  # noqa: E402
 from rbot_msgs_py.time import ns_to_time  # noqa: E402
 
 RELAY = """

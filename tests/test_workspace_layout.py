@@ -15,7 +15,9 @@ import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 INSTALL = REPO / "ros2_ws" / "install"
-PACKAGES = ["rbot_msgs_py", "rbot_kinematics", "rbot_registration"]
+PACKAGES = ["rbot_msgs_py", "rbot_kinematics", "rbot_registration", "rbot_bag", "rbot_sim", "rbot_bringup"]
+# rbot_msgs_py is a library of conversions: it installs no executable.
+EXECUTABLE_PACKAGES = [p for p in PACKAGES if p != "rbot_msgs_py"]
 ROS_MODULES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "sensor_msgs", "geometry_msgs",
                "diagnostic_msgs", "rosgraph_msgs", "tf2_ros", "message_filters", "launch", "launch_ros"}
 
@@ -41,7 +43,7 @@ def test_workspace_src_is_the_repo_src():
     assert (REPO / "ros2_ws" / "src").resolve() == (REPO / "src").resolve()
 
 
-@pytest.mark.parametrize("pkg", PACKAGES)
+@pytest.mark.parametrize("pkg", EXECUTABLE_PACKAGES)
 def test_ros2_run_finds_every_executable(install, pkg):
     scripts = console_scripts(pkg)
     assert scripts, f"{pkg}/setup.py declares no console_scripts"

@@ -41,7 +41,7 @@ from std_msgs.msg import Float64  # noqa: E402
 
 from rbot_kinematics.model import RobotModel  # noqa: E402
 from rbot_kinematics.poe import fk_all  # noqa: E402
-from rbot_msgs_py.bag.testing import NodeProcess, play_and_collect  # noqa: E402
+from rbot_bag.testing import NodeProcess, play_and_collect  # noqa: E402
 from rbot_msgs_py.geometry import pose_to_matrix, transform_to_matrix  # noqa: E402
 from rbot_msgs_py.time import time_to_ns  # noqa: E402
 
@@ -273,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     sigma = truths["tracker"]["tracker"]["noise_sigma_per_axis_m"]
     params = args.out / "demo_params.yaml"
     params.write_text(PARAMS.format(fle=math.sqrt(3) * sigma, model=model_path))
-    argv_bringup = [sys.executable, "-m", "rbot_registration.nodes.bringup", str(params), "--ros-args", *REMAPS]
+    argv_bringup = [sys.executable, "-m", "rbot_bringup.bringup", str(params), "--ros-args", *REMAPS]
     print(f"rbot demo: rbot-bringup {params.relative_to(REPO) if params.is_relative_to(REPO) else params} "
           f"(ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']})")
     suite = NodeProcess(argv_bringup, name="rbot-bringup").start()

@@ -17,7 +17,7 @@ import subprocess
 import sys
 import tempfile
 
-from rbot_msgs_py.demo_nodes import spawn, stop
+from rbot_sim.demo_nodes import spawn, stop
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 

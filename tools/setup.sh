@@ -55,7 +55,7 @@ pkg_stamp="$VENV/.rbot-packages.sha"
 pkg_want=$(cat src/*/setup.py src/*/setup.cfg | sha256sum | cut -d' ' -f1)
 if [ "$(cat "$pkg_stamp" 2>/dev/null)" != "$pkg_want" ]; then
   log "installing rbot packages (editable)"
-  for p in src/rbot_msgs_py src/rbot_kinematics src/rbot_registration; do
+  for p in src/*/; do
     "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation --use-pep517 -e "$p" 2>&1 \
       | grep -v '^WARNING: Location' || true
   done

@@ -13,20 +13,16 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*")),
     ],
-    package_data={package_name: ["data/*", "data/**/*", "bag/*.xml"]},
+    package_data={package_name: ["data/*", "data/**/*"]},
     include_package_data=True,
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="rbot maintainers",
     maintainer_email="rbot@example.com",
-    description="Conversions between ROS 2 messages or files and numpy arrays, and mcap bag record/play/info tools.",
+    description="Conversions between ROS 2 messages or files and numpy arrays, and the node plumbing every rbot node shares.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "rbot-bag = rbot_msgs_py.bag.cli:main",
-            "rbot-sim = rbot_msgs_py.sim.sim_node:main",
-            "cloud_summary_node = rbot_msgs_py.demo_nodes:summary_main",
-            "cloud_publisher_node = rbot_msgs_py.demo_nodes:publisher_main",
         ],
     },
 )

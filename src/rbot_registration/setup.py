@@ -26,7 +26,6 @@ setup(
             "rbot-register = rbot_registration.cli:main",
             "paired_registration_node = rbot_registration.nodes.paired_registration_node:main",
             "icp_node = rbot_registration.nodes.icp_node:main",
-            "rbot-bringup = rbot_registration.nodes.bringup:main",
         ],
     },
 )

@@ -16,9 +16,9 @@ from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from rbot_msgs_py.bag.info import bag_info, format_info
-from rbot_msgs_py.bag.storage import open_bag, reindex
-from rbot_msgs_py.bag.typesupport import message_class
+from rbot_bag.info import bag_info, format_info
+from rbot_bag.storage import open_bag, reindex
+from rbot_bag.typesupport import message_class
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags"
 CLOSED = ["tracker", "depth", "arm"]

@@ -21,8 +21,8 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from rbot_msgs_py.bag.storage import StreamingWriter, open_bag
-from rbot_msgs_py.bag.testing import NodeProcess, bag_cli, play_and_collect, play_args, running
+from rbot_bag.storage import StreamingWriter, open_bag
+from rbot_bag.testing import NodeProcess, bag_cli, play_and_collect, play_args, running
 
 pytestmark = pytest.mark.live
 
@@ -215,7 +215,7 @@ def test_qos_override_file_changes_the_offered_profile(tmp_path: pathlib.Path) -
     from rclpy.context import Context
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
-    from rbot_msgs_py.bag.player import Player, load_qos_overrides
+    from rbot_bag.player import Player, load_qos_overrides
 
     path = tmp_path / "qos.yaml"
     path.write_text("/tracker/fiducials:\n  reliability: best_effort\n  depth: 7\n")

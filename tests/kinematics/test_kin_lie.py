@@ -107,7 +107,7 @@ def test_se3_log_exp_round_trip(wv):
 
 
 def test_se3_pure_translation_and_unit_screw_closed_form():
-    # seed eq. 5.3.12 for |ω| = 1 (with the bottom-right entry 1) and the ω = 0 case
+    # RBOT101 eq. 5.3.12 for |ω| = 1 (with the bottom-right entry 1) and the ω = 0 case
     w = np.array([0.0, 0.6, 0.8])
     v = np.array([0.3, -1.0, 2.0])
     th = 1.234
@@ -137,7 +137,7 @@ def test_adjoint_identities(a, b):
     np.testing.assert_allclose(se3.adjoint(T), mr.Adjoint(T), atol=1e-12)
     # T hat(ξ) T⁻¹ = hat(Ad_T ξ)
     np.testing.assert_allclose(T @ se3.hat(b) @ se3.inverse(T), se3.hat(se3.adjoint(T) @ b), atol=1e-8)
-    # Ad is a homomorphism and Ad(T⁻¹) = Ad(T)⁻¹ (seed eq. 5.7.15)
+    # Ad is a homomorphism and Ad(T⁻¹) = Ad(T)⁻¹ (RBOT101 eq. 5.7.15)
     U = se3.exp(b)
     np.testing.assert_allclose(se3.adjoint(T @ U), se3.adjoint(T) @ se3.adjoint(U), atol=1e-8)
     np.testing.assert_allclose(se3.adjoint(se3.inverse(T)), np.linalg.inv(se3.adjoint(T)), atol=1e-8)

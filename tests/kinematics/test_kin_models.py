@@ -81,7 +81,7 @@ def test_ur5e_urdf_matches_pinocchio_on_our_file(urdf_model):
 @settings(max_examples=40, deadline=None)
 @given(arrays(np.float64, 6, elements=st.floats(-np.pi, np.pi)), arrays(np.float64, 6, elements=st.floats(-1, 1)))
 def test_jacobians_against_finite_differences(q, dq):
-    """[V_s] = Ṫ T⁻¹ and [V_b] = T⁻¹ Ṫ (seed eqs. 5.7.9, 5.7.11) by central differences along q̇ = dq."""
+    """[V_s] = Ṫ T⁻¹ and [V_b] = T⁻¹ Ṫ (RBOT101 eqs. 5.7.9, 5.7.11) by central differences along q̇ = dq."""
     model = load_model("ur5e")
     h = 1e-6
     Tp, Tm, T = poe.fk_all(model, q + h * dq)[-1], poe.fk_all(model, q - h * dq)[-1], poe.fk_all(model, q)[-1]

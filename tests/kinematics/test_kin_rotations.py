@@ -27,7 +27,7 @@ def test_quaternion_to_matrix_matches_scipy(seed):
 
 
 def test_seed_eq_3_1_18_is_wrong_and_ours_is_not():
-    """The seed's printed quaternion matrix (eq. 3.1.18) differs from scipy; ours matches scipy."""
+    """RBOT101's printed quaternion matrix (eq. 3.1.18) differs from scipy; ours matches scipy."""
     q0, q1, q2, q3 = Rotation.from_rotvec([0.3, -0.5, 0.8]).as_quat(scalar_first=True)
     seed_matrix = np.array([
         [q0**2 + q1**2 - q2**2 - q3**2, 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q3 + q0 * q2)],
@@ -124,7 +124,7 @@ def test_intrinsic_is_post_multiplication_extrinsic_is_pre_multiplication():
 
 
 def test_zyz_seed_eq_5_5_8_entries():
-    """The final matrix of seed eq. 5.5.8 (which is printed correctly) equals ours."""
+    """The final matrix of RBOT101 eq. 5.5.8 (which is printed correctly) equals ours."""
     al, be, ga = 0.4, 1.2, -2.1
     ca, sa, cb, sb, cg, sg = np.cos(al), np.sin(al), np.cos(be), np.sin(be), np.cos(ga), np.sin(ga)
     seed = np.array([
@@ -134,9 +134,9 @@ def test_zyz_seed_eq_5_5_8_entries():
     ])
     np.testing.assert_allclose(rot.matrix_from_euler([al, be, ga], "ZYZ"), seed, atol=1e-15)
     e = rot.euler_from_matrix(seed, "ZYZ")
-    np.testing.assert_allclose(e.primary, [al, be, ga], atol=1e-12)  # sin β > 0 branch, seed eq. 5.5.9
+    np.testing.assert_allclose(e.primary, [al, be, ga], atol=1e-12)  # sin β > 0 branch, RBOT101 eq. 5.5.9
     wrapped = np.angle(np.exp(1j * (e.alternate - [al + np.pi, -be, ga + np.pi])))
-    np.testing.assert_allclose(wrapped, 0.0, atol=1e-12)  # the sin β < 0 branch, seed eq. 5.5.10
+    np.testing.assert_allclose(wrapped, 0.0, atol=1e-12)  # the sin β < 0 branch, RBOT101 eq. 5.5.10
 
 
 @pytest.mark.parametrize("beta", [0.0, np.pi])

@@ -1,4 +1,4 @@
-"""Screws/twists/wrenches (seed 5.1) and Grübler-Kutzbach mobility (seed 4.4)."""
+"""Screws/twists/wrenches (RBOT101 §5.1) and Grübler-Kutzbach mobility (RBOT101 §4.4)."""
 from __future__ import annotations
 
 import modern_robotics as mr
@@ -32,7 +32,7 @@ def test_pitch_magnitude_axis_recovered(q, w, h, rate):
     np.testing.assert_allclose(ax.direction, u, atol=1e-12)
     # the recovered point lies on the axis through q: (point - q) ∥ u
     np.testing.assert_allclose(np.cross(ax.point - q, u), 0, atol=1e-9)
-    # Plücker: (L, M, N) = ω, (P, Q, R) = v - h ω = moment of the line = q × ω (seed eq. 5.1.5, corrected 5.1.1b)
+    # Plücker: (L, M, N) = ω, (P, Q, R) = v - h ω = moment of the line = q × ω (RBOT101 eq. 5.1.5, corrected 5.1.1b)
     np.testing.assert_allclose(ax.plucker[3:], np.cross(q, rate * u), atol=1e-9)
     assert abs(ax.plucker[:3] @ ax.plucker[3:]) < 1e-9  # Plücker (Klein quadric) condition
     # the screw motion exp(ξ θ) rotates about the axis by θ and slides h θ along it
@@ -77,8 +77,8 @@ def test_reciprocal_product_is_frame_invariant(xi, F, g):
 
 def test_grubler_kutzbach_known_mechanisms():
     assert grubler(4, "RRRR", space="planar") == 1  # four-bar linkage (eq. 4.4.6)
-    assert grubler(4, "RRRR") == -2  # ... which the spatial eq. 4.4.4 gets wrong, as the seed says
-    assert grubler(4, "RSSR") == 2  # RSSR: 1 + the idle spin of the SS coupler (seed Fig. 4.8)
+    assert grubler(4, "RRRR") == -2  # ... which the spatial eq. 4.4.4 gets wrong, as RBOT101 says
+    assert grubler(4, "RSSR") == 2  # RSSR: 1 + the idle spin of the SS coupler (RBOT101 Fig. 4.8)
     assert grubler(14, "UPS" * 6) == 6  # Stewart-Gough: base + platform + 2 links per leg, 18 joints
     assert grubler(5, "RRPR") == 4  # SCARA: open chain of 4 joints
     assert grubler(7, [1] * 6) == 6  # a 6R arm like the UR5e

@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from rbot_msgs_py.demo_nodes import spawn, stop
+from rbot_sim.demo_nodes import spawn, stop
 
 pytestmark = [pytest.mark.live, pytest.mark.slow]
 

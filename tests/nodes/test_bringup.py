@@ -14,7 +14,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 from node_probe import node_argv, node_running, stamp_ns, start_node, tf_matrix
 from rbot_kinematics.model import load_model
 from rbot_kinematics.poe import fk_all
-from rbot_msgs_py.bag.testing import NodeProcess
+from rbot_bag.testing import NodeProcess
 from rbot_msgs_py.files import read_pcd, structured_to_xyz
 from rbot_msgs_py.geometry import numpy_to_pose_array
 from rbot_msgs_py.node_utils import LATCHED_QOS
@@ -40,7 +40,7 @@ icp_node:
 
 
 def _bringup_argv(params, executor: str) -> list[str]:
-    return [sys.executable, "-m", "rbot_registration.nodes.bringup", str(params), "--executor", executor, "--ros-args",
+    return [sys.executable, "-m", "rbot_bringup.bringup", str(params), "--executor", executor, "--ros-args",
             "-r", "paired_registration_node:~/measured:=/bringup_test/fiducials",
             "-r", "icp_node:~/scan:=/bringup_test/scan"]
 
@@ -108,7 +108,7 @@ def test_every_composed_node_answers_with_the_file_parameters(bringup, probe, da
 def test_a_bad_params_file_is_one_clear_error(tmp_path, text, needle) -> None:
     params = tmp_path / "bad.yaml"
     params.write_text(text)
-    proc = NodeProcess([sys.executable, "-m", "rbot_registration.nodes.bringup", str(params)]).start()
+    proc = NodeProcess([sys.executable, "-m", "rbot_bringup.bringup", str(params)]).start()
     try:
         assert proc.wait(timeout=60) == 1, proc.describe()
     finally:

@@ -22,7 +22,7 @@ from std_msgs.msg import Float64MultiArray, String
 from node_probe import FIXTURES, diag_status, node_argv, node_running, pose_matrix, stamp_ns
 from rbot_kinematics.model import RobotModel
 from rbot_kinematics.poe import ee_twists, fk_all, jacobian_body
-from rbot_msgs_py.bag.testing import play_and_collect
+from rbot_bag.testing import play_and_collect
 from rbot_msgs_py.node_utils import LATCHED_QOS
 
 pytestmark = pytest.mark.live

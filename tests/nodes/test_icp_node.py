@@ -20,7 +20,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 from rosbags.highlevel import AnyReader
 
 from node_probe import FIXTURES, diag_status, diag_values, node_argv, node_running, stamp_ns, tf_matrix, truth
-from rbot_msgs_py.bag.testing import play_and_collect
+from rbot_bag.testing import play_and_collect
 from rbot_msgs_py.files import read_pcd, structured_to_xyz
 from rbot_msgs_py.pointcloud2 import cloud_to_xyz, create_cloud_xyz
 

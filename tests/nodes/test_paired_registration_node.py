@@ -21,7 +21,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Float64
 
 from node_probe import FIXTURES, diag_status, diag_values, node_argv, node_running, stamp_ns, tf_matrix, truth
-from rbot_msgs_py.bag.testing import play_and_collect
+from rbot_bag.testing import play_and_collect
 from rbot_msgs_py.geometry import numpy_to_pose_array
 from rbot_msgs_py.node_utils import LATCHED_QOS
 from rbot_msgs_py.pointcloud2 import array_to_cloud, create_cloud_xyz

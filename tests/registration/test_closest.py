@@ -375,7 +375,7 @@ def test_implicit_shapes_against_analytic_distance(shape):
 
 
 def test_implicit_lagrange_from_tessellated_start_with_finite_difference_hessian():
-    """An ellipsoid given only g and grad g (Hessian by finite differences), started from a mesh (seed 3.1.2)."""
+    """An ellipsoid given only g and grad g (Hessian by finite differences), started from a mesh (RBOT101 §3.1.2)."""
     rng = np.random.default_rng(13)
     ax = np.array([1.0, 2.0, 0.5])
     ell = ImplicitSurface(lambda r: ((r / ax) ** 2).sum(1) - 1.0, lambda r: 2.0 * r / ax ** 2)

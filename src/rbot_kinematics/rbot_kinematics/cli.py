@@ -8,7 +8,7 @@ space and body Jacobians at the tip (rows ``ωx ωy ωz vx vy vz``), and with ``
 expressed in the tip frame (``p_tip = T_base_tip⁻¹ p_base``).  ``--json`` prints one JSON object instead.
 Bad input prints one line ``rbot-fk: error: ...`` to stderr and exits with status 2.
 
-Example (seed homework 11):  rbot-fk --model ur5e --degrees --joints -90 60 30 45 90 125 --point -2 3 1
+Example (RBOT101 homework 11):  rbot-fk --model ur5e --degrees --joints -90 60 30 45 90 125 --point -2 3 1
 """
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
-"""Mobility of mechanisms: the Grübler-Kutzbach criterion (seed 4.4.3).
+"""Mobility of mechanisms: the Grübler-Kutzbach criterion (RBOT101 §4.4.3).
 
-``M = λ (n - g - 1) + Σ f_i`` with ``λ = 6`` in general space (seed eq. 4.4.4) and ``λ = 3`` for planar and
-spherical mechanisms (seed eq. 4.4.6); ``n`` counts the links *including the fixed base*, ``g`` the joints and
+``M = λ (n - g - 1) + Σ f_i`` with ``λ = 6`` in general space (RBOT101 eq. 4.4.4) and ``λ = 3`` for planar and
+spherical mechanisms (RBOT101 eq. 4.4.6); ``n`` counts the links *including the fixed base*, ``g`` the joints and
 ``f_i`` the freedoms of joint ``i``.  The criterion counts idle freedoms too (the spin of an SS link), and can
 be wrong for over-constrained mechanisms (Bennett linkage); it is a count, not a proof of mobility.
 """
@@ -13,7 +13,7 @@ from .errors import KinematicsError
 
 __all__ = ["grubler", "JOINT_FREEDOMS"]
 
-# Freedoms of the lower pairs and common joints (seed Fig. 4.7).
+# Freedoms of the lower pairs and common joints (RBOT101 Fig. 4.7).
 JOINT_FREEDOMS = {
     "R": 1,  # revolute
     "P": 1,  # prismatic
@@ -28,7 +28,7 @@ _LAMBDA = {"spatial": 6, "planar": 3, "spherical": 3}
 
 
 def grubler(n_links: int, joints: Iterable[int | str], space: str = "spatial") -> int:
-    """Grübler-Kutzbach mobility (seed eqs. 4.4.4 and 4.4.6).
+    """Grübler-Kutzbach mobility (RBOT101 eqs. 4.4.4 and 4.4.6).
 
     n_links: number of links including the ground/base (> 0).
     joints:  the freedom of each joint, as an int or a letter of :data:`JOINT_FREEDOMS` ("R", "S", ...);

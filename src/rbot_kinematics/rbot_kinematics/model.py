@@ -1,4 +1,4 @@
-"""Serial-chain robot models for product-of-exponentials kinematics (seed eq. 5.3.15).
+"""Serial-chain robot models for product-of-exponentials kinematics (RBOT101 eq. 5.3.15).
 
 A :class:`RobotModel` is the data POE needs: the space-frame screw axes ``S`` (6, n) ``[ω; v]`` at the home
 pose (all joints zero), the home pose ``M = T_base_tip(0)``, and the home pose of every link frame in the
@@ -73,7 +73,7 @@ class RobotModel:
     name:              model name.
     joint_names:       (n,) joint names, base to tip.
     joint_types:       (n,) "revolute" | "prismatic".
-    screw_axes:        (6, n) float64, space-frame screw axes ``S_i = [ω; v]`` at home (seed eq. 5.3.15);
+    screw_axes:        (6, n) float64, space-frame screw axes ``S_i = [ω; v]`` at home (RBOT101 eq. 5.3.15);
                        revolute: |ω| = 1, v = -ω × q; prismatic: ω = 0, |v| = 1.
     M:                 (4, 4) home pose of ``tip_frame`` in ``base_frame`` (``T_base_tip`` at q = 0).
     frame_names:       (k,) every link frame in chain order; ``frame_names[0] == base_frame``,

@@ -1,12 +1,12 @@
-"""Product-of-exponentials forward kinematics, Jacobians and end-effector twists (seed 5.3.2, 5.7).
+"""Product-of-exponentials forward kinematics, Jacobians and end-effector twists (RBOT101 §5.3.2, 5.7).
 
-Space form (seed eq. 5.3.15, Brockett):   ``T_base_tip(q) = e^{[S_1] q_1} ... e^{[S_n] q_n} M``
+Space form (RBOT101 eq. 5.3.15, Brockett):   ``T_base_tip(q) = e^{[S_1] q_1} ... e^{[S_n] q_n} M``
 Body form:                                ``T_base_tip(q) = M e^{[B_1] q_1} ... e^{[B_n] q_n}``, ``B_i = Ad(M⁻¹) S_i``
 Every link frame ``i``:                   ``T_base_i(q) = e^{[S_1] q_1} ... e^{[S_c] q_c} M_i``, ``c`` = joints upstream.
 
 Screw axes and twists are ``[ω; v]``.  Space Jacobian column ``i`` is ``Ad(e^{[S_1] q_1} ... e^{[S_{i-1}] q_{i-1}}) S_i``,
 body Jacobian ``J_b = Ad(T⁻¹) J_s``; ``V_s = J_s q̇`` and ``V_b = J_b q̇`` are the spatial and body twists of the tip
-(seed eqs. 5.7.9-5.7.13: ``[V_s] = Ṫ T⁻¹``, ``[V_b] = T⁻¹ Ṫ``, ``V_s = Ad(T) V_b``).
+(RBOT101 eqs. 5.7.9-5.7.13: ``[V_s] = Ṫ T⁻¹``, ``[V_b] = T⁻¹ Ṫ``, ``V_s = Ad(T) V_b``).
 
 Speed: for a model the exponentials are written as ``e^{[S] θ} = I + sin θ A + (1 - cos θ) B + θ C`` with the
 (4, 4) matrices A, B, C precomputed per joint from S (valid for |ω| = 1 of any pitch, and for ω = 0), so a whole
@@ -40,7 +40,7 @@ __all__ = [
 def _exp_basis(S: np.ndarray) -> np.ndarray:
     """(n, 3, 4, 4) matrices [A, B, C] with e^{[S_i] θ} = I + sin θ A_i + (1 - cos θ) B_i + θ C_i.
 
-    For |ω| = 1, K = hat(ω): R = I + sin θ K + (1 - cos θ) K², and (seed eq. 5.3.12, MR eq. 3.88)
+    For |ω| = 1, K = hat(ω): R = I + sin θ K + (1 - cos θ) K², and (RBOT101 eq. 5.3.12, MR eq. 3.88)
     p = (I θ + (1 - cos θ) K + (θ - sin θ) K²) v, so A = [[K, -K² v]], B = [[K², K v]], C = [[0, (I + K²) v]].
     For ω = 0 (prismatic, infinite pitch) A = B = 0 and C = [[0, v]].
     """
@@ -188,7 +188,7 @@ def joint_exponentials(model: RobotModel, q) -> np.ndarray:
 
 # ---------------------------------------------------------------------------------------------- FK
 def fk_all(model: RobotModel, q) -> np.ndarray:
-    """Pose of every frame of ``model.frame_names`` in the base frame, ``T_base_frame(q)`` (seed eq. 5.3.15).
+    """Pose of every frame of ``model.frame_names`` in the base frame, ``T_base_frame(q)`` (RBOT101 eq. 5.3.15).
 
     Frame ``i`` is ``e^{[S_1] q_1} ... e^{[S_c] q_c} link_frames_home[i]`` with ``c = frame_joint_count[i]``;
     index 0 is the base frame (identity) and index -1 the tip (``fk_all(model, q)[-1] == fk_space(S, M, q)``).
@@ -206,7 +206,7 @@ def fk_all(model: RobotModel, q) -> np.ndarray:
 
 
 def fk_space(S, M, q) -> np.ndarray:
-    """``T(q) = e^{[S_1] q_1} ... e^{[S_n] q_n} M`` (seed eq. 5.3.15, space form).
+    """``T(q) = e^{[S_1] q_1} ... e^{[S_n] q_n} M`` (RBOT101 eq. 5.3.15, space form).
 
     S: (6, n) space-frame screw axes [ω; v] (|ω| = 1, or ω = 0); M: (4, 4) home pose;
     q: (n,) or (N, n) -> (4, 4) or (N, 4, 4).
@@ -303,10 +303,10 @@ def jacobian_body(model_or_B, q) -> np.ndarray:
 
 
 def ee_twists(model: RobotModel, q, qdot) -> tuple[np.ndarray, np.ndarray]:
-    """Spatial and body twists of the tip from joint velocities (seed eqs. 5.7.9-5.7.13).
+    """Spatial and body twists of the tip from joint velocities (RBOT101 eqs. 5.7.9-5.7.13).
 
     ``V_s = J_s(q) q̇`` with ``[V_s] = Ṫ T⁻¹``, and ``V_b = J_b(q) q̇`` with ``[V_b] = T⁻¹ Ṫ``; ``V_s = Ad(T) V_b``.
-    The seed's eqs. 5.7.11-5.7.12 misprint the body twist: it is ``[V_b] = [[Rᵀ Ṙ, Rᵀ ṗ], [0, 0]]``, and
+    RBOT101's eqs. 5.7.11-5.7.12 misprint the body twist: it is ``[V_b] = [[Rᵀ Ṙ, Rᵀ ṗ], [0, 0]]``, and
     eq. 5.7.13's matrix should read ``[[R, [p] R], [0, R]]`` (for its (v; ω) order).
     q, qdot: (n,) or (N, n) -> (V_s, V_b), each (6,) or (N, 6), ordered [ω; v].
     """

@@ -1,4 +1,4 @@
-"""Parameterisations of SO(3): quaternions, axis-angle and Euler angles (seed 5.5, 3.1).
+"""Parameterisations of SO(3): quaternions, axis-angle and Euler angles (RBOT101 §5.5, 3.1).
 
 Conventions (CONVENTIONS.md): rotation matrices are active, acting on column vectors.  Quaternions are
 ``(w, x, y, z)``, Hamilton, unit norm, canonical sign ``w >= 0``.  Axis-angle is ``(axis (3,), angle)`` with
@@ -6,12 +6,12 @@ Conventions (CONVENTIONS.md): rotation matrices are active, acting on column vec
 
 Euler angles name a sequence of three axes, e.g. ``"ZYZ"``, and say whether they are
 - **intrinsic** (``intrinsic=True``): about the *current*, moving axes, i.e. post-multiplication,
-  ``R = R_1(a) R_2(b) R_3(c)`` (seed 5.4.5, "current frame"); ZYZ of seed eq. 5.5.7 is intrinsic;
+  ``R = R_1(a) R_2(b) R_3(c)`` (RBOT101 §5.4.5, "current frame"); ZYZ of RBOT101 eq. 5.5.7 is intrinsic;
 - **extrinsic** (``intrinsic=False``): about the *fixed* axes, pre-multiplication,
   ``R = R_3(c) R_2(b) R_1(a)``.
 So extrinsic ``seq`` with angles ``(a, b, c)`` equals intrinsic ``reversed(seq)`` with ``(c, b, a)``.
 This matches scipy's ``Rotation.from_euler("ZYZ")`` (upper case, intrinsic) / ``("zyz")`` (lower case,
-extrinsic).  Sequences: the seed's ZYZ (Euler), ZYX (yaw-pitch-roll, Fick) and YZX (Helmholtz), and in fact
+extrinsic).  Sequences: RBOT101's ZYZ (Euler), ZYX (yaw-pitch-roll, Fick) and YZX (Helmholtz), and in fact
 any of the 12 valid sequences (proper Euler ``i j i`` and Tait-Bryan ``i j k``).
 """
 from __future__ import annotations
@@ -42,7 +42,7 @@ _SINGULAR = 1e-9
 def matrix_from_quaternion(q_wxyz) -> np.ndarray:
     """Rotation matrix of a unit quaternion ``(w, x, y, z)``, Hamilton convention.
 
-    The seed's eq. 3.1.18 has two wrong entries: its (2,2) element reads ``q0² + q1² - q2² - q3²`` and
+    RBOT101's eq. 3.1.18 has two wrong entries: its (2,2) element reads ``q0² + q1² - q2² - q3²`` and
     should be ``q0² - q1² + q2² - q3²``, and its (3,1) element reads ``2(q1 q3 + q0 q2)`` and should be
     ``2(q1 q3 - q0 q2)``.  The correct matrix is used here (it agrees with scipy).  The quaternion is
     normalised first; a zero or non-finite one raises.
@@ -69,7 +69,7 @@ def matrix_from_quaternion(q_wxyz) -> np.ndarray:
 
 
 def quaternion_from_matrix(R) -> np.ndarray:
-    """Unit quaternion ``(w, x, y, z)`` of a rotation matrix, canonical sign ``w >= 0`` (seed eq. 5.5.12).
+    """Unit quaternion ``(w, x, y, z)`` of a rotation matrix, canonical sign ``w >= 0`` (RBOT101 eq. 5.5.12).
 
     Shepperd's method: the largest of ``w², x², y², z²`` (read from the trace and the diagonal) is computed
     from a square root and the other three from the off-diagonal sums/differences, so no division by a
@@ -108,7 +108,7 @@ def _canonical(q: np.ndarray) -> np.ndarray:
 
 
 def matrix_from_axis_angle(axis, angle) -> np.ndarray:
-    """``exp(hat(axis) angle)`` (seed eq. 5.2.6); ``axis`` is normalised, a zero axis raises.
+    """``exp(hat(axis) angle)`` (RBOT101 eq. 5.2.6); ``axis`` is normalised, a zero axis raises.
 
     axis: (..., 3), angle: (...) -> (..., 3, 3).
     """
@@ -121,9 +121,9 @@ def matrix_from_axis_angle(axis, angle) -> np.ndarray:
 
 
 def axis_angle_from_matrix(R) -> tuple[np.ndarray, np.ndarray]:
-    """``(axis, angle)`` with unit ``axis`` and ``angle ∈ [0, π]`` (seed eqs. 5.5.5-5.5.6, robust version).
+    """``(axis, angle)`` with unit ``axis`` and ``angle ∈ [0, π]`` (RBOT101 eqs. 5.5.5-5.5.6, robust version).
 
-    The seed's eq. 5.5.6 divides by ``sin θ`` and is undefined at θ = 0 and θ = π.  Here (via
+    RBOT101's eq. 5.5.6 divides by ``sin θ`` and is undefined at θ = 0 and θ = π.  Here (via
     :func:`so3.log`): at θ = 0 any axis is right and we return ``(0, 0, 1)``; at θ = π both ``±axis`` are
     right and we return the one whose largest-magnitude component is positive.
 
@@ -158,11 +158,11 @@ def _parse_seq(seq: str) -> tuple[int, int, int]:
 
 
 def matrix_from_euler(angles, seq: str = "ZYZ", intrinsic: bool = True) -> np.ndarray:
-    """Rotation matrix of Euler angles ``(a, b, c)`` about the axes of ``seq`` (seed eqs. 5.5.7-5.5.8).
+    """Rotation matrix of Euler angles ``(a, b, c)`` about the axes of ``seq`` (RBOT101 eqs. 5.5.7-5.5.8).
 
     intrinsic=True: ``R = R_seq[0](a) R_seq[1](b) R_seq[2](c)`` (current axes, post-multiplication);
     intrinsic=False: ``R = R_seq[2](c) R_seq[1](b) R_seq[0](a)`` (fixed axes, pre-multiplication).
-    The seed's eq. 5.5.8 drops the factor ``R_z(γ)`` from its middle line and writes ``θ`` for ``β``;
+    RBOT101's eq. 5.5.8 drops the factor ``R_z(γ)`` from its middle line and writes ``θ`` for ``β``;
     its final matrix is right.
 
     angles: (..., 3) radians -> (..., 3, 3).
@@ -177,12 +177,12 @@ def matrix_from_euler(angles, seq: str = "ZYZ", intrinsic: bool = True) -> np.nd
 class EulerAngles:
     """Both solutions of an Euler-angle extraction.
 
-    primary:   (3,) radians; the middle angle in [0, π] for proper Euler sequences (sin b >= 0, seed eq.
+    primary:   (3,) radians; the middle angle in [0, π] for proper Euler sequences (sin b >= 0, RBOT101 eq.
                5.5.9) and in [-π/2, π/2] for Tait-Bryan sequences; first and third in (-π, π].
-    alternate: (3,) radians, the other branch (seed eq. 5.5.10 for ZYZ: b -> -b; Tait-Bryan: b -> π - b),
+    alternate: (3,) radians, the other branch (RBOT101 eq. 5.5.10 for ZYZ: b -> -b; Tait-Bryan: b -> π - b),
                first and third shifted by π.  Equal to ``primary`` when singular.
     singular:  True at gimbal lock (ZYZ: r13 = r23 = 0, i.e. b = 0 or π; Tait-Bryan: b = ±π/2).  Then only
-               a + c (b = 0) or a - c (b = π) is determined (the seed's "α + β" after homework 14 means
+               a + c (b = 0) or a - c (b = π) is determined (RBOT101's "α + β" after homework 14 means
                α + γ); we choose c = 0 and put the whole rotation about that axis into a.  (For an
                extrinsic sequence, solved as the reversed intrinsic one, it is the first angle that is 0.)
     seq, intrinsic: as passed in.
@@ -201,13 +201,13 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 
 def euler_from_matrix(R, seq: str = "ZYZ", intrinsic: bool = True) -> EulerAngles:
-    """Euler angles of a rotation matrix, both branches and the singular case (seed eqs. 5.5.9-5.5.10, hw 14).
+    """Euler angles of a rotation matrix, both branches and the singular case (RBOT101 eqs. 5.5.9-5.5.10, hw 14).
 
     For intrinsic proper Euler ``i j i`` (ZYZ: i = z, j = y) with ``k`` the third axis and ``ε = ±1`` the
     parity of ``(i, j, k)``:
     ``b = atan2(sqrt(1 - r_ii²), r_ii)``, ``a = atan2(r_ji, -ε r_ki)``, ``c = atan2(r_ij, ε r_ik)``.
     For ZYZ these are ``β = atan2(sqrt(1 - r33²), r33)``, ``α = atan2(r23, r13)``, ``γ = atan2(r32, -r31)``.
-    The seed's eq. 5.5.9a prints ``atan2(r33, sqrt(1 - r33²))`` (arguments swapped; with the seed's own
+    RBOT101's eq. 5.5.9a prints ``atan2(r33, sqrt(1 - r33²))`` (arguments swapped; with RBOT101's own
     ``atan2(y, x)`` definition that would give π/2 - β) and 5.5.10a likewise; the formulas here are the
     corrected ones.  For Tait-Bryan ``i j k``: ``b = asin(ε r_ik)``, ``a = atan2(-ε r_jk, r_kk)``,
     ``c = atan2(-ε r_ij, r_ii)``.  Extrinsic sequences are solved as the reversed intrinsic one.

@@ -1,9 +1,9 @@
-"""Screws, twists and wrenches (seed 5.1).
+"""Screws, twists and wrenches (RBOT101 §5.1).
 
-Twists are ``[ω; v]`` (angular first; the seed's ``T_1..T_6`` with ``ω = (T1, T2, T3)``, seed eq. 5.1.5).
+Twists are ``[ω; v]`` (angular first; RBOT101's ``T_1..T_6`` with ``ω = (T1, T2, T3)``, RBOT101 eq. 5.1.5).
 Wrenches are ``[m; f]`` (moment at the origin first, then force; CONVENTIONS.md) so that the reciprocal
-product (the power a wrench does on a twist) is the plain dot product ``ξᵀ F = ω·m + v·f``.  The seed writes
-a wrench the other way round, ``(W1..W3) = f``, ``(W4..W6) = m`` (seed 5.1.2); :func:`wrench_pitch` and
+product (the power a wrench does on a twist) is the plain dot product ``ξᵀ F = ω·m + v·f``.  RBOT101 writes
+a wrench the other way round, ``(W1..W3) = f``, ``(W4..W6) = m`` (RBOT101 §5.1.2); :func:`wrench_pitch` and
 :func:`reciprocal_product` take rbot's ``[m; f]``.
 """
 from __future__ import annotations
@@ -32,7 +32,7 @@ def twist_from_axis(q, omega, h: float, theta_dot: float = 1.0) -> np.ndarray:
     """Twist of a screw through point ``q`` with direction ``omega`` and pitch ``h``: ``[ω; -ω × q + h ω]``.
 
     ``omega`` is normalised; ``theta_dot`` scales the result (a unit twist by default).  Infinite pitch
-    (``h = inf``) is a pure translation along ``omega``: ``[0; ω]`` (``q`` is then irrelevant).  Seed 5.1.3
+    (``h = inf``) is a pure translation along ``omega``: ``[0; ω]`` (``q`` is then irrelevant).  RBOT101 eq. 5.1.3
     and eq. 5.3.6 (the zero-pitch case ``v = -ω × q``).
 
     q: (3,), omega: (3,) non-zero -> (6,) float64.
@@ -51,7 +51,7 @@ def twist_from_axis(q, omega, h: float, theta_dot: float = 1.0) -> np.ndarray:
 
 
 def pitch(xi) -> float:
-    """Pitch ``h = ω·v / ω·ω`` of a twist ``[ω; v]``; ``inf`` when ω = 0 (seed eq. 5.1.6).  xi: (6,) -> float."""
+    """Pitch ``h = ω·v / ω·ω`` of a twist ``[ω; v]``; ``inf`` when ω = 0 (RBOT101 eq. 5.1.6).  xi: (6,) -> float."""
     x = as_array(xi, (6,), "xi")
     w, v = x[:3], x[3:]
     ww = float(w @ w)
@@ -59,7 +59,7 @@ def pitch(xi) -> float:
 
 
 def magnitude(xi) -> float:
-    """``|ω|``, or ``|v|`` when ω = 0 (infinite pitch) (seed eqs. 5.1.3-5.1.4, 5.1.7).  xi: (6,) -> float."""
+    """``|ω|``, or ``|v|`` when ω = 0 (infinite pitch) (RBOT101 eqs. 5.1.3-5.1.4, 5.1.7).  xi: (6,) -> float."""
     x = as_array(xi, (6,), "xi")
     nw = float(np.linalg.norm(x[:3]))
     return nw if nw > _ZERO else float(np.linalg.norm(x[3:]))
@@ -67,11 +67,11 @@ def magnitude(xi) -> float:
 
 @dataclass(frozen=True)
 class ScrewAxis:
-    """The axis, pitch and magnitude of a twist (seed 5.1.1, Definitions 1-3).
+    """The axis, pitch and magnitude of a twist (RBOT101 §5.1.1, Definitions 1-3).
 
-    plucker:   (6,) Plücker coordinates ``(L, M, N, P, Q, R)`` of the axis as in seed eq. 5.1.5:
+    plucker:   (6,) Plücker coordinates ``(L, M, N, P, Q, R)`` of the axis as in RBOT101 eq. 5.1.5:
                ``(L, M, N) = ω`` and ``(P, Q, R) = v - h ω`` (the moment of the axis line about the origin,
-               scaled by |ω|).  The seed's eq. 5.1.1b prints ``Q = S4 - p S2``; it is ``S5 - p S2``.
+               scaled by |ω|).  RBOT101's eq. 5.1.1b prints ``Q = S4 - p S2``; it is ``S5 - p S2``.
                For infinite pitch (ω = 0) the axis is taken through the origin along v (Murray, Li &
                Sastry 2.2): ``(v, 0)``.
     direction: (3,) unit direction of the axis.
@@ -109,9 +109,9 @@ def screw_axis(xi) -> ScrewAxis:
 
 
 def wrench_pitch(F) -> float:
-    """Pitch ``f·m / f·f`` of a wrench ``[m; f]``; ``inf`` for a pure moment (f = 0) (seed eq. 5.1.9).
+    """Pitch ``f·m / f·f`` of a wrench ``[m; f]``; ``inf`` for a pure moment (f = 0) (RBOT101 eq. 5.1.9).
 
-    F: (6,) ordered ``[m; f]`` (rbot), i.e. the seed's ``(W4, W5, W6, W1, W2, W3)``.
+    F: (6,) ordered ``[m; f]`` (rbot), i.e. RBOT101's ``(W4, W5, W6, W1, W2, W3)``.
     """
     x = as_array(F, (6,), "F")
     m, f = x[:3], x[3:]
@@ -122,7 +122,7 @@ def wrench_pitch(F) -> float:
 def reciprocal_product(xi, F) -> float:
     """Reciprocal product of a twist ``[ω; v]`` and a wrench ``[m; f]``: ``ω·m + v·f`` (the power F does on ξ).
 
-    The screws are reciprocal when it is 0 (seed homework 6).  In the seed's ordering of both as
+    The screws are reciprocal when it is 0 (RBOT101 homework 6).  In RBOT101's ordering of both as
     ``(S1..S6)`` this is ``T1 W4 + T2 W5 + T3 W6 + T4 W1 + T5 W2 + T6 W3``.
     xi: (6,), F: (6,) -> float.
     """

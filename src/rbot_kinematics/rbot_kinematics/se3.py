@@ -1,13 +1,13 @@
-"""SE(3): rigid transforms as homogeneous (4, 4) matrices and twists in se(3) (seed 5.3, 5.6, 5.7).
+"""SE(3): rigid transforms as homogeneous (4, 4) matrices and twists in se(3) (RBOT101 §5.3, 5.6, 5.7).
 
 Verbs (manif style): ``hat``, ``vee``, ``exp``, ``log``, ``inverse``, ``compose``, ``act``, ``adjoint``, ``ad``.
 
 Names say where a transform maps from and to: ``T_target_source`` maps points expressed in *source* into
-*target*, and ``compose(T_a_b, T_b_c) == T_a_b @ T_b_c == T_a_c`` (seed eq. 5.6.6-5.6.7).
+*target*, and ``compose(T_a_b, T_b_c) == T_a_b @ T_b_c == T_a_c`` (RBOT101 eq. 5.6.6-5.6.7).
 
-Twists are 6-vectors ``[ω; v]``, angular first (Modern Robotics; seed eq. 5.3.6).  The seed's velocity
+Twists are 6-vectors ``[ω; v]``, angular first (Modern Robotics; RBOT101 eq. 5.3.6).  RBOT101's velocity
 equations 5.7.10, 5.7.12-5.7.15 print twists in the other order ``(v; ω)``; the Adjoint below is the same map
-written for ``[ω; v]``: ``Ad_T = [[R, 0], [[p] R, R]]`` (as in the seed's Fig. 5.2 table).
+written for ``[ω; v]``: ``Ad_T = [[R, 0], [[p] R, R]]`` (as in RBOT101's Fig. 5.2 table).
 
 All functions take leading batch axes: ``(..., 4, 4)`` transforms, ``(..., 6)`` twists.
 """
@@ -24,7 +24,7 @@ _SMALL = 1e-4
 
 
 def from_rotation_translation(R, p) -> np.ndarray:
-    """Homogeneous transform ``[[R, p], [0, 1]]`` (seed eq. 5.6.5).  R: (..., 3, 3), p: (..., 3) -> (..., 4, 4)."""
+    """Homogeneous transform ``[[R, p], [0, 1]]`` (RBOT101 eq. 5.6.5).  R: (..., 3, 3), p: (..., 3) -> (..., 4, 4)."""
     Rm = as_array(R, (3, 3), "R")
     pv = as_array(p, (3,), "p")
     batch = np.broadcast_shapes(Rm.shape[:-2], pv.shape[:-1])
@@ -36,7 +36,7 @@ def from_rotation_translation(R, p) -> np.ndarray:
 
 
 def hat(xi) -> np.ndarray:
-    """The se(3) matrix ``[[hat(ω), v], [0, 0]]`` of a twist ``[ω; v]`` (seed eq. 5.3.7).  (..., 6) -> (..., 4, 4)."""
+    """The se(3) matrix ``[[hat(ω), v], [0, 0]]`` of a twist ``[ω; v]`` (RBOT101 eq. 5.3.7).  (..., 6) -> (..., 4, 4)."""
     x = as_array(xi, (6,), "xi")
     out = np.zeros(x.shape[:-1] + (4, 4))
     out[..., :3, :3] = so3.hat(x[..., :3])
@@ -51,10 +51,10 @@ def vee(X) -> np.ndarray:
 
 
 def exp(xi_theta) -> np.ndarray:
-    """Transform ``exp(hat(ξ θ))`` of the exponential coordinates ``ξ θ = [ω θ; v θ]`` (seed eq. 5.3.12).
+    """Transform ``exp(hat(ξ θ))`` of the exponential coordinates ``ξ θ = [ω θ; v θ]`` (RBOT101 eq. 5.3.12).
 
-    For a unit-|ω| screw the seed's eq. 5.3.12 is ``[[e^{[ω]θ}, (I - e^{[ω]θ})(ω × v) + ω ωᵀ v θ], [0, 1]]``
-    (the seed prints ``I`` in the bottom-right corner: it is the scalar 1), and for a pure translation
+    For a unit-|ω| screw RBOT101's eq. 5.3.12 is ``[[e^{[ω]θ}, (I - e^{[ω]θ})(ω × v) + ω ωᵀ v θ], [0, 1]]``
+    (RBOT101 prints ``I`` in the bottom-right corner: it is the scalar 1), and for a pure translation
     (ω = 0) it is ``[[I, v θ], [0, 1]]``.  Both are the same closed form
     ``p = (I + ((1 - cos θ)/θ²) K + ((θ - sin θ)/θ³) K²) (v θ)`` with ``K = hat(ω θ)``, which is what is
     computed here (with Taylor series for θ < 1e-4), for any ξ θ, not only unit ones.
@@ -96,7 +96,7 @@ def log(T) -> np.ndarray:
 def inverse(T) -> np.ndarray:
     """``T⁻¹ = [[Rᵀ, -Rᵀ p], [0, 1]]``, so ``inverse(T_a_b) == T_b_a``.
 
-    The seed's eq. 5.6.8 prints ``g⁻¹ = (Rᵀ p, Rᵀ)``; the translation is ``-Rᵀ p``.
+    RBOT101's eq. 5.6.8 prints ``g⁻¹ = (Rᵀ p, Rᵀ)``; the translation is ``-Rᵀ p``.
     T: (..., 4, 4) float64 -> (..., 4, 4) float64.
     """
     m = as_array(T, (4, 4), "T")
@@ -105,12 +105,12 @@ def inverse(T) -> np.ndarray:
 
 
 def compose(T_a_b, T_b_c) -> np.ndarray:
-    """``T_a_c = T_a_b @ T_b_c`` (seed eq. 5.6.7).  (..., 4, 4) x (..., 4, 4) -> (..., 4, 4), broadcasting."""
+    """``T_a_c = T_a_b @ T_b_c`` (RBOT101 eq. 5.6.7).  (..., 4, 4) x (..., 4, 4) -> (..., 4, 4), broadcasting."""
     return as_array(T_a_b, (4, 4), "T_a_b") @ as_array(T_b_c, (4, 4), "T_b_c")
 
 
 def act(T_a_b, x_b, w: float = 1.0) -> np.ndarray:
-    """Map coordinates in frame b into frame a: points with ``w = 1``, free vectors with ``w = 0`` (seed 5.6.1-5.6.5).
+    """Map coordinates in frame b into frame a: points with ``w = 1``, free vectors with ``w = 0`` (RBOT101 §5.6.1-5.6.5).
 
     A point moves as ``R x + p`` (homogeneous ``[x; 1]``); a vector, the difference of two points, as ``R x``
     (homogeneous ``[x; 0]``).
@@ -125,10 +125,10 @@ def act(T_a_b, x_b, w: float = 1.0) -> np.ndarray:
 
 
 def adjoint(T) -> np.ndarray:
-    """Adjoint of ``T = (R, p)`` on twists ``[ω; v]``: ``[[R, 0], [[p] R, R]]`` (seed eq. 5.7.14 reordered).
+    """Adjoint of ``T = (R, p)`` on twists ``[ω; v]``: ``[[R, 0], [[p] R, R]]`` (RBOT101 eq. 5.7.14 reordered).
 
-    ``V_a = adjoint(T_a_b) @ V_b`` changes the frame a twist is expressed in.  The seed's eq. 5.7.14,
-    ``[[R, [p] R], [0, R]]``, is the same map for twists ordered ``(v; ω)``.  The inverse (seed eq. 5.7.15)
+    ``V_a = adjoint(T_a_b) @ V_b`` changes the frame a twist is expressed in.  RBOT101's eq. 5.7.14,
+    ``[[R, [p] R], [0, R]]``, is the same map for twists ordered ``(v; ω)``.  The inverse (RBOT101 eq. 5.7.15)
     is ``adjoint(inverse(T)) = [[Rᵀ, 0], [-Rᵀ [p], Rᵀ]]``.
     T: (..., 4, 4) -> (..., 6, 6).
     """
@@ -142,7 +142,7 @@ def adjoint(T) -> np.ndarray:
 
 
 def ad(xi) -> np.ndarray:
-    """Small adjoint (Lie bracket) of a twist ``[ω; v]``: ``[[hat(ω), 0], [hat(v), hat(ω)]]`` (seed Fig. 5.2).
+    """Small adjoint (Lie bracket) of a twist ``[ω; v]``: ``[[hat(ω), 0], [hat(v), hat(ω)]]`` (RBOT101 Fig. 5.2).
 
     ``ad(a) @ b == vee(hat(a) @ hat(b) - hat(b) @ hat(a))``.  xi: (..., 6) -> (..., 6, 6).
     """

@@ -1,8 +1,8 @@
-"""SO(3): rotations as (3, 3) matrices and their Lie algebra so(3) (seed 5.2-5.3, 5.5.1).
+"""SO(3): rotations as (3, 3) matrices and their Lie algebra so(3) (RBOT101 §5.2-5.3, 5.5.1).
 
 Verbs (manif style): ``hat``, ``vee``, ``exp``, ``log``.  Batched: every function takes leading batch axes,
 ``(..., 3)`` vectors and ``(..., 3, 3)`` matrices.  Rotations are active and act on column vectors; composition
-is the matrix product ``R_a_b @ R_b_c == R_a_c`` (seed eq. 5.4.22).
+is the matrix product ``R_a_b @ R_b_c == R_a_c`` (RBOT101 eq. 5.4.22).
 
 The exponential coordinates of a rotation are the rotation vector ``ω θ`` (unit axis ``ω`` times angle ``θ``).
 """
@@ -21,7 +21,7 @@ _NEAR_PI = 1e-2
 
 
 def hat(omega) -> np.ndarray:
-    """Skew-symmetric matrix of ``omega`` (seed eq. 5.3.5): ``hat(a) @ b == cross(a, b)``.
+    """Skew-symmetric matrix of ``omega`` (RBOT101 eq. 5.3.5): ``hat(a) @ b == cross(a, b)``.
 
     omega: (..., 3) float64 -> (..., 3, 3) float64.
     """
@@ -64,11 +64,11 @@ def rodrigues_coefficients(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
 
 
 def exp(omega_theta) -> np.ndarray:
-    """Rotation matrix of the rotation vector ``ω θ`` by Rodrigues' formula (seed eq. 5.2.6).
+    """Rotation matrix of the rotation vector ``ω θ`` by Rodrigues' formula (RBOT101 eq. 5.2.6).
 
     ``R = I + sin θ [ω] + (1 - cos θ) [ω]²`` with ``θ = |ω θ|`` and unit ``ω``; written as
     ``I + (sin θ / θ) K + ((1 - cos θ) / θ²) K²`` with ``K = hat(ω θ)`` so that θ -> 0 needs no division
-    (Taylor series below 1e-4 rad).  The seed's expanded matrix, eq. 5.5.3, prints ``ω_y² v_θ + c_θ`` in the
+    (Taylor series below 1e-4 rad).  RBOT101's expanded matrix, eq. 5.5.3, prints ``ω_y² v_θ + c_θ`` in the
     (1,1) entry; it is ``ω_x² v_θ + c_θ``.
 
     omega_theta: (..., 3) float64 -> (..., 3, 3) float64.
@@ -80,9 +80,9 @@ def exp(omega_theta) -> np.ndarray:
 
 
 def log(R) -> np.ndarray:
-    """Rotation vector ``ω θ`` of a rotation matrix, ``θ ∈ [0, π]`` (seed eqs. 5.5.5-5.5.6, made robust).
+    """Rotation vector ``ω θ`` of a rotation matrix, ``θ ∈ [0, π]`` (RBOT101 eqs. 5.5.5-5.5.6, made robust).
 
-    The seed's ``θ = arccos((tr R - 1) / 2)`` and ``ω = vee(R - Rᵀ) / (2 sin θ)`` lose all precision as θ -> 0
+    RBOT101's ``θ = arccos((tr R - 1) / 2)`` and ``ω = vee(R - Rᵀ) / (2 sin θ)`` lose all precision as θ -> 0
     and θ -> π.  Here θ = atan2(|vee(R - Rᵀ)| / 2, (tr R - 1) / 2), which is accurate over the whole range;
     near 0 the axis scale uses θ / sin θ's Taylor series; near π the axis is read from the symmetric part
     ``(R + Rᵀ)/2 = cos θ I + (1 - cos θ) ω ωᵀ`` (its largest diagonal entry) with the sign taken from the

@@ -15,7 +15,7 @@ Joint kinematics follow the URDF spec: the joint frame is ``T_parent_joint = [[r
 motion is a rotation about (revolute, continuous) or translation along (prismatic) ``<axis xyz>`` (default
 ``1 0 0``, normalised) expressed in the joint frame.  At the home pose the space screw axis of a joint whose
 frame is ``T_base_joint = (R, p)`` is ``[R a; -(R a) × p]`` (revolute) or ``[0; R a]`` (prismatic)
-(seed eq. 5.3.6).  Continuous joints are revolute joints without position limits.
+(RBOT101 eq. 5.3.6).  Continuous joints are revolute joints without position limits.
 """
 from __future__ import annotations
 

@@ -248,7 +248,7 @@ def _nonneg_float(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=PROG, description="Paired-point and ICP registration (seed chapter 3).")
+    parser = argparse.ArgumentParser(prog=PROG, description="Paired-point and ICP registration (RBOT101 ch. 3).")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("paired", help="register measured points onto model points (Kabsch or Horn)")
@@ -270,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ignore matches farther than D (default: no limit)")
     i.add_argument("--max-iterations", type=int, default=50, metavar="N")
     i.add_argument("--tolerance", type=_nonneg_float, default=1e-12, metavar="TAU",
-                   help="stop when the mean-square error changes by less than TAU (the seed's tau)")
+                   help="stop when the mean-square error changes by less than TAU (RBOT101's tau)")
     i.add_argument("--voxel", type=_nonneg_float, default=0.0, metavar="V", help="voxel-downsample the source (0: off)")
     i.add_argument("--init", metavar="4x4.json", help="initial T_target_source as JSON")
     i.add_argument("--json", action="store_true", help="print every result field as JSON")

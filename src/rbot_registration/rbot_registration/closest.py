@@ -1,4 +1,4 @@
-"""Closest-point operators (seed section 3.1): point sets, segments, triangles, parametric and implicit entities.
+"""Closest-point operators (RBOT101 §3.1): point sets, segments, triangles, parametric and implicit entities.
 
 Every model type answers the same question with the same verb::
 
@@ -7,7 +7,7 @@ Every model type answers the same question with the same verb::
     result.distances   # (M,)   Euclidean distance to it (inf where none within max_distance)
     result.index       # (M,)   int64 index of the model element (point, segment, face); -1 where none
 
-Models: :class:`PointSet` (seed eq. 3.1.3), :class:`SegmentSet` (eqs. 3.1.4-3.1.5), :class:`TriangleMesh`
+Models: :class:`PointSet` (RBOT101 eq. 3.1.3), :class:`SegmentSet` (eqs. 3.1.4-3.1.5), :class:`TriangleMesh`
 (eqs. 3.1.6-3.1.7). The single-element operators :func:`closest_point_on_segments` and
 :func:`closest_point_on_triangle` are closed forms vectorised over many (query, element) pairs.
 Parametric curves and surfaces are solved by Newton's method from a tessellated start (eqs. 3.1.10-3.1.13),
@@ -28,7 +28,7 @@ could matter has been examined. Queries still open after ``k`` passes 32 (far fr
 centres within ``min(d*, max_distance) + H`` in one ball query: by the same bound no other element can be
 nearer than ``d*``. Hence the answer equals brute force (up to ties between equidistant elements).
 
-Seed typos (implemented correctly here): eq. 3.1.4 writes the endpoints "bmr_1, r_2" and the point both
+RBOT101 typos (implemented correctly here): eq. 3.1.4 writes the endpoints "bmr_1, r_2" and the point both
 ``p`` and ``r``; eq. 3.1.6 gives the second vertex as ``(x, y, z)`` instead of ``(x_2, y_2, z_2)``;
 eq. 3.1.17 is written for a vector ``lambda``; for one scalar constraint it is ``2(r - p) + lambda grad g = 0``.
 """
@@ -124,7 +124,7 @@ def _finish(points: np.ndarray, d2: np.ndarray, index: np.ndarray, max_distance:
 
 # --------------------------------------------------------------------------------------------------- points
 class PointSet:
-    """A point cloud model, searched with :class:`scipy.spatial.cKDTree` (seed eq. 3.1.3).
+    """A point cloud model, searched with :class:`scipy.spatial.cKDTree` (RBOT101 eq. 3.1.3).
 
     Args:
         points: (N, 3) float64, finite; copied, so later changes by the caller do not reach the tree.
@@ -162,7 +162,7 @@ class PointSet:
 
 # --------------------------------------------------------------------------------------------------- closed forms
 def closest_point_on_segments(query, a, b) -> np.ndarray:
-    """Closest point on segment ``[a, b]`` to ``query``, pairwise (seed eq. 3.1.4, homework 1).
+    """Closest point on segment ``[a, b]`` to ``query``, pairwise (RBOT101 eq. 3.1.4, homework 1).
 
     Closed form: ``x(u) = a + u (b - a)`` with ``u = clip(((q - a) . (b - a)) / |b - a|^2, 0, 1)``; a
     zero-length segment gives ``a``.
@@ -249,7 +249,7 @@ def _closest_on_triangles(p, a, ab, ac, consts) -> np.ndarray:
 
 
 def closest_point_on_triangle(query, a, b, c) -> np.ndarray:
-    """Exact closest point on triangle ``(a, b, c)`` to ``query``, pairwise (seed eq. 3.1.6, homework 2).
+    """Exact closest point on triangle ``(a, b, c)`` to ``query``, pairwise (RBOT101 eq. 3.1.6, homework 2).
 
     Minimises ``|x r1 + y r2 + z r3 - p|`` over ``x + y + z = 1``, ``x, y, z >= 0`` in closed form by the
     Voronoi regions of the triangle (vertex, edge and face regions; Ericson 2005, section 5.1.5).
@@ -401,7 +401,7 @@ class _BallIndex:
 
 # --------------------------------------------------------------------------------------------------- segments
 class SegmentSet:
-    """A set of line segments ``[a_j, b_j]`` (seed eq. 3.1.5), searched exactly through a kd-tree.
+    """A set of line segments ``[a_j, b_j]`` (RBOT101 eq. 3.1.5), searched exactly through a kd-tree.
 
     Args:
         a, b: (S, 3) float64 endpoints, finite, copied.
@@ -462,7 +462,7 @@ def _min_enclosing_balls(a, b, c):
 
 
 class TriangleMesh:
-    """A triangle set (seed eq. 3.1.7) with exact closest points through a kd-tree over bounding balls.
+    """A triangle set (RBOT101 eq. 3.1.7) with exact closest points through a kd-tree over bounding balls.
 
     Args:
         vertices: (V, 3) float64, finite; copied.
@@ -578,7 +578,7 @@ def _wrap(x, lo, hi, periodic):
 def closest_point_on_curve(query, f: Callable, df: Callable, ddf: Callable, t_range: Sequence[float],
                            n_init: int = 64, periodic: bool = False, max_iterations: int = 50,
                            tol: float = 1e-12) -> ParametricClosestResult:
-    """Closest point on a parametric space curve ``r(t)``, ``t in t_range`` (seed eqs. 3.1.8-3.1.13).
+    """Closest point on a parametric space curve ``r(t)``, ``t in t_range`` (RBOT101 eqs. 3.1.8-3.1.13).
 
     Start: tessellate the curve into ``n_init`` polyline segments and take the parameter of the closest
     polyline point (interpolated along its segment). Then Newton on ``f(t) = |r(t) - p|^2`` (eq. 3.1.10):
@@ -659,7 +659,7 @@ def closest_point_on_surface(query, f: Callable, fu: Callable, fv: Callable, fuu
                              fvv: Callable, u_range: Sequence[float], v_range: Sequence[float],
                              n_init: int | tuple[int, int] = 32, periodic: tuple[bool, bool] = (False, False),
                              max_iterations: int = 50, tol: float = 1e-12) -> ParametricClosestResult:
-    """Closest point on a parametric surface ``r(u, v)`` (seed eqs. 3.1.10-3.1.13).
+    """Closest point on a parametric surface ``r(u, v)`` (RBOT101 eqs. 3.1.10-3.1.13).
 
     Start: tessellate the ``(u, v)`` domain into an ``n_u x n_v`` grid of triangles, find the exact closest
     point on that mesh and interpolate ``(u, v)`` barycentrically. Then Newton on ``f = |r - p|^2``
@@ -801,11 +801,11 @@ class ImplicitSurface:
         return 0.5 * (H + np.swapaxes(H, -1, -2))
 
     def closest(self, query, r0=None, max_iterations: int = 50, tol: float = 1e-12) -> ImplicitClosestResult:
-        """Closest point on ``g = 0`` by Newton on the Lagrange system (seed eqs. 3.1.16-3.1.17).
+        """Closest point on ``g = 0`` by Newton on the Lagrange system (RBOT101 eqs. 3.1.16-3.1.17).
 
         Minimise ``|r - p|^2`` subject to ``g(r) = 0``: solve ``F(r, lambda) = [2 (r - p) + lambda grad g(r);
         g(r)] = 0`` with the Jacobian ``[[2 I + lambda hess g, grad g], [grad g^T, 0]]``. Start from ``r0``
-        (e.g. the closest point on a tessellation, as the seed suggests) or, by default, from a few
+        (e.g. the closest point on a tessellation, as RBOT101 suggests) or, by default, from a few
         Newton projections of ``p`` onto ``g = 0`` along the gradient; ``lambda0`` is the least-squares
         multiplier at the start. Newton converges to the stationary point near the start, so the start must be
         in the basin of the nearest point (``converged`` does not tell a nearest from a farther stationary point).

@@ -1,6 +1,6 @@
-"""Is an ICP solution a well-constrained minimum? Definiteness of the Gauss–Newton Hessian (seed chapter 2).
+"""Is an ICP solution a well-constrained minimum? Definiteness of the Gauss–Newton Hessian (RBOT101 ch. 2).
 
-Near a stationary point the cost behaves like its quadratic form ``Q(ξ) = ξᵀ H ξ`` (seed eqs. 2.1.3–2.1.6,
+Near a stationary point the cost behaves like its quadratic form ``Q(ξ) = ξᵀ H ξ`` (RBOT101 eqs. 2.1.3–2.1.6,
 there for two variables, here for the six of a rigid motion ``ξ = [ω; v]``). If ``Q > 0`` for every
 ``ξ ≠ 0`` (H positive definite) the stationary point is a strict local minimum: every motion raises the
 cost. A Gauss–Newton Hessian ``Jᵀ W J`` is never indefinite, so the only other case is positive
@@ -131,7 +131,7 @@ def _aligned_basis(subspace: np.ndarray) -> list[np.ndarray]:
 
 def degeneracy_report(hessian, centroid, length_scale: float, total_weight: float, threshold: float = 1e-3,
                       basis: str = "point-to-plane") -> DegeneracyReport:
-    """Classify a (6, 6) Gauss–Newton Hessian over origin twists ``[ω; v]`` (seed chapter 2) and name its null motions.
+    """Classify a (6, 6) Gauss–Newton Hessian over origin twists ``[ω; v]`` (RBOT101 ch. 2) and name its null motions.
 
     Args:
         hessian: (6, 6) symmetric positive semidefinite, for a left perturbation ``[ω; v]`` about the target

@@ -1,10 +1,10 @@
-"""Iterative Closest Point (seed 3.3, Algorithm 1), point-to-point and point-to-plane.
+"""Iterative Closest Point (RBOT101 §3.3, Algorithm 1), point-to-point and point-to-plane.
 
 ``T_target_source`` maps source points into the target frame: ``x_target = R x_source + t`` and
-``T_a_b @ T_b_c == T_a_c`` (CONVENTIONS.md). The loop is the seed's Algorithm 1:
+``T_a_b @ T_b_c == T_a_c`` (CONVENTIONS.md). The loop is RBOT101's Algorithm 1:
 
 1. closest points ``Y_k = C(P_k, X)`` (eq. 3.3.2) — a kd-tree for point clouds, the exact closest point on a
-   triangle mesh or segment set (seed 3.1). For point clouds the search is re-done only for the source points
+   triangle mesh or segment set (RBOT101 §3.1). For point clouds the search is re-done only for the source points
    whose nearest neighbour may have changed since the last iteration (an exact triangle-inequality
    certificate, :class:`~rbot_registration.kdtree.TrackedNearest`), so late iterations, which move the source
    little, cost little;
@@ -13,7 +13,7 @@
    point-to-plane takes one Gauss–Newton step on ``Σ w_i (n_i · (p_i - y_i))²`` (Chen & Medioni);
 3. apply it, ``P_{k+1} = q_k(P_0)``, and repeat.
 
-Stopping. The seed prints the loop as ``while τ > d_k − d_{k+1}``, which would stop at once; the intended
+Stopping. RBOT101 prints the loop as ``while τ > d_k − d_{k+1}``, which would stop at once; the intended
 test (Besl & McKay 1992) is the other way round: iterate *while* the mean-square error still drops by more
 than ``τ``. We stop when ``|d_k − d_{k+1}| < tolerance`` (the absolute value, because a distance gate,
 trimming or a kernel can change which points count, so the error need not fall monotonically), or when the
@@ -34,7 +34,7 @@ the same answer up to rounding.
 Quality figures at the solution: ``fitness`` = matched (non-zero-weight) source points / source points
 used; ``inlier_rmse`` = RMS point-to-point distance of those matches (Open3D's definition, whatever the
 method); the Gauss–Newton ``hessian`` of the point-to-surface cost, its ``covariance`` ``σ²·H⁻¹`` and a
-:class:`~rbot_registration.degeneracy.DegeneracyReport` (seed chapter 2).
+:class:`~rbot_registration.degeneracy.DegeneracyReport` (RBOT101 ch. 2).
 """
 from __future__ import annotations
 
@@ -73,7 +73,7 @@ class IcpSettings:
             by kd-tree PCA when the target has none).
         max_correspondence_distance: matches farther than this (metres) are ignored; ``inf`` keeps all.
         max_iterations: at most this many updates (>= 1).
-        tolerance: the seed's ``τ``: stop when the mean-square residual changes by less than this (m²); 0 = off.
+        tolerance: RBOT101's ``τ``: stop when the mean-square residual changes by less than this (m²); 0 = off.
         transform_epsilon: stop when the update's twist norm ``|[ω; v]|`` is below this (rad, m); 0 = off.
         trim_fraction: keep this best fraction of the matches, in (0, 1]; 1.0 = no trimming.
         kernel: robust kernel on the residual: ``"none"``, ``"huber"`` or ``"tukey"``.
@@ -254,7 +254,7 @@ class IcpResult:
         covariance: (6, 6) ``σ² H⁻¹`` in the same ``[ω; v]`` order (rad², rad·m, m²), ``σ²`` the residual
             variance; the pseudo-inverse over the constrained directions when degenerate (the unconstrained
             ones, listed in ``degeneracy``, get zero, not infinite, variance: read them there).
-        degeneracy: classification of ``hessian`` (seed chapter 2).
+        degeneracy: classification of ``hessian`` (RBOT101 ch. 2).
         sigma2: ``σ²``, the residual variance per degree of freedom (m²).
     """
 
@@ -573,7 +573,7 @@ def _mean_rows(a: np.ndarray) -> np.ndarray:
 
 
 def _kabsch_step(src: np.ndarray, m: _Matches, src_centred: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-    """Weighted closed-form (Kabsch/Umeyama, seed 3.2.1) from the initial source points to their matches.
+    """Weighted closed-form (Kabsch/Umeyama, RBOT101 §3.2.1) from the initial source points to their matches.
 
     ``src_centred``: ``(centroid, src - centroid)`` of the whole source, reused across iterations when every
     point is matched with unit weight."""
@@ -731,7 +731,7 @@ def _prepare_source(source, settings: IcpSettings) -> np.ndarray:
 # --------------------------------------------------------------------------------------------------- icp
 def icp(source, target, settings: IcpSettings = IcpSettings(), init=np.eye(4),
         progress: Callable[[int, IcpIteration], None] | None = None) -> IcpResult:
-    """Register ``source`` onto ``target`` by ICP (seed 3.3, Algorithm 1).
+    """Register ``source`` onto ``target`` by ICP (RBOT101 §3.3, Algorithm 1).
 
     Args:
         source: (N, 3) points; non-finite rows are dropped first, then ``settings.voxel_size`` applies.

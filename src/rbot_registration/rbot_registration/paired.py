@@ -1,4 +1,4 @@
-"""Paired-point registration (seed section 3.2): weighted Kabsch and Horn's unit-quaternion closed form.
+"""Paired-point registration (RBOT101 §3.2): weighted Kabsch and Horn's unit-quaternion closed form.
 
 Convention: the result maps measured points onto model points,
 
@@ -11,17 +11,17 @@ so ``T_model_measured @ [measured_i; 1] ~= [model_i; 1]``, and transforms compos
 Both methods minimise the same weighted cost ``sum_i w_i |model_i - s R measured_i - t|^2`` and therefore give
 the same answer (up to rounding):
 
-* :func:`kabsch` (seed 3.2.1): SVD of the weighted cross-covariance ``H = sum_i w_i q'_i m'_i^T`` (``q'``,
+* :func:`kabsch` (RBOT101 §3.2.1): SVD of the weighted cross-covariance ``H = sum_i w_i q'_i m'_i^T`` (``q'``,
   ``m'`` the measured and model points about their weighted centroids), ``R = V diag(1, 1, d) U^T`` with
   ``d = sign det(V U^T)``: the determinant correction that keeps ``R`` a rotation (Umeyama 1991).
-* :func:`horn` (seed 3.2.3, Horn 1987): the translation from the centroids (eq. 3.2.22), the rotation from the
+* :func:`horn` (RBOT101 §3.2.3, Horn 1987): the translation from the centroids (eq. 3.2.22), the rotation from the
   eigenvector of the largest eigenvalue of the symmetric 4x4 matrix of eq. 3.2.30, the scale from eq. 3.2.27.
 
-Scale: both use the seed's eq. 3.2.27, ``s = sum_i w_i m'_i . R q'_i / sum_i w_i |q'_i|^2``, the least-squares
+Scale: both use RBOT101's eq. 3.2.27, ``s = sum_i w_i m'_i . R q'_i / sum_i w_i |q'_i|^2``, the least-squares
 scale of the stated (asymmetric) cost, which is also Umeyama's (1991) ``c = tr(D S) / sigma_x^2``. Horn's
 symmetric scale ``sqrt(S_model / S_measured)`` minimises a different cost and is *not* used.
 
-Seed typos and notebook bugs found while implementing (the formulas here are the corrected ones):
+RBOT101 typos and notebook bugs found while implementing (the formulas here are the corrected ones):
 
 * eq. 3.1.18: the quaternion rotation matrix has ``R_22 = q0^2 + q1^2 - q2^2 - q3^2`` (must be
   ``q0^2 - q1^2 + q2^2 - q3^2``) and ``R_31 = 2(q1 q3 + q0 q2)`` (must be ``2(q1 q3 - q0 q2)``); also
@@ -181,7 +181,7 @@ class BatchedPairedResult:
 
 # --------------------------------------------------------------------------------------------------- helpers
 def _horn_matrix(H: np.ndarray) -> np.ndarray:
-    """Seed eq. 3.2.30 / Horn 1987's N, for cross-covariance(s) ``H = sum w q' m'^T`` (..., 3, 3) -> (..., 4, 4).
+    """RBOT101 eq. 3.2.30 / Horn 1987's N, for cross-covariance(s) ``H = sum w q' m'^T`` (..., 3, 3) -> (..., 4, 4).
 
     ``Delta = [A_23, A_31, A_12]`` with ``A = H - H^T``;
     ``N = [[tr H, Delta^T], [Delta, H + H^T - tr(H) I]]``. ``q^T N q = sum w m' . R(q) q'`` for unit q.
@@ -365,7 +365,7 @@ def _solve(model, measured, weights, with_scale, method, targets, fle, degenerac
 
 def kabsch(model, measured, weights=None, *, with_scale: bool = False, targets=None, fle: float | None = None,
            degeneracy_tol: float = DEGENERACY_TOL) -> PairedResult:
-    """Weighted Kabsch (seed 3.2.1): ``model_i ~= s R measured_i + t`` by SVD, never a reflection.
+    """Weighted Kabsch (RBOT101 §3.2.1): ``model_i ~= s R measured_i + t`` by SVD, never a reflection.
 
     Args:
         model: (N, 3) float64 model points (the frame the result maps into), N >= 3.
@@ -384,7 +384,7 @@ def kabsch(model, measured, weights=None, *, with_scale: bool = False, targets=N
 
 def horn(model, measured, weights=None, with_scale: bool = False, *, targets=None, fle: float | None = None,
          degeneracy_tol: float = DEGENERACY_TOL) -> PairedResult:
-    """Horn's unit-quaternion closed form (seed 3.2.3): same problem and arguments as :func:`kabsch`.
+    """Horn's unit-quaternion closed form (RBOT101 §3.2.3): same problem and arguments as :func:`kabsch`.
 
     The rotation is the unit eigenvector of the largest eigenvalue of the 4x4 matrix of eq. 3.2.30 built from
     the weighted cross-covariance; translation eq. 3.2.22; scale eq. 3.2.27 (Umeyama-consistent, not Horn's

@@ -1,4 +1,4 @@
-# Universal Robots UR5e in rbot's YAML model format (product of exponentials, seed eq. 5.3.15).
+# Universal Robots UR5e in rbot's YAML model format (product of exponentials, RBOT101 eq. 5.3.15).
 #
 # Derived by hand from the published DH parameters
 #   d1 = 0.1625, a2 = -0.425, a3 = -0.3922, d4 = 0.1333, d5 = 0.0997, d6 = 0.0996  (metres)
@@ -10,7 +10,7 @@
 #   name, base_frame, tip_frame
 #   joints: in chain order. Each has name, type (revolute | prismatic), and either
 #       axis: [wx, wy, wz] and, for revolute, point: [qx, qy, qz]   (both in base_frame, at home;
-#             the screw axis is S = [w; -w x q] for revolute, [0; w] for prismatic, seed 5.3.6)
+#             the screw axis is S = [w; -w x q] for revolute, [0; w] for prismatic, RBOT101 §5.3.6)
 #     or
 #       screw: [wx, wy, wz, vx, vy, vz]                              (space-frame [w; v])
 #     and optional lower, upper (rad or m), velocity (rad/s or m/s); missing means unbounded.

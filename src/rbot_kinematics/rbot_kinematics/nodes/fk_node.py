@@ -1,4 +1,4 @@
-"""fk_node: product-of-exponentials forward kinematics on live joint states (seed eq. 5.3.15).
+"""fk_node: product-of-exponentials forward kinematics on live joint states (RBOT101 eq. 5.3.15).
 
 The story: declare parameters, build a :class:`~rbot_kinematics.model.RobotModel` from ``robot_description``
 (URDF string, the parameter robot_state_publisher uses), ``model_path`` (URDF/YAML, or ``ur5e``) or, when
@@ -228,12 +228,12 @@ class FkNode(Node):
         base = prefix + model.base_frame
         twist_frame = prefix + (model.tip_frame if body else model.base_frame)
         try:
-            T = fk_all(model, q)  # (k, 4, 4): T_base_frame for every frame of the chain (seed eq. 5.3.15)
+            T = fk_all(model, q)  # (k, 4, 4): T_base_frame for every frame of the chain (RBOT101 eq. 5.3.15)
             J = twist = None
             if want_jac or want_twist:
                 J = jacobian_body(model, q) if body else jacobian_space(model, q)
                 qdot = merger.velocities
-                # V = J q̇ (seed eqs. 5.7.9, 5.7.13): the product rbot_kinematics.poe.ee_twists forms.
+                # V = J q̇ (RBOT101 eqs. 5.7.9, 5.7.13): the product rbot_kinematics.poe.ee_twists forms.
                 twist = J @ qdot if want_twist and np.isfinite(qdot).all() else None
             links = self._out_links
             if len(links.poses) != T.shape[0]:  # output buffers, refilled for every message

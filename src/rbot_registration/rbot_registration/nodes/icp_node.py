@@ -1,4 +1,4 @@
-"""icp_node: registers every depth-camera scan to a model by ICP (seed 3.3, Algorithm 1).
+"""icp_node: registers every depth-camera scan to a model by ICP (RBOT101 §3.3, Algorithm 1).
 
 The story: declare parameters (defaults from :class:`~rbot_registration.icp.IcpSettings`); load the model from
 ``model_path`` (PCD/PLY point cloud, STL/PLY/OBJ mesh) or the latched ``~/model`` PointCloud2 and prepare it once
@@ -88,7 +88,7 @@ class IcpNode(Node):
                   check=lambda v: None if v > 0 else f"must be > 0, got {v}")
         p.declare("max_iterations", d.max_iterations, "At most this many ICP updates per scan.",
                   integer_range=(1, 100000))
-        p.declare("tolerance", d.tolerance, "m^2: stop when the mean-square residual changes by less (seed's tau); "
+        p.declare("tolerance", d.tolerance, "m^2: stop when the mean-square residual changes by less (RBOT101's tau); "
                   "0 = off.", floating_range=(0.0, 1.0))
         p.declare("transform_epsilon", d.transform_epsilon, "Stop when the update's twist norm |[w; v]| is below "
                   "this (rad, m); 0 = off.", floating_range=(0.0, 1.0))

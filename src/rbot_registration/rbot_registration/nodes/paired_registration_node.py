@@ -1,4 +1,4 @@
-"""paired_registration_node: a tracker's measured fiducials against a model, by Kabsch or Horn (seed 3.2).
+"""paired_registration_node: a tracker's measured fiducials against a model, by Kabsch or Horn (RBOT101 §3.2).
 
 The story: declare parameters; take the model from the latched ``~/model`` PoseArray or the ``model_points`` file
 (PCD/PLY/CSV, row i = marker i); for every measurement (``~/measured`` PoseArray, or ``~/measured_cloud``
@@ -97,10 +97,10 @@ class PairedRegistrationNode(Node):
         self._file_model: np.ndarray | None = None
         self._params = Parameters(self, cross_check=self._check, on_change=self._apply)
         p = self._params
-        p.declare("method", _CORE["method"], "Closed form: kabsch (SVD, seed 3.2.1) or horn (unit quaternion, "
-                  "seed 3.2.3); both minimise the same cost.", choices=METHODS)
+        p.declare("method", _CORE["method"], "Closed form: kabsch (SVD, RBOT101 §3.2.1) or horn (unit quaternion, "
+                  "RBOT101 §3.2.3); both minimise the same cost.", choices=METHODS)
         p.declare("with_scale", _CORE["with_scale"], "Also estimate a scale s (model ~= s R measured + t, "
-                  "seed eq. 3.2.27).")
+                  "RBOT101 eq. 3.2.27).")
         p.declare("min_points", MIN_POINTS, "Fewest paired fiducials to register (after dropping unseen markers).",
                   integer_range=(MIN_POINTS, 10000))
         p.declare("max_fre", 1e-3, "Metres. A result whose FRE exceeds this is flagged in /diagnostics and not "

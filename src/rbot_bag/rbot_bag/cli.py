@@ -15,7 +15,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from rbot_msgs_py.bag.storage import BagError
+from rbot_bag.storage import BagError
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -63,7 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "record":
-            from rbot_msgs_py.bag.recorder import record
+            from rbot_bag.recorder import record
 
             summary = record(args.output, topics=list(args.topics) + list(args.topics_positional), all_topics=args.all,
                              max_duration=args.max_duration, flush_interval=args.flush_interval,
@@ -73,7 +73,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             import signal
             import threading
 
-            from rbot_msgs_py.bag.player import load_qos_overrides, parse_remaps, play
+            from rbot_bag.player import load_qos_overrides, parse_remaps, play
 
             stop = threading.Event()
             for s in (signal.SIGINT, signal.SIGTERM):
@@ -86,12 +86,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                            realtime_priority=args.realtime)
             print(summary.report(), flush=True)
         elif args.command == "info":
-            from rbot_msgs_py.bag.info import bag_info, format_info
+            from rbot_bag.info import bag_info, format_info
 
             print(format_info(bag_info(args.bag)))
         elif args.command == "reindex":
-            from rbot_msgs_py.bag.info import bag_info, format_info
-            from rbot_msgs_py.bag.storage import open_bag, reindex
+            from rbot_bag.info import bag_info, format_info
+            from rbot_bag.storage import open_bag, reindex
 
             with open_bag(args.bag) as bag:
                 note = bag.recovery.report()

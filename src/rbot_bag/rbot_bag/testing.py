@@ -2,7 +2,7 @@
 
 Typical topic-level test (the node under test runs as its own process, over real DDS)::
 
-    from rbot_msgs_py.bag.testing import play_and_collect, running
+    from rbot_bag.testing import play_and_collect, running
     from geometry_msgs.msg import PoseStamped
 
     @pytest.mark.live
@@ -13,7 +13,7 @@ Typical topic-level test (the node under test runs as its own process, over real
         poses = got["/registration/pose"]            # list of (receive_ns, PoseStamped), in arrival order
         assert len(poses) > 100, got.player_output   # the player's summary, for failure messages
 
-``play_and_collect`` starts ``rbot-bag play`` as a child process (``python -m rbot_msgs_py.bag.cli play``) only
+``play_and_collect`` starts ``rbot-bag play`` as a child process (``python -m rbot_bag.cli play``) only
 after its own subscriptions exist and, by default, after each collected topic has a publisher; the player
 itself waits (``--wait-for-subscribers``) until each of the bag's topics has that many subscribers, so no
 message is published before the node under test is listening. Every child is stopped, even when the test
@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from rbot_msgs_py.bag.recorder import subscription_qos
+from rbot_bag.recorder import subscription_qos
 
 
 class NodeProcessError(RuntimeError):
@@ -174,7 +174,7 @@ def running(argv: Sequence[str], *, ready: str | None = None, ready_timeout: flo
 
 def bag_cli(*args: Any) -> list[str]:
     """argv that runs ``rbot-bag ARGS`` with this interpreter (no reliance on PATH)."""
-    return [sys.executable, "-m", "rbot_msgs_py.bag.cli", *[str(a) for a in args]]
+    return [sys.executable, "-m", "rbot_bag.cli", *[str(a) for a in args]]
 
 
 def play_args(bag: pathlib.Path | str, *, rate: float = 1.0, wait_for_subscribers: int = 1,

@@ -2,7 +2,7 @@
 <!--
   Fast DDS profile for hosts that move full depth-camera clouds (~5 MB) next to 1 kHz small messages.
   Use it in every process of the pipeline (publishers and rbot-bag record):
-      export FASTRTPS_DEFAULT_PROFILES_FILE=$(python -c "import rbot_msgs_py.bag as b; print(b.LARGE_DATA_PROFILE)")
+      export FASTRTPS_DEFAULT_PROFILES_FILE=$(python -c "import rbot_bag as b; print(b.LARGE_DATA_PROFILE)")
 
   Why: Fast DDS's default shared-memory segment is 512 KiB per participant. A 4.9 MB PointCloud2 is sent as ~77
   fragments of 64 KiB, which wrap that segment ~10 times in one publish, so buffers the reader has not taken yet

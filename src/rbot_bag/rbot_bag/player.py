@@ -34,8 +34,8 @@ import yaml
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
-from rbot_msgs_py.bag.storage import BagContents, open_bag
-from rbot_msgs_py.bag.typesupport import UnknownMessageType, message_class
+from rbot_bag.storage import BagContents, open_bag
+from rbot_bag.typesupport import UnknownMessageType, message_class
 
 
 class PlayOptionError(ValueError):

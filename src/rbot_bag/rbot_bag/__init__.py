@@ -1,4 +1,4 @@
-"""rbot-bag: record, play and inspect rosbag2 (v9, mcap) bags; see the submodules."""
+"""rbot_bag: rbot-bag record, play, info and reindex for rosbag2 (v9, mcap) bags, and helpers to replay them into nodes."""
 import pathlib
 
 #: Fast DDS profile (large shared-memory segment) for pipelines with full depth clouds; see the file's comment.

@@ -39,10 +39,10 @@ from rbot_msgs_py.files import read_pcd
 from rbot_msgs_py.geometry import numpy_to_pose_array
 from rbot_msgs_py.node_utils import LATCHED_QOS, NodeConfigError, Parameters, finite, run_node
 from rbot_msgs_py.pointcloud2 import array_to_cloud, cloud_to_array, create_cloud_xyz, unpack_rgb
-from rbot_msgs_py.sim import ground_truth as gt
+from rbot_sim import ground_truth as gt
 from rbot_msgs_py.time import ns_to_time
 
-_REPO_GUESS = pathlib.Path(__file__).resolve().parents[4]
+_REPO_GUESS = pathlib.Path(__file__).resolve().parents[3]
 DEFAULT_SCAN_DIR = str(_REPO_GUESS.parent / "shared" / "data" / "pcl")
 DEFAULT_SCANS = "kinect_seq_0.pcd,kinect_seq_1.pcd,kinect_seq_2.pcd"
 

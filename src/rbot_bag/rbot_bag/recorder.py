@@ -2,7 +2,7 @@
 
 Nothing is deserialized: each message goes from the DDS reader to the mcap file as the bytes the publisher
 sent. The subscription callback only queues ``(connection, receive time, publish time, bytes)``; a writer
-thread appends them to a :class:`~rbot_msgs_py.bag.storage.StreamingWriter`, whose small chunks reach the OS
+thread appends them to a :class:`~rbot_bag.storage.StreamingWriter`, whose small chunks reach the OS
 within ``flush_interval`` seconds, so a ``kill -9`` keeps everything older than that.
 
 Times: the log time of a message is its receive time on the recorder's host (the middleware's
@@ -13,7 +13,7 @@ is reliable if every publisher is reliable and transient local if every publishe
 received), as ``ros2 bag record`` does, with a deeper history so a slow disk does not drop messages.
 
 Large messages: where full depth clouds (~5 MB) share a host with 1 kHz topics, run the publishers and the
-recorder with ``FASTRTPS_DEFAULT_PROFILES_FILE`` set to :data:`rbot_msgs_py.bag.LARGE_DATA_PROFILE`. With Fast
+recorder with ``FASTRTPS_DEFAULT_PROFILES_FILE`` set to :data:`rbot_bag.LARGE_DATA_PROFILE`. With Fast
 DDS's default 512 KiB shared-memory segment, a cloud's fragments recycle buffers the reader has not taken yet;
 the lost fragments and small messages are resent by the reliable protocol hundreds of ms later (the DDS
 receive stamps show it: the delay is before the recorder's callback, not in it), and a delay longer than the
@@ -37,8 +37,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from rbot_msgs_py.bag.storage import StreamingWriter, qos_to_rosbags
-from rbot_msgs_py.bag.typesupport import UnknownMessageType, message_class, message_definition
+from rbot_bag.storage import StreamingWriter, qos_to_rosbags
+from rbot_bag.typesupport import UnknownMessageType, message_class, message_definition
 
 #: Topics every ROS 2 process publishes; ``--all`` leaves them out unless listed with ``--topics``.
 HIDDEN_BY_DEFAULT = ("/rosout", "/parameter_events")

@@ -5,7 +5,7 @@ import dataclasses
 import datetime
 import pathlib
 
-from rbot_msgs_py.bag.storage import open_bag
+from rbot_bag.storage import open_bag
 
 
 @dataclasses.dataclass(frozen=True)

@@ -204,10 +204,10 @@ def summary_main() -> int:
 
 
 def spawn(which: str, params: Mapping[str, Any], **popen: Any) -> subprocess.Popen:
-    """Start one demo node as its own process: ``python -m rbot_msgs_py.demo_nodes WHICH --ros-args -p k:=v ...``
+    """Start one demo node as its own process: ``python -m rbot_sim.demo_nodes WHICH --ros-args -p k:=v ...``
     with this interpreter. ``which`` is ``"publisher"`` or ``"summary"``; ``popen`` (stdout, stderr, env, cwd)
     goes to ``subprocess.Popen`` (text mode)."""
-    args = [sys.executable, "-m", "rbot_msgs_py.demo_nodes", which, "--ros-args"]
+    args = [sys.executable, "-m", "rbot_sim.demo_nodes", which, "--ros-args"]
     for k, v in params.items():
         args += ["-p", f"{k}:={v}"]
     return subprocess.Popen(args, text=True, **popen)
@@ -224,8 +224,8 @@ def stop(proc: subprocess.Popen, timeout: float = 5.0) -> None:
             proc.wait(timeout=timeout)
 
 
-if __name__ == "__main__":  # python -m rbot_msgs_py.demo_nodes {publisher|summary} [--ros-args ...]
+if __name__ == "__main__":  # python -m rbot_sim.demo_nodes {publisher|summary} [--ros-args ...]
     which = sys.argv.pop(1) if len(sys.argv) > 1 else ""
     if which not in ("publisher", "summary"):
-        sys.exit("usage: python -m rbot_msgs_py.demo_nodes {publisher|summary} [--ros-args -p name:=value ...]")
+        sys.exit("usage: python -m rbot_sim.demo_nodes {publisher|summary} [--ros-args -p name:=value ...]")
     sys.exit(publisher_main() if which == "publisher" else summary_main())

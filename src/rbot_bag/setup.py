@@ -1,0 +1,26 @@
+from setuptools import find_packages, setup
+
+package_name = "rbot_bag"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+    ],
+    package_data={package_name: ["*.xml"]},
+    include_package_data=True,
+    install_requires=["setuptools", "numpy", "PyYAML", "rosbags", "rbot_msgs_py"],
+    zip_safe=True,
+    maintainer="rbot maintainers",
+    maintainer_email="rbot@example.com",
+    description="rbot-bag: record, play, inspect and reindex rosbag2 (mcap) bags; helpers to replay them into nodes.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "rbot-bag = rbot_bag.cli:main",
+        ],
+    },
+)

@@ -1,0 +1,26 @@
+from setuptools import find_packages, setup
+
+package_name = "rbot_sim"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+    ],
+    install_requires=["setuptools", "numpy", "scipy", "rbot_msgs_py", "rbot_kinematics"],
+    zip_safe=True,
+    maintainer="rbot maintainers",
+    maintainer_email="rbot@example.com",
+    description="rbot-sim and the demo nodes: sensor data with a known ground truth over real topics.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "rbot-sim = rbot_sim.sim_node:main",
+            "cloud_summary_node = rbot_sim.demo_nodes:summary_main",
+            "cloud_publisher_node = rbot_sim.demo_nodes:publisher_main",
+        ],
+    },
+)
