@@ -10,6 +10,19 @@ class ShapeError(KinematicsError):
     """An array has the wrong shape; the message gives the expected and the received shape."""
 
 
+class NotRigidError(KinematicsError):
+    """A matrix is not a rigid transform (:func:`rbot_kinematics.se3.check_rigid`).
+
+    Attributes: ``name`` (what the caller called it), ``index`` (the batch index of the first bad matrix, ``()``
+    for a single one) and ``reason`` (what is wrong: shape, non-finite, last row, orthonormality or det).
+    """
+
+    def __init__(self, name: str, index: tuple[int, ...], reason: str):
+        self.name, self.index, self.reason = name, tuple(index), reason
+        where = name + "".join(f"[{i}]" for i in self.index)
+        super().__init__(f"{where}: not a rigid transform: {reason}")
+
+
 class ModelError(KinematicsError):
     """A robot model (YAML or in memory) is inconsistent: names, shapes, joint types, frames."""
 

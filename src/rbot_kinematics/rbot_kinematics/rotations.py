@@ -13,6 +13,9 @@ So extrinsic ``seq`` with angles ``(a, b, c)`` equals intrinsic ``reversed(seq)`
 This matches scipy's ``Rotation.from_euler("ZYZ")`` (upper case, intrinsic) / ``("zyz")`` (lower case,
 extrinsic).  Sequences: RBOT101's ZYZ (Euler), ZYX (yaw-pitch-roll, Fick) and YZX (Helmholtz), and in fact
 any of the 12 valid sequences (proper Euler ``i j i`` and Tait-Bryan ``i j k``).
+
+URDF's roll-pitch-yaw (``<origin rpy="r p y">``) is extrinsic XYZ: fixed axes X, then Y, then Z,
+``R = Rz(y) Ry(p) Rx(r)`` (:func:`matrix_from_rpy`, :func:`rpy_from_matrix`; scipy's ``"xyz"``).
 """
 from __future__ import annotations
 
@@ -25,13 +28,15 @@ from ._checks import as_array
 from .errors import KinematicsError
 
 __all__ = [
-    "matrix_from_quaternion",
-    "quaternion_from_matrix",
-    "matrix_from_axis_angle",
-    "axis_angle_from_matrix",
-    "matrix_from_euler",
-    "euler_from_matrix",
     "EulerAngles",
+    "axis_angle_from_matrix",
+    "euler_from_matrix",
+    "matrix_from_axis_angle",
+    "matrix_from_euler",
+    "matrix_from_quaternion",
+    "matrix_from_rpy",
+    "quaternion_from_matrix",
+    "rpy_from_matrix",
 ]
 
 _AXES = {"X": 0, "Y": 1, "Z": 2}
@@ -71,30 +76,30 @@ def matrix_from_quaternion(q_wxyz) -> np.ndarray:
 def quaternion_from_matrix(R) -> np.ndarray:
     """Unit quaternion ``(w, x, y, z)`` of a rotation matrix, canonical sign ``w >= 0`` (RBOT101 eq. 5.5.12).
 
-    Shepperd's method: the largest of ``w², x², y², z²`` (read from the trace and the diagonal) is computed
-    from a square root and the other three from the off-diagonal sums/differences, so no division by a
-    small number.  When ``w == 0`` (a half turn) the sign makes the first non-zero of x, y, z positive.
+    Shepperd's method: for a rotation, the symmetric matrix ``K`` below equals ``4 q qᵀ``; its largest
+    diagonal entry (``4 w²``, ``4 x²``, ``4 y²`` or ``4 z²``, read from the trace and the diagonal) picks the
+    row that is ``4 q_k q``, which is normalised, so nothing is divided by a small number.  When ``w == 0``
+    (a half turn) the sign makes the first non-zero of x, y, z positive.
 
     R: (..., 3, 3) float64 -> (..., 4) float64.
     """
     m = as_array(R, (3, 3), "R")
-    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
-    t = np.stack([m00 + m11 + m22, m00 - m11 - m22, -m00 + m11 - m22, -m00 - m11 + m22], axis=-1)
-    k = np.argmax(t, axis=-1)
-    r = np.sqrt(np.maximum(1.0 + np.take_along_axis(t, k[..., None], axis=-1)[..., 0], 0.0))
-    s = 0.5 / r
-    d21, d02, d10 = m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]
-    s21, s02, s10 = m[..., 2, 1] + m[..., 1, 2], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 0] + m[..., 0, 1]
-    cand = np.stack(
+    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    d21, d02, d10 = m21 - m12, m02 - m20, m10 - m01
+    s10, s02, s21 = m10 + m01, m02 + m20, m21 + m12
+    K = np.stack(
         [
-            np.stack([0.5 * r, d21 * s, d02 * s, d10 * s], axis=-1),
-            np.stack([d21 * s, 0.5 * r, s10 * s, s02 * s], axis=-1),
-            np.stack([d02 * s, s10 * s, 0.5 * r, s21 * s], axis=-1),
-            np.stack([d10 * s, s02 * s, s21 * s, 0.5 * r], axis=-1),
+            1.0 + m00 + m11 + m22, d21, d02, d10,
+            d21, 1.0 + m00 - m11 - m22, s10, s02,
+            d02, s10, 1.0 - m00 + m11 - m22, s21,
+            d10, s02, s21, 1.0 - m00 - m11 + m22,
         ],
-        axis=-2,
-    )
-    q = np.take_along_axis(cand, k[..., None, None], axis=-2)[..., 0, :]
+        axis=-1,
+    ).reshape(m.shape[:-2] + (4, 4))
+    k = np.argmax(np.diagonal(K, axis1=-2, axis2=-1), axis=-1)
+    q = np.take_along_axis(K, k[..., None, None], axis=-2)[..., 0, :]
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return _canonical(q)
 
@@ -249,3 +254,25 @@ def euler_from_matrix(R, seq: str = "ZYZ", intrinsic: bool = True) -> EulerAngle
         p = np.array([a, b, c])
         alt = np.array([a + np.pi, np.pi - b, c + np.pi])
     return EulerAngles(_wrap(p), _wrap(alt), singular, seq, True)
+
+
+def matrix_from_rpy(rpy) -> np.ndarray:
+    """URDF roll-pitch-yaw: ``R = Rz(yaw) Ry(pitch) Rx(roll)``, fixed axes X, then Y, then Z (extrinsic XYZ).
+
+    rpy: (..., 3) radians ``(roll, pitch, yaw)`` -> (..., 3, 3).
+    """
+    return matrix_from_euler(rpy, "XYZ", intrinsic=False)
+
+
+def rpy_from_matrix(R) -> np.ndarray:
+    """``(roll, pitch, yaw)`` with ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (inverse of :func:`matrix_from_rpy`).
+
+    pitch ∈ [-π/2, π/2], roll and yaw ∈ (-π, π].  At gimbal lock (pitch = ±π/2) only yaw ∓ roll is
+    determined: roll is set to 0 and yaw carries the rotation (see :class:`EulerAngles`).
+
+    R: (..., 3, 3) -> (..., 3) radians.
+    """
+    m = as_array(R, (3, 3), "R")
+    flat = m.reshape(-1, 3, 3)
+    out = np.array([euler_from_matrix(r, "XYZ", intrinsic=False).primary for r in flat]).reshape(m.shape[:-2] + (3,))
+    return out

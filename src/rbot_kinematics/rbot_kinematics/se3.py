@@ -17,8 +17,26 @@ import numpy as np
 
 from . import so3
 from ._checks import as_array
+from .errors import NotRigidError
 
-__all__ = ["hat", "vee", "exp", "log", "inverse", "compose", "act", "adjoint", "ad", "from_rotation_translation"]
+__all__ = [
+    "RIGID_ATOL",
+    "act",
+    "ad",
+    "adjoint",
+    "check_rigid",
+    "compose",
+    "exp",
+    "from_rotation_translation",
+    "hat",
+    "inverse",
+    "log",
+    "vee",
+]
+
+#: Default tolerance of :func:`check_rigid` (on ``max |Rᵀ R - I|`` and on the last row).
+RIGID_ATOL = 1e-6
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
 
 _SMALL = 1e-4
 
@@ -33,6 +51,43 @@ def from_rotation_translation(R, p) -> np.ndarray:
     T[..., :3, 3] = pv
     T[..., 3, 3] = 1.0
     return T
+
+
+def check_rigid(T, *, atol: float = RIGID_ATOL, name: str = "T") -> np.ndarray:
+    """``T`` as a float64 copy after checking that it is a rigid transform ``[[R, p], [0, 1]]``, R ∈ SO(3).
+
+    The one rigidity check of the tree.  A matrix passes when it is finite, its last row is ``[0, 0, 0, 1]``
+    within ``atol``, ``max |Rᵀ R - I| <= atol`` and ``det R > 0``.  Otherwise :class:`NotRigidError` says what
+    is wrong (shape, non-finite, last row, not orthonormal, det/reflection) and, for a batch, the index of the
+    first bad matrix (``err.index``).
+
+    T: (4, 4) or (..., 4, 4) -> the same shape, float64 (never a view of the input).
+    """
+    try:
+        M = np.array(T, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise NotRigidError(name, (), f"expected a (4, 4) array of numbers, got {type(T).__name__}") from None
+    if M.ndim < 2 or M.shape[-2:] != (4, 4):
+        raise NotRigidError(name, (), f"expected shape (4, 4) or (..., 4, 4), got {M.shape}")
+    finite = np.isfinite(M).all(axis=(-2, -1))
+    M0 = np.where(finite[..., None, None], M, 0.0)  # keeps NaN out of the other figures
+    last = np.abs(M0[..., 3, :] - _LAST_ROW).max(axis=-1)
+    R = M0[..., :3, :3]
+    ortho = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
+    det = np.einsum("...i,...i->...", R[..., 0], np.cross(R[..., 1], R[..., 2]))
+    bad = ~finite | (last > atol) | (ortho > atol) | (det <= 0.0)
+    if not bad.any():
+        return M
+    i = tuple(int(k) for k in np.argwhere(bad)[0]) if bad.ndim else ()
+    if not finite[i]:
+        reason = "it has non-finite entries (NaN or inf)"
+    elif last[i] > atol:
+        reason = f"its last (bottom) row must be [0, 0, 0, 1], got {M[i][3].tolist()}"
+    elif ortho[i] > atol:
+        reason = f"its rotation block is not orthonormal: max|RᵀR - I| = {ortho[i]:.3g} > atol {atol:.3g}"
+    else:
+        reason = f"its rotation block has det {det[i]:.6g}; a reflection is not a rigid transform"
+    raise NotRigidError(name, i, reason)
 
 
 def hat(xi) -> np.ndarray:
