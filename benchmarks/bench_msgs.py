@@ -2,10 +2,10 @@
 
     .venv/bin/python benchmarks/bench_msgs.py [--repeat 60]
 
-The message is built from ../shared/data/pcl/kinect_seq_0.pcd as a Kinect driver would publish it: organized
-640x480, FLOAT32 x y z rgba, in two layouts: point_step 16 (x y z rgba packed) and point_step 32 (PCL's
-PointXYZRGBA: x y z, 4 bytes padding, rgba at 16, padding to 32). Every contender must produce the same
-thing, the finite points as a (M, 3) float64 array (checked before timing):
+The message is built from the real scan kinect_seq_0.pcd (data/pcl, or $RBOT_DATA_DIR) as a Kinect driver would
+publish it: organized 640x480, FLOAT32 x y z rgba, in two layouts: point_step 16 (x y z rgba packed) and
+point_step 32 (PCL's PointXYZRGBA: x y z, 4 bytes padding, rgba at 16, padding to 32). Every contender must
+produce the same thing, the finite points as a (M, 3) float64 array (checked before timing):
 
   rbot        rbot_msgs_py.pointcloud2.cloud_to_xyz(msg)  (zero-copy view, mask, one gather, one cast)
   ros2_numpy  ros2_numpy.point_cloud2.point_cloud2_to_array(msg)["xyz"] (0.0.5, installed --no-deps; it runs
@@ -22,22 +22,21 @@ from __future__ import annotations
 
 import argparse
 import os
-import pathlib
 import sys
 import time
 
 import numpy as np
 from sensor_msgs.msg import PointField
 
+from rbot_msgs_py.data import DataFileNotFoundError, data_file
 from rbot_msgs_py.files import read_pcd
 from rbot_msgs_py.pointcloud2 import create_cloud, cloud_to_xyz
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-KINECT = REPO.parent / "shared" / "data" / "pcl" / "kinect_seq_0.pcd"
+KINECT = "kinect_seq_0.pcd"
 
 
 def kinect_message(point_step: int):
-    arr = read_pcd(KINECT)  # (480, 640): x y z float32, rgba uint32
+    arr = read_pcd(data_file(KINECT))  # (480, 640): x y z float32, rgba uint32
     rgba_offset = 12 if point_step == 16 else 16
     fields = [PointField(name="x", offset=0, datatype=PointField.FLOAT32, count=1),
               PointField(name="y", offset=4, datatype=PointField.FLOAT32, count=1),
@@ -94,8 +93,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=60)
     args = ap.parse_args()
-    if not KINECT.is_file():
-        print(f"missing {KINECT}", file=sys.stderr)
+    try:
+        data_file(KINECT)
+    except DataFileNotFoundError as exc:
+        print(exc, file=sys.stderr)
         return 1
     load = os.getloadavg()[0]
     print(f"PointCloud2 -> finite (N, 3) float64, 640x480 Kinect frame; {args.repeat} interleaved rounds; "

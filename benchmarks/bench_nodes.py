@@ -47,6 +47,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState, PointCloud2  # noqa: E402
 
 from rbot_bag.testing import NodeProcess  # noqa: E402
+from rbot_msgs_py.data import data_dir  # noqa: E402
 from rbot_msgs_py.files import read_pcd, structured_to_xyz  # noqa: E402
 from rbot_msgs_py.pointcloud2 import create_cloud_xyz  # noqa: E402
 from rbot_sim import ground_truth as gt  # noqa: E402
@@ -333,7 +334,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--icp-seconds", type=float, default=10.0)
     ap.add_argument("--skip-fk", action="store_true")
     ap.add_argument("--skip-icp", action="store_true")
-    ap.add_argument("--data-dir", type=pathlib.Path, default=REPO.parent / "shared" / "data" / "pcl")
+    ap.add_argument("--data-dir", type=pathlib.Path, default=None,
+                    help="folder of the real scans (default: $RBOT_DATA_DIR, else the repository's data/pcl)")
     ap.add_argument("--peer", nargs="+", help=argparse.SUPPRESS)  # internal: run one no-ROS peer, print JSON
     args = ap.parse_args(argv)
     if args.peer:
@@ -352,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
             ok = bench_fk(rx, args.fk_seconds, args.fk_rate)
         if not args.skip_icp:
             print(f"icp_node at 10 Hz for {args.icp_seconds:.0f} s")
-            bench_icp(rx, args.icp_seconds, args.data_dir)
+            bench_icp(rx, args.icp_seconds, args.data_dir or data_dir())
     finally:
         rx.close()
     return 0 if ok else 1

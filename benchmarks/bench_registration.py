@@ -39,7 +39,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import pathlib
 import sys
 import time
 
@@ -50,6 +49,7 @@ import open3d as o3d  # imported first, so its OpenMP runtime starts with its ow
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from rbot_msgs_py.data import data_file
 from rbot_msgs_py.files import read_points, structured_to_xyz
 from rbot_registration import kdtree
 from rbot_registration.icp import IcpSettings, icp, prepare_target
@@ -57,7 +57,6 @@ from rbot_registration.normals import estimate_normals
 from rbot_registration.preprocess import voxel_downsample
 
 reg = o3d.pipelines.registration
-DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "pcl"
 MAX_DIST = 0.05
 
 
@@ -76,7 +75,7 @@ def _best(fn, repeats):
 
 
 def _load(name):
-    return structured_to_xyz(read_points(DATA / f"{name}.pcd"))[0]
+    return structured_to_xyz(read_points(data_file(f"{name}.pcd")))[0]
 
 
 def _ours(source, target, normals, settings, voxel):

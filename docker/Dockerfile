@@ -1,8 +1,8 @@
 # rbot on a real ROS 2 Jazzy host (apt ROS from the official image).
 # Here the suite runs on PyPI wheels instead; this image is for robots and CI machines with Docker.
 #   docker build -f docker/Dockerfile -t rbot:jazzy .
-#   docker run --rm -it --net=host -v /path/to/shared:/opt/shared:ro rbot:jazzy bash -lc "make demo"
-# (the tests and the demo read the real scans from ../shared/data/pcl, i.e. /opt/shared/data/pcl here).
+#   docker run --rm -it --net=host rbot:jazzy bash -lc "make demo"
+# (the tests and the demo read the real scans from the repository's data/pcl; RBOT_DATA_DIR overrides it).
 FROM ros:jazzy-ros-base
 
 ARG DEBIAN_FRONTEND=noninteractive

@@ -11,8 +11,9 @@ import pathlib
 
 import pytest
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-DATA = (REPO.parent / "shared" / "data" / "pcl").resolve()
+from rbot_msgs_py.data import data_dir as _data_dir
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
 
 
 def _pick_domain_id() -> int:
@@ -29,10 +30,8 @@ def pytest_configure(config: pytest.Config) -> None:
 
 @pytest.fixture(scope="session")
 def data_dir() -> pathlib.Path:
-    """The real PCL scans in ``../shared/data/pcl`` (read-only)."""
-    if not DATA.is_dir():
-        raise FileNotFoundError(f"real scans not found at {DATA}; see README (CI keeps them at ../shared/data/pcl)")
-    return DATA
+    """The folder of the real PCL scans (read-only): ``$RBOT_DATA_DIR``, else the repository's ``data/pcl``."""
+    return _data_dir()
 
 
 @pytest.fixture(scope="session")

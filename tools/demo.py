@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """`make demo`: the bundled bags replayed through the composed suite (rbot-bringup), checked against the truth.
 
-    python tools/demo.py [--out out/demo] [--img-dir DIR] [--data-dir ../shared/data/pcl]
+    python tools/demo.py [--out out/demo] [--img-dir DIR] [--data-dir DIR]
 
 What it does, all over real DDS on this host (own ROS_DOMAIN_ID, localhost discovery):
   1. starts `rbot-bringup` (fk_node, paired_registration_node, icp_node in one process) with a params file
@@ -42,6 +42,7 @@ from std_msgs.msg import Float64  # noqa: E402
 from rbot_kinematics.model import RobotModel  # noqa: E402
 from rbot_kinematics.poe import fk_all  # noqa: E402
 from rbot_bag.testing import NodeProcess, play_and_collect  # noqa: E402
+from rbot_msgs_py.data import DataFileNotFoundError, data_file  # noqa: E402
 from rbot_msgs_py.geometry import pose_to_matrix, transform_to_matrix  # noqa: E402
 from rbot_msgs_py.time import time_to_ns  # noqa: E402
 
@@ -260,15 +261,20 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=pathlib.Path, default=REPO / "out" / "demo")
     ap.add_argument("--img-dir", type=pathlib.Path, default=None, help="where the PNGs go (default: --out)")
-    ap.add_argument("--data-dir", type=pathlib.Path, default=REPO.parent / "shared" / "data" / "pcl")
+    ap.add_argument("--data-dir", type=pathlib.Path, default=None,
+                    help="folder of the real scans (default: $RBOT_DATA_DIR, else the repository's data/pcl)")
     args = ap.parse_args(argv)
     t_start = time.monotonic()
     args.out.mkdir(parents=True, exist_ok=True)
     truths = {b: json.loads((BAGS / f"{b}.truth.json").read_text()) for b in ("tracker", "depth", "arm")}
     model_scan = "kinect_seq_0.pcd"
-    model_path = args.data_dir / model_scan
+    try:
+        model_path = args.data_dir / model_scan if args.data_dir else data_file(model_scan)
+    except DataFileNotFoundError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     if not model_path.is_file():
-        print(f"error: the real scans are not at {args.data_dir} (see README)", file=sys.stderr)
+        print(f"error: {model_path} is not a file (--data-dir)", file=sys.stderr)
         return 2
     sigma = truths["tracker"]["tracker"]["noise_sigma_per_axis_m"]
     params = args.out / "demo_params.yaml"

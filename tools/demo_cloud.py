@@ -29,7 +29,7 @@ def _text(f) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--path", default="", help="point file to publish (default: ../shared/data/pcl/kinect_seq_0.pcd)")
+    ap.add_argument("--path", default="", help="point file to publish (default: kinect_seq_0.pcd from the data folder)")
     ap.add_argument("--messages", type=int, default=3, help="clouds the receiver summarises before stopping")
     ap.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for them")
     opts = ap.parse_args()

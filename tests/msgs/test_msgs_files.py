@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from rbot_msgs_py.files import (PointFieldError, PointFileError, read_csv_points, read_pcd, read_ply, read_points,
                                 structured_to_xyz, write_csv_points, write_pcd, write_ply)
 
-# counts from ../shared/data/pcl/README.md
+# counts from data/pcl/README.md
 README_COUNTS = {"bun0.pcd": 397, "bun4.pcd": 361, "milk.pcd": 13704, "cturtle.pcd": 167198,
                  "kinect_seq_0.pcd": 307200, "kinect_seq_1.pcd": 307200, "kinect_seq_2.pcd": 307200}
 

@@ -17,7 +17,7 @@ paired_registration_node:
     target_points: [0.0, 0.0, 0.1]
 icp_node:
   ros__parameters:
-    model_path: ""            # set to a scan, e.g. ../shared/data/pcl/kinect_seq_0.pcd
+    model_path: ""            # set to a scan, e.g. data/pcl/kinect_seq_0.pcd
     method: point_to_plane
     max_correspondence_distance: 0.05
     max_iterations: 30

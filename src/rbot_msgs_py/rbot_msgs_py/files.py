@@ -12,7 +12,7 @@ is ``(N,)``. :func:`structured_to_xyz` accepts either shape and flattens row-maj
 
 Writers take the same arrays back (1-D or 2-D; a 2-D array is written as an organized PCD).
 
-Units: whatever the file holds; the scans in ``../shared/data/pcl`` are metres.
+Units: whatever the file holds; the scans in ``data/pcl`` are metres.
 """
 from __future__ import annotations
 

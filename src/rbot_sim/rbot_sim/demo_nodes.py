@@ -1,10 +1,10 @@
 """Two small nodes for the live demo: publish a real scan as PointCloud2, and summarise the clouds received.
 
 ``cloud_publisher_node`` (publisher_main)
-    Reads a PCD/PLY/CSV file once (default: the Kinect frame ``../shared/data/pcl/kinect_seq_0.pcd`` next to the
-    repo, or ``$RBOT_DATA_DIR/kinect_seq_0.pcd``) and publishes it on ``cloud`` at ``rate_hz``, restamped with the
-    node clock each time, as a driver would. Parameters: ``path``, ``topic``, ``frame_id``, ``rate_hz``,
-    ``reliable``, ``max_count``.
+    Reads a PCD/PLY/CSV file once (default: the Kinect frame ``kinect_seq_0.pcd`` through
+    ``rbot_msgs_py.data.data_file``: ``$RBOT_DATA_DIR``, else the repository's ``data/pcl``) and publishes it on
+    ``cloud`` at ``rate_hz``, restamped with the node clock each time, as a driver would. Parameters: ``path``,
+    ``topic``, ``frame_id``, ``rate_hz``, ``reliable``, ``max_count``.
 
 ``cloud_summary_node`` (summary_main)
     Subscribes to ``cloud``, and for each message logs one line and prints one JSON object per line on stdout:
@@ -18,7 +18,6 @@ that must not lose the one large message).
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 import subprocess
 import sys
@@ -33,23 +32,12 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import PointCloud2
 
+from rbot_msgs_py.data import DataFileNotFoundError, data_file
 from rbot_msgs_py.files import PointFileError, read_points
 from rbot_msgs_py.pointcloud2 import PointCloudError, array_to_cloud, cloud_to_xyz
 from rbot_msgs_py.time import time_to_ns
 
-REPO_ROOT = pathlib.Path(__file__).resolve().parents[3]
-
-
-def default_data_dir() -> pathlib.Path:
-    """``$RBOT_DATA_DIR`` if set, else ``<repo>/../shared/data/pcl`` (the real scans; found from this source file,
-    which an editable or ``--symlink-install`` build keeps in the repo), else ``$PWD/../shared/data/pcl``."""
-    env = os.environ.get("RBOT_DATA_DIR")
-    if env:
-        return pathlib.Path(env)
-    beside_repo = REPO_ROOT.parent / "shared" / "data" / "pcl"
-    if beside_repo.is_dir():
-        return beside_repo
-    return pathlib.Path.cwd().parent / "shared" / "data" / "pcl"
+DEFAULT_SCAN = "kinect_seq_0.pcd"
 
 
 def _qos(reliable: bool) -> QoSProfile:
@@ -82,8 +70,9 @@ class CloudPublisher(Node):
 
     def __init__(self) -> None:
         super().__init__("cloud_publisher")
-        self.declare_parameter("path", str(default_data_dir() / "kinect_seq_0.pcd"), ParameterDescriptor(
-            description="point file to publish (.pcd, .ply, .csv)", read_only=True))
+        self.declare_parameter("path", "", ParameterDescriptor(
+            description=f"point file to publish (.pcd, .ply, .csv; '' = {DEFAULT_SCAN} from the data folder)",
+            read_only=True))
         self.declare_parameter("topic", "cloud", ParameterDescriptor(description="output topic", read_only=True))
         self.declare_parameter("frame_id", "camera_depth_optical_frame", ParameterDescriptor(
             description="header.frame_id of the published cloud"))
@@ -97,7 +86,7 @@ class CloudPublisher(Node):
             integer_range=[IntegerRange(from_value=0, to_value=2**31 - 1, step=1)]))
         self.add_on_set_parameters_callback(self._on_set)
 
-        path = pathlib.Path(self.get_parameter("path").value)
+        path = pathlib.Path(self.get_parameter("path").value or data_file(DEFAULT_SCAN))
         self._cloud = array_to_cloud(read_points(path), self.get_parameter("frame_id").value)
         self._max = int(self.get_parameter("max_count").value)
         self._sent = 0
@@ -183,7 +172,7 @@ def _run(make_node) -> int:
             rclpy.spin_once(node, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (PointFileError, PointCloudError) as exc:
+    except (PointFileError, PointCloudError, DataFileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     finally:

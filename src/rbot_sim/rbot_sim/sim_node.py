@@ -35,6 +35,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
 
+from rbot_msgs_py.data import DataFileNotFoundError, data_dir, repo_relative
 from rbot_msgs_py.files import read_pcd
 from rbot_msgs_py.geometry import numpy_to_pose_array
 from rbot_msgs_py.node_utils import LATCHED_QOS, NodeConfigError, Parameters, finite, run_node
@@ -42,9 +43,17 @@ from rbot_msgs_py.pointcloud2 import array_to_cloud, cloud_to_array, create_clou
 from rbot_sim import ground_truth as gt
 from rbot_msgs_py.time import ns_to_time
 
-_REPO_GUESS = pathlib.Path(__file__).resolve().parents[3]
-DEFAULT_SCAN_DIR = str(_REPO_GUESS.parent / "shared" / "data" / "pcl")
 DEFAULT_SCANS = "kinect_seq_0.pcd,kinect_seq_1.pcd,kinect_seq_2.pcd"
+
+
+def _scan_folder(scan_dir: str) -> pathlib.Path:
+    """The ``scan_dir`` parameter as a folder: '' is the shared data lookup (``rbot_msgs_py.data``)."""
+    if scan_dir:
+        return pathlib.Path(scan_dir)
+    try:
+        return data_dir()
+    except DataFileNotFoundError as exc:
+        raise NodeConfigError(str(exc)) from exc
 
 
 def _default_urdf() -> str:
@@ -93,7 +102,8 @@ class SimNode(Node):
                                 floating_range=(0.1, 60.0))
         self.decimation = p.declare("camera_decimation", 4, "keep every n-th row and column of the 640x480 scans "
                                     "(4 gives 160x120, 1 the full frame)", read_only=True, integer_range=(1, 16))
-        scan_dir = p.declare("scan_dir", DEFAULT_SCAN_DIR, "folder of the Kinect scans", read_only=True)
+        scan_dir = p.declare("scan_dir", "", "folder of the Kinect scans ('' = rbot_msgs_py.data.data_dir(): "
+                             "$RBOT_DATA_DIR, else the repository's data/pcl)", read_only=True)
         scans = p.declare("scans", DEFAULT_SCANS, "comma-separated organized PCD files, used in turn",
                           read_only=True)
         arm_rate = p.declare("arm_rate", 500.0, "joint state rate [Hz]", read_only=True,
@@ -129,13 +139,14 @@ class SimNode(Node):
             }
             self.create_timer(1.0 / tracker_rate, self._tracker_tick)
         if self.use_camera:
-            self._load_scans(pathlib.Path(scan_dir), [s.strip() for s in scans.split(",") if s.strip()])
+            scan_path = _scan_folder(scan_dir)
+            self._load_scans(scan_path, [s.strip() for s in scans.split(",") if s.strip()])
             self.T_camera_scan = gt.camera_trajectory(self.seed)
             self.cloud_pub = self.create_publisher(PointCloud2, "/camera/depth/points", _sensor_qos(20))
             self.sensor_pubs.append(self.cloud_pub)
             self.truth["camera"] = {
                 "topic": "/camera/depth/points", "frame_id": "camera_depth_optical_frame", "rate_hz": camera_rate,
-                "scan_dir": scan_dir, "scans": self.scan_names, "decimation": self.decimation,
+                "scan_dir": repo_relative(scan_path), "scans": self.scan_names, "decimation": self.decimation,
                 "decimation_rule": "scan[::decimation, ::decimation] of the (480, 640) organized scan",
                 "organized_shape": list(self.scan_shape), "fields": "x y z rgb (float32); NaN pixels kept",
                 "trajectory_T_camera_scan": _traj_dict(self.T_camera_scan), "frames": [],
@@ -160,7 +171,7 @@ class SimNode(Node):
                 urdf = path.read_text()
                 self.desc_pub = self.create_publisher(String, "/robot_description", LATCHED_QOS)
                 self.desc_pub.publish(String(data=urdf))
-                self.truth["robot_description"] = {"topic": "/robot_description", "path": str(path),
+                self.truth["robot_description"] = {"topic": "/robot_description", "path": repo_relative(path),
                                                    "sha256": hashlib.sha256(urdf.encode()).hexdigest()}
             # A paced thread rather than an rclpy timer: a 500 Hz timer in a Python executor that also builds
             # point clouds misses ticks; this keeps the period (the stamps are still the real send times).
