@@ -16,6 +16,10 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- geometry.py imports rbot_kinematics' pure-numpy core (se3.check_rigid, rotations' quaternion<->matrix):
+       the one implementation of that maths.  It is not declared here because rbot_kinematics declares
+       rbot_msgs_py (for fk_node) and colcon refuses the cycle ("Unable to order packages topologically").
+       Declaring it needs fk_node in a package of its own. -->
   <!-- not in rosdep: rosbags (pip) -->
   <!-- not in rosdep: mcap (pip) -->
   <!-- not in rosdep: pypcd4 (pip) -->

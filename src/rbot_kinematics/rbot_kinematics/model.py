@@ -22,10 +22,10 @@ from importlib import resources
 
 import numpy as np
 
-from . import se3
-from .errors import ModelError
+from . import rotations, se3
+from .errors import ModelError, NotRigidError
 
-__all__ = ["RobotModel", "load_model", "JOINT_TYPES", "rpy_matrix", "data_path"]
+__all__ = ["RobotModel", "load_model", "JOINT_TYPES", "data_path"]
 
 JOINT_TYPES = ("revolute", "prismatic")
 
@@ -33,19 +33,6 @@ JOINT_TYPES = ("revolute", "prismatic")
 def data_path(name: str) -> pathlib.Path:
     """Path of a file shipped in ``rbot_kinematics/data`` (``ur5e.yaml``, ``ur5e.urdf``)."""
     return pathlib.Path(str(resources.files("rbot_kinematics") / "data" / name))
-
-
-def rpy_matrix(rpy) -> np.ndarray:
-    """URDF's roll-pitch-yaw: ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (fixed axes x, then y, then z).  (3,) -> (3, 3)."""
-    r, p, y = (float(v) for v in rpy)
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
 
 
 def _frozen(a, shape: tuple[int, ...], name: str) -> np.ndarray:
@@ -56,14 +43,6 @@ def _frozen(a, shape: tuple[int, ...], name: str) -> np.ndarray:
         raise ModelError(f"{name}: contains NaN")
     arr.setflags(write=False)
     return arr
-
-
-def _check_transform(T: np.ndarray, name: str) -> None:
-    if not np.all(np.isfinite(T)):
-        raise ModelError(f"{name}: not finite")
-    R = T[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0 or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-12:
-        raise ModelError(f"{name}: not a rigid transform (R not orthonormal or last row not [0, 0, 0, 1])")
 
 
 @dataclass(frozen=True, eq=False)
@@ -135,8 +114,10 @@ class RobotModel:
         if len(self.frame_joint_count) != k or list(self.frame_joint_count) != sorted(self.frame_joint_count) \
                 or self.frame_joint_count[0] != 0 or self.frame_joint_count[-1] != n or min(self.frame_joint_count) < 0:
             raise ModelError(f"frame_joint_count must be non-decreasing from 0 to {n} over {k} frames, got {self.frame_joint_count}")
-        for i in range(k):
-            _check_transform(self.link_frames_home[i], f"link_frames_home[{i}] ({self.frame_names[i]})")
+        try:
+            se3.check_rigid(self.link_frames_home, name="link_frames_home")
+        except NotRigidError as exc:
+            raise ModelError(f"{exc} (frame {self.frame_names[exc.index[0]]!r})") from None
         if np.abs(self.link_frames_home[0] - np.eye(4)).max() > 1e-12:
             raise ModelError(f"link_frames_home[0] (base frame {self.base_frame!r}) must be the identity")
         if np.abs(self.link_frames_home[-1] - self.M).max() > 1e-12:
@@ -251,7 +232,7 @@ class RobotModel:
             if xyz.shape != (3,) or rpy.shape != (3,):
                 raise ModelError(f"{where} ({f['name']}): xyz and rpy must be 3-vectors")
             fnames.append(f["name"])
-            homes.append(se3.from_rotation_translation(rpy_matrix(rpy), xyz))
+            homes.append(se3.from_rotation_translation(rotations.matrix_from_rpy(rpy), xyz))
             counts.append(0 if after is None else position[after])
         base = doc.get("base_frame", fnames[0])
         tip = doc.get("tip_frame", fnames[-1])

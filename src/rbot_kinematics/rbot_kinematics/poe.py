@@ -32,7 +32,6 @@ __all__ = [
     "jacobian_body",
     "ee_twists",
     "manipulability",
-    "joint_exponentials",
 ]
 
 
@@ -178,12 +177,6 @@ def _cumulative(E: np.ndarray) -> np.ndarray:
     for j in range(1, n):
         np.matmul(P[:, j], E[:, j], out=P[:, j + 1])
     return P
-
-
-def joint_exponentials(model: RobotModel, q) -> np.ndarray:
-    """``e^{[S_i] q_i}`` for every joint.  q: (n,) or (N, n) -> (n, 4, 4) or (N, n, 4, 4)."""
-    plan = _plan_for(model)
-    return _exponentials(plan, _joints(q, plan.n))
 
 
 # ---------------------------------------------------------------------------------------------- FK

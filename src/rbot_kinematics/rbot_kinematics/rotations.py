@@ -73,40 +73,53 @@ def matrix_from_quaternion(q_wxyz) -> np.ndarray:
     return R
 
 
+def _shepperd_map() -> tuple[np.ndarray, np.ndarray]:
+    """``(A (9, 16), c (16,))`` with ``vec(K) = vec(R) @ A + c`` for the matrix K of :func:`quaternion_from_matrix`."""
+    rows = [  # K's entries as (coefficient, R index) sums; K is 4 q qᵀ for a rotation
+        [(1, 0), (1, 4), (1, 8)], [(1, 7), (-1, 5)], [(1, 2), (-1, 6)], [(1, 3), (-1, 1)],
+        [(1, 7), (-1, 5)], [(1, 0), (-1, 4), (-1, 8)], [(1, 3), (1, 1)], [(1, 2), (1, 6)],
+        [(1, 2), (-1, 6)], [(1, 3), (1, 1)], [(-1, 0), (1, 4), (-1, 8)], [(1, 7), (1, 5)],
+        [(1, 3), (-1, 1)], [(1, 2), (1, 6)], [(1, 7), (1, 5)], [(-1, 0), (-1, 4), (1, 8)],
+    ]
+    A = np.zeros((9, 16))
+    for col, terms in enumerate(rows):
+        for coef, idx in terms:
+            A[idx, col] += coef
+    c = np.zeros(16)
+    c[[0, 5, 10, 15]] = 1.0
+    return A, c
+
+
+_SHEPPERD_A, _SHEPPERD_C = _shepperd_map()
+_DIAG16 = np.array([0, 5, 10, 15])
+
+
 def quaternion_from_matrix(R) -> np.ndarray:
     """Unit quaternion ``(w, x, y, z)`` of a rotation matrix, canonical sign ``w >= 0`` (RBOT101 eq. 5.5.12).
 
-    Shepperd's method: for a rotation, the symmetric matrix ``K`` below equals ``4 q qᵀ``; its largest
-    diagonal entry (``4 w²``, ``4 x²``, ``4 y²`` or ``4 z²``, read from the trace and the diagonal) picks the
-    row that is ``4 q_k q``, which is normalised, so nothing is divided by a small number.  When ``w == 0``
-    (a half turn) the sign makes the first non-zero of x, y, z positive.
+    Shepperd's method: for a rotation the symmetric matrix
+    ``K = [[1 + tr, r21 - r12, r02 - r20, r10 - r01], [·, 1 + r00 - r11 - r22, r10 + r01, r02 + r20], ...]``
+    equals ``4 q qᵀ``.  Its largest diagonal entry (``4 w²``, ``4 x²``, ``4 y²`` or ``4 z²``) picks the row
+    ``4 q_k q``, which is normalised, so nothing is divided by a small number.  When ``w == 0`` (a half turn)
+    the sign makes the first non-zero of x, y, z positive.
 
     R: (..., 3, 3) float64 -> (..., 4) float64.
     """
     m = as_array(R, (3, 3), "R")
-    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
-    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
-    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
-    d21, d02, d10 = m21 - m12, m02 - m20, m10 - m01
-    s10, s02, s21 = m10 + m01, m02 + m20, m21 + m12
-    K = np.stack(
-        [
-            1.0 + m00 + m11 + m22, d21, d02, d10,
-            d21, 1.0 + m00 - m11 - m22, s10, s02,
-            d02, s10, 1.0 - m00 + m11 - m22, s21,
-            d10, s02, s21, 1.0 - m00 - m11 + m22,
-        ],
-        axis=-1,
-    ).reshape(m.shape[:-2] + (4, 4))
-    k = np.argmax(np.diagonal(K, axis1=-2, axis2=-1), axis=-1)
-    q = np.take_along_axis(K, k[..., None, None], axis=-2)[..., 0, :]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return _canonical(q)
+    K = m.reshape(-1, 9) @ _SHEPPERD_A
+    K += _SHEPPERD_C
+    k = np.argmax(K[:, _DIAG16], axis=-1)
+    q = K.reshape(-1, 4, 4)[np.arange(K.shape[0]), k]
+    q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+    return _canonical(q).reshape(m.shape[:-2] + (4,))
 
 
 def _canonical(q: np.ndarray) -> np.ndarray:
     """Flip q to -q where needed so that w > 0, or w == 0 and the first non-zero vector component > 0."""
-    lead = np.where(np.abs(q[..., 0]) > 1e-15, q[..., 0], 0.0)
+    w = q[..., 0]
+    if np.all(np.abs(w) > 1e-15):
+        return q * np.sign(w)[..., None]
+    lead = np.where(np.abs(w) > 1e-15, w, 0.0)
     first = np.take_along_axis(q[..., 1:], np.argmax(np.abs(q[..., 1:]) > 1e-15, axis=-1)[..., None], axis=-1)[..., 0]
     sign = np.where(lead != 0, np.sign(lead), np.where(first < 0, -1.0, 1.0))
     return q * sign[..., None]

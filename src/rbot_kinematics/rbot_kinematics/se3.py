@@ -37,6 +37,7 @@ __all__ = [
 #: Default tolerance of :func:`check_rigid` (on ``max |Rᵀ R - I|`` and on the last row).
 RIGID_ATOL = 1e-6
 _LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+_EYE3 = np.eye(3)
 
 _SMALL = 1e-4
 
@@ -69,25 +70,33 @@ def check_rigid(T, *, atol: float = RIGID_ATOL, name: str = "T") -> np.ndarray:
         raise NotRigidError(name, (), f"expected a (4, 4) array of numbers, got {type(T).__name__}") from None
     if M.ndim < 2 or M.shape[-2:] != (4, 4):
         raise NotRigidError(name, (), f"expected shape (4, 4) or (..., 4, 4), got {M.shape}")
-    finite = np.isfinite(M).all(axis=(-2, -1))
-    M0 = np.where(finite[..., None, None], M, 0.0)  # keeps NaN out of the other figures
-    last = np.abs(M0[..., 3, :] - _LAST_ROW).max(axis=-1)
-    R = M0[..., :3, :3]
-    ortho = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
-    det = np.einsum("...i,...i->...", R[..., 0], np.cross(R[..., 1], R[..., 2]))
-    bad = ~finite | (last > atol) | (ortho > atol) | (det <= 0.0)
-    if not bad.any():
-        return M
-    i = tuple(int(k) for k in np.argwhere(bad)[0]) if bad.ndim else ()
-    if not finite[i]:
-        reason = "it has non-finite entries (NaN or inf)"
-    elif last[i] > atol:
-        reason = f"its last (bottom) row must be [0, 0, 0, 1], got {M[i][3].tolist()}"
-    elif ortho[i] > atol:
-        reason = f"its rotation block is not orthonormal: max|RᵀR - I| = {ortho[i]:.3g} > atol {atol:.3g}"
+    if np.isfinite(M).all():
+        R = M[..., :3, :3]
+        G = np.swapaxes(R, -1, -2) @ R
+        G -= _EYE3
+        np.abs(G, out=G)
+        bad = G.max(axis=(-2, -1)) > atol
+        bad |= np.abs(M[..., 3, :] - _LAST_ROW).max(axis=-1) > atol
+        bad |= np.linalg.det(R) <= 0.0
+        if not bad.any():
+            return M
     else:
-        reason = f"its rotation block has det {det[i]:.6g}; a reflection is not a rigid transform"
-    raise NotRigidError(name, i, reason)
+        bad = ~np.isfinite(M).all(axis=(-2, -1))
+    i = tuple(int(k) for k in np.argwhere(bad)[0]) if bad.ndim else ()
+    raise NotRigidError(name, i, _not_rigid_reason(M[i], atol))
+
+
+def _not_rigid_reason(M: np.ndarray, atol: float) -> str:
+    """What is wrong with one (4, 4) matrix that failed :func:`check_rigid`."""
+    if not np.isfinite(M).all():
+        return "it has non-finite entries (NaN or inf)"
+    if np.abs(M[3] - _LAST_ROW).max() > atol:
+        return f"its last row (the bottom row) must be [0, 0, 0, 1], got {M[3].tolist()}"
+    R = M[:3, :3]
+    err = np.abs(R.T @ R - _EYE3).max()
+    if err > atol:
+        return f"its rotation block is not orthonormal: max|RᵀR - I| = {err:.3g} > atol {atol:.3g}"
+    return f"its rotation block has det {np.linalg.det(R):.6g}; a reflection is not a rigid transform"
 
 
 def hat(xi) -> np.ndarray:

@@ -10,7 +10,7 @@ The URDF is parsed with ``defusedxml`` (entity declarations, external entities a
 - a ``floating`` or ``planar`` joint on the chain, a ``mimic`` joint, an unknown joint type, a missing frame,
   or a tip that is not below the base raise :class:`rbot_kinematics.errors.UrdfError` with a clear message.
 
-Joint kinematics follow the URDF spec: the joint frame is ``T_parent_joint = [[rpy_matrix(rpy), xyz], [0, 1]]``
+Joint kinematics follow the URDF spec: the joint frame is ``T_parent_joint = [[matrix_from_rpy(rpy), xyz], [0, 1]]``
 (``R = Rz(yaw) Ry(pitch) Rx(roll)``) and the child link frame coincides with the joint frame at q = 0; the
 motion is a rotation about (revolute, continuous) or translation along (prismatic) ``<axis xyz>`` (default
 ``1 0 0``, normalised) expressed in the joint frame.  At the home pose the space screw axis of a joint whose
@@ -24,9 +24,9 @@ from defusedxml import DefusedXmlException
 from defusedxml import ElementTree as SafeET
 from xml.etree.ElementTree import ParseError
 
-from . import se3
+from . import rotations, se3
 from .errors import ModelError, UrdfError
-from .model import RobotModel, rpy_matrix
+from .model import RobotModel
 
 __all__ = ["model_from_urdf_string"]
 
@@ -132,7 +132,7 @@ def model_from_urdf_string(xml: str, base_frame: str | None = None, tip_frame: s
         org = j.find("origin")
         xyz = _floats(None if org is None else org.get("xyz"), 3, (0.0, 0.0, 0.0), f"{where} origin xyz")
         rpy = _floats(None if org is None else org.get("rpy"), 3, (0.0, 0.0, 0.0), f"{where} origin rpy")
-        T = T @ se3.from_rotation_translation(rpy_matrix(rpy), xyz)
+        T = T @ se3.from_rotation_translation(rotations.matrix_from_rpy(rpy), xyz)
         if jtype in _MOVABLE:
             ax = j.find("axis")
             a = _floats(None if ax is None else ax.get("xyz"), 3, (1.0, 0.0, 0.0), f"{where} axis xyz")

@@ -15,42 +15,43 @@ Quaternions read from messages are normalised; a zero, near-zero (norm < 1e-9) o
 PoseError. Matrices written to messages must be rigid: finite, bottom row [0, 0, 0, 1], and a rotation block with
 ``||R^T R - I||_max <= atol`` and ``det R > 0`` (atol defaults to 1e-6); otherwise PoseError names the
 deviation. Quaternions written to messages are canonical (w >= 0).
+
+The maths is rbot_kinematics' (the one rigidity check ``se3.check_rigid``, the one quaternion <-> matrix pair in
+``rotations``); this module only reorders fields and turns their errors into PoseError.
 """
 from __future__ import annotations
 
-import math
-from typing import Optional
-
 import numpy as np
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped, Quaternion, Transform, TransformStamped
-from scipy.spatial.transform import Rotation
 from std_msgs.msg import Header
 
+from rbot_kinematics import rotations, se3
+from rbot_kinematics.errors import NotRigidError
 from rbot_msgs_py.time import ns_to_time, time_to_ns
 
 __all__ = [
-    "PoseError",
     "RIGID_ATOL",
-    "quaternion_msg_to_wxyz",
-    "wxyz_to_quaternion_msg",
+    "PoseError",
     "check_rigid",
-    "pose_to_matrix",
-    "matrix_to_pose",
-    "matrices_to_poses",
-    "transform_to_matrix",
-    "matrix_to_transform",
-    "pose_stamped_to_matrix",
-    "matrix_to_pose_stamped",
-    "transform_stamped_to_matrix",
-    "matrix_to_transform_stamped",
-    "pose_array_to_numpy",
-    "pose_array_positions",
     "fiducials_from_pose_array",
+    "matrices_to_poses",
+    "matrix_to_pose",
+    "matrix_to_pose_stamped",
+    "matrix_to_transform",
+    "matrix_to_transform_stamped",
     "numpy_to_pose_array",
+    "pose_array_positions",
+    "pose_array_to_numpy",
+    "pose_stamped_to_matrix",
+    "pose_to_matrix",
+    "quaternion_msg_to_wxyz",
+    "transform_stamped_to_matrix",
+    "transform_to_matrix",
+    "wxyz_to_quaternion_msg",
 ]
 
-#: Default tolerance on ``max |R^T R - I|`` for a matrix to count as a rotation.
-RIGID_ATOL = 1e-6
+#: Default tolerance on ``max |R^T R - I|`` for a matrix to count as a rotation (rbot_kinematics.se3's).
+RIGID_ATOL = se3.RIGID_ATOL
 _MIN_QUAT_NORM = 1e-9
 
 
@@ -87,104 +88,33 @@ def wxyz_to_quaternion_msg(q_wxyz: np.ndarray, what: str = "quaternion") -> Quat
     return Quaternion(w=float(q[0]), x=float(q[1]), y=float(q[2]), z=float(q[3]))
 
 
-def _rotation_matrix(q_wxyz: np.ndarray) -> np.ndarray:
-    return Rotation.from_quat(q_wxyz, scalar_first=True).as_matrix()
-
-
 # ---------------------------------------------------------------------------------------------------------------
 # matrices
 # ---------------------------------------------------------------------------------------------------------------
 
-def _rigid_reason(t: list[list[float]], atol: float) -> str | None:
-    """Why the (4, 4) matrix with rows ``t`` (nested lists) is not a rigid transform, or None if it is.
+def check_rigid(T: np.ndarray, *, atol: float = RIGID_ATOL) -> np.ndarray:
+    """T as a (4, 4) float64 copy after checking it is a rigid transform; raises PoseError saying why not.
 
-    The one rigidity check (:func:`check_rigid`, :func:`matrix_to_pose`, :func:`matrices_to_poses`): finite,
-    bottom row [0, 0, 0, 1] within ``atol``, ``max |R^T R - I| <= atol`` and ``det R > 0``. Plain Python on
-    nested lists, because for one 4x4 it is several times faster than numpy calls.
+    The check is :func:`rbot_kinematics.se3.check_rigid`.
     """
-    if not all(math.isfinite(v) for row in t for v in row):
-        return "transform has non-finite entries"
-    bottom = t[3]
-    if max(abs(bottom[0]), abs(bottom[1]), abs(bottom[2]), abs(bottom[3] - 1.0)) > atol:
-        return f"transform bottom row must be [0, 0, 0, 1], got {bottom}"
-    c = [[t[0][j], t[1][j], t[2][j]] for j in range(3)]  # columns of R
-    err = max(abs(c[i][0] * c[j][0] + c[i][1] * c[j][1] + c[i][2] * c[j][2] - (1.0 if i == j else 0.0))
-              for i in range(3) for j in range(i, 3))  # R^T R is symmetric: the upper triangle is all of it
-    if err > atol:
-        return f"rotation block is not orthonormal: max|R^T R - I| = {err:.3g} > atol {atol:.3g}"
-    det = (c[0][0] * (c[1][1] * c[2][2] - c[1][2] * c[2][1]) - c[0][1] * (c[1][0] * c[2][2] - c[1][2] * c[2][0])
-           + c[0][2] * (c[1][0] * c[2][1] - c[1][1] * c[2][0]))
-    if det <= 0:
-        return f"rotation block has det {det:.6g}; a reflection is not a rigid transform"
-    return None
-
-
-def _orthonormalised(r: list[list[float]]) -> list[list[float]]:
-    """``r`` (rows of a 3x3), or the nearest rotation ``U V^T`` of its SVD when ``R R^T`` is not the identity
-    to 1e-12 (absolute; 1e-5 relative on the diagonal): the rule scipy's ``Rotation.from_matrix`` applies, so a
-    rotation that is only orthonormal to ``atol`` (e.g. float32-rounded) gives scipy's quaternion too."""
-    for i in range(3):
-        a = r[i]
-        for j in range(i, 3):
-            b = r[j]
-            d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-            if abs(d - 1.0) > 1e-12 + 1e-5 if i == j else abs(d) > 1e-12:
-                U, _, Vt = np.linalg.svd(np.array(r))
-                return (U @ Vt).tolist()
-    return r
-
-
-def _quat_xyzw(r: list[list[float]]) -> tuple[float, float, float, float]:
-    """Unit quaternion ``(x, y, z, w)`` of a rotation matrix (rows ``r``), Shepperd's method, sign ``w >= 0``.
-
-    The one matrix -> quaternion path; it gives scipy's ``Rotation.from_matrix(...).as_quat(canonical=True)``
-    (the tests compare against it). Plain Python on nested lists: a scipy call costs more than the arithmetic
-    for one matrix.
-    """
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = _orthonormalised(r)
-    tr = m00 + m11 + m22
-    if tr >= m00 and tr >= m11 and tr >= m22:
-        w = 0.5 * math.sqrt(max(1.0 + tr, 0.0))
-        s = 0.25 / w
-        x, y, z = (m21 - m12) * s, (m02 - m20) * s, (m10 - m01) * s
-    elif m00 >= m11 and m00 >= m22:
-        x = 0.5 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
-        s = 0.25 / x
-        w, y, z = (m21 - m12) * s, (m01 + m10) * s, (m02 + m20) * s
-    elif m11 >= m22:
-        y = 0.5 * math.sqrt(max(1.0 - m00 + m11 - m22, 0.0))
-        s = 0.25 / y
-        w, x, z = (m02 - m20) * s, (m01 + m10) * s, (m12 + m21) * s
-    else:
-        z = 0.5 * math.sqrt(max(1.0 - m00 - m11 + m22, 0.0))
-        s = 0.25 / z
-        w, x, y = (m10 - m01) * s, (m02 + m20) * s, (m12 + m21) * s
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if w < 0.0:
-        n = -n
-    return x / n, y / n, z / n, w / n
-
-
-def _rows(T: np.ndarray) -> list[list[float]]:
-    """Rows of a (4, 4) matrix as nested float lists; PoseError if the shape is wrong."""
-    M = np.asarray(T, dtype=np.float64)
+    try:
+        M = se3.check_rigid(T, atol=atol, name="transform")
+    except NotRigidError as exc:
+        raise PoseError(str(exc)) from None
     if M.shape != (4, 4):
         raise PoseError(f"transform must be (4, 4), got shape {M.shape}")
-    return M.tolist()
-
-
-def check_rigid(T: np.ndarray, *, atol: float = RIGID_ATOL) -> np.ndarray:
-    """T as a (4, 4) float64 copy after checking it is a rigid transform; raises PoseError saying why not."""
-    M = np.array(T, dtype=np.float64)
-    reason = _rigid_reason(_rows(M), atol)
-    if reason:
-        raise PoseError(reason)
     return M
+
+
+def _quat_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
+    """``(x, y, z, w)`` of a rotation block (canonical w >= 0), for writing a message field by field."""
+    w, x, y, z = rotations.quaternion_from_matrix(R).tolist()
+    return x, y, z, w
 
 
 def _matrix(position, q_wxyz: np.ndarray) -> np.ndarray:
     T = np.eye(4)
-    T[:3, :3] = _rotation_matrix(q_wxyz)
+    T[:3, :3] = rotations.matrix_from_quaternion(q_wxyz)
     T[:3, 3] = position
     return T
 
@@ -198,12 +128,9 @@ def _position(p, what: str) -> np.ndarray:
 
 def _split(T: np.ndarray, atol: float) -> tuple[list[float], Quaternion]:
     """``(translation [x, y, z], orientation)`` of a rigid (4, 4) matrix; PoseError if it is not rigid."""
-    t = _rows(T)
-    reason = _rigid_reason(t, atol)
-    if reason:
-        raise PoseError(reason)
-    x, y, z, w = _quat_xyzw([t[0][:3], t[1][:3], t[2][:3]])
-    return [t[0][3], t[1][3], t[2][3]], Quaternion(x=x, y=y, z=z, w=w)
+    M = check_rigid(T, atol=atol)
+    x, y, z, w = _quat_xyzw(M[:3, :3])
+    return M[:3, 3].tolist(), Quaternion(x=x, y=y, z=z, w=w)
 
 
 def pose_to_matrix(pose: Pose) -> np.ndarray:
@@ -233,16 +160,18 @@ def matrices_to_poses(T: np.ndarray, out: list[Pose] | None = None, *, atol: flo
         raise PoseError(f"transforms must be (k, 4, 4), got shape {M.shape}")
     if out is not None and len(out) != M.shape[0]:
         raise PoseError(f"out holds {len(out)} poses for {M.shape[0]} transforms")
-    rows = M.tolist()
-    for i, t in enumerate(rows):
-        reason = _rigid_reason(t, atol)
-        if reason:
-            raise PoseError(f"transform {i} is not rigid: {reason}: {t}")
-    poses = out if out is not None else [Pose() for _ in rows]
-    for pose, t in zip(poses, rows):
+    try:
+        se3.check_rigid(M, atol=atol, name="transforms")
+    except NotRigidError as exc:
+        i = exc.index[0] if exc.index else 0
+        raise PoseError(f"transform {i} is not rigid: {exc.reason}: {M[i].tolist()}") from None
+    quats = rotations.quaternion_from_matrix(M[:, :3, :3]).tolist()  # (w, x, y, z) rows
+    positions = M[:, :3, 3].tolist()
+    poses = out if out is not None else [Pose() for _ in positions]
+    for pose, p, q in zip(poses, positions, quats):
         pos, ori = pose.position, pose.orientation
-        pos.x, pos.y, pos.z = t[0][3], t[1][3], t[2][3]
-        ori.x, ori.y, ori.z, ori.w = _quat_xyzw([t[0][:3], t[1][:3], t[2][:3]])
+        pos.x, pos.y, pos.z = p
+        ori.w, ori.x, ori.y, ori.z = q
     return poses
 
 
@@ -339,7 +268,7 @@ def fiducials_from_pose_array(msg: PoseArray) -> tuple[np.ndarray, np.ndarray]:
     return xyz[finite], np.flatnonzero(finite).astype(np.int64)
 
 
-def numpy_to_pose_array(positions: np.ndarray, quats_wxyz: Optional[np.ndarray] = None, frame_id: str = "",
+def numpy_to_pose_array(positions: np.ndarray, quats_wxyz: np.ndarray | None = None, frame_id: str = "",
                         stamp_ns: int = 0) -> PoseArray:
     """PoseArray from positions (N, 3) and unit-normalised quats_wxyz (N, 4) (w, x, y, z); identity if None."""
     p = np.asarray(positions, dtype=np.float64)
