@@ -1,4 +1,5 @@
-# rbot: `make demo` runs the suite live, `make test` runs every test. Both set themselves up on first use.
+# rbot: `make demo` runs the suite live, `make test` runs every test. Both set themselves up on first use:
+# `make setup` installs what the demo needs, `make setup-test` adds the test peers and the linter.
 SHELL := /bin/bash
 VENV  ?= .venv
 PY    := $(VENV)/bin/python
@@ -7,24 +8,31 @@ ROS_SETUP := $(wildcard /opt/ros/jazzy/setup.bash)
 RUN := $(if $(ROS_SETUP),set +u; source $(ROS_SETUP); set -u;) PATH="$(CURDIR)/$(VENV)/bin:$$PATH"
 PYTEST_ARGS ?=
 
-.PHONY: setup test test-fast demo bench build clean
+.PHONY: setup setup-test lint test test-fast demo bench build clean
 
 setup:
-	@bash tools/setup.sh
+	@bash tools/setup.sh runtime
+
+setup-test:
+	@bash tools/setup.sh test
 
 build: setup
 
-test: setup
+# ruff (pinned in requirements-test.txt, configured in pyproject.toml): the tree stays clean, CI included.
+lint: setup-test
+	@$(VENV)/bin/ruff check .
+
+test: lint
 	@$(RUN) $(PY) -m pytest tests $(PYTEST_ARGS)
 
 # The unit tests only (no DDS processes, no peers that take long to import).
-test-fast: setup
+test-fast: setup-test
 	@$(RUN) $(PY) -m pytest tests -m "not live" $(PYTEST_ARGS)
 
 demo: setup
 	@$(RUN) $(PY) tools/demo.py $(DEMO_ARGS)
 
-bench: setup
+bench: setup-test
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(RUN) $(PY) $$b || exit 1; done
 
 clean:
