@@ -1,0 +1,24 @@
+from setuptools import find_packages, setup
+
+package_name = "rbot_calibration"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+    ],
+    install_requires=["setuptools", "numpy", "scipy", "PyYAML", "rbot_kinematics"],
+    zip_safe=True,
+    maintainer="rbot maintainers",
+    maintainer_email="rbot@example.com",
+    description="Hand-eye (AX = XB) and robot-world-hand-eye (AX = YB) calibration with honest accuracy figures.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "rbot-handeye = rbot_calibration.cli:main",
+        ],
+    },
+)
