@@ -25,7 +25,8 @@ import numpy as np
 import pinocchio as pin
 
 from rbot_kinematics import poe
-from rbot_kinematics.model import data_path, load_model
+from rbot_kinematics.loader import load_model
+from rbot_kinematics.model import data_path
 
 
 BEST: dict[int, float] = {}

@@ -39,8 +39,8 @@ from geometry_msgs.msg import PoseStamped, TransformStamped  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
-from rbot_kinematics.model import RobotModel  # noqa: E402
 from rbot_kinematics.poe import fk_all  # noqa: E402
+from rbot_kinematics.urdf import model_from_urdf_string  # noqa: E402
 from rbot_bag.testing import NodeProcess, play_and_collect  # noqa: E402
 from rbot_msgs_py.data import DataFileNotFoundError, data_file  # noqa: E402
 from rbot_msgs_py.geometry import pose_to_matrix, transform_to_matrix  # noqa: E402
@@ -170,7 +170,7 @@ def arm_report(got, urdf: str, bag_states) -> dict:
     poses = got["/fk_node/ee_pose"]
     if not poses:
         raise DemoError("fk_node published no ee_pose for the arm bag")
-    model = RobotModel.from_urdf_string(urdf)
+    model = model_from_urdf_string(urdf)
     pos, worst = {}, 0.0
     expected = {}
     for stamp, names, p in bag_states:

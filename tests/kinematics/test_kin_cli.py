@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from rbot_kinematics import poe, se3
-from rbot_kinematics.model import RobotModel, data_path, load_model
+from rbot_kinematics.loader import load_model
+from rbot_kinematics.model import RobotModel, data_path
 
 HW11 = ["--degrees", "--joints", "-90", "60", "30", "45", "90", "125", "--point", "-2", "3", "1"]
 

@@ -9,7 +9,9 @@ from hypothesis.extra.numpy import arrays
 
 from rbot_kinematics import poe, se3
 from rbot_kinematics.errors import JointError, ModelError, UrdfError
-from rbot_kinematics.model import RobotModel, data_path, load_model
+from rbot_kinematics.loader import load_model
+from rbot_kinematics.model import data_path
+from rbot_kinematics.urdf import model_from_urdf_file, model_from_urdf_string
 
 UR5E_FRAMES = ("base_link", "shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link",
                "wrist_3_link", "tool0")
@@ -37,7 +39,7 @@ def yaml_model():
 
 @pytest.fixture(scope="module")
 def urdf_model():
-    return RobotModel.from_urdf_file(data_path("ur5e.urdf"))
+    return model_from_urdf_file(data_path("ur5e.urdf"))
 
 
 def test_shipped_ur5e_names(yaml_model, urdf_model):
@@ -162,7 +164,7 @@ def urdf(j1type="revolute", extra_links="", extra_joints=""):
 
 
 def test_urdf_small_chain_revolute_and_prismatic():
-    m = RobotModel.from_urdf_string(urdf())
+    m = model_from_urdf_string(urdf())
     assert m.joint_types == ("revolute", "prismatic") and m.frame_names == ("a", "b", "c")
     np.testing.assert_allclose(m.screw_axes[:, 0], [0, 0, 1, 0, 0, 0], atol=1e-15)  # axis through the origin
     np.testing.assert_allclose(m.screw_axes[:, 1], [0, 0, 0, 0, 0, -1], atol=1e-15)  # x of a frame pitched by π/2
@@ -175,7 +177,7 @@ def test_urdf_continuous_unnormalised_axis_against_pinocchio():
     """A continuous joint with a non-unit, oblique axis, then a prismatic joint: frames agree with pinocchio."""
     pin = pytest.importorskip("pinocchio")
     xml = urdf(j1type="continuous").replace('<axis xyz="0 0 1"/>', '<axis xyz="0 2 2"/>', 1)
-    m = RobotModel.from_urdf_string(xml)
+    m = model_from_urdf_string(xml)
     assert m.joint_types == ("revolute", "prismatic")
     assert m.lower[0] == -np.inf and m.upper[0] == np.inf
     pm = pin.buildModelFromXML(xml)
@@ -195,26 +197,26 @@ def test_urdf_continuous_unnormalised_axis_against_pinocchio():
 
 def test_urdf_rejects_floating_joint():
     with pytest.raises(UrdfError, match="'j1' is floating"):
-        RobotModel.from_urdf_string(urdf(j1type="floating"))
+        model_from_urdf_string(urdf(j1type="floating"))
 
 
 def test_urdf_rejects_branching_without_tip_but_accepts_a_tip():
     xml = urdf(extra_links='<link name="d"/>',
                extra_joints='<joint name="j3" type="fixed"><parent link="b"/><child link="d"/></joint>')
     with pytest.raises(UrdfError, match="branches at link 'b'.*give tip_frame"):
-        RobotModel.from_urdf_string(xml)
-    assert RobotModel.from_urdf_string(xml, tip_frame="d").frame_names == ("a", "b", "d")
+        model_from_urdf_string(xml)
+    assert model_from_urdf_string(xml, tip_frame="d").frame_names == ("a", "b", "d")
 
 
 def test_urdf_rejects_missing_frames():
     with pytest.raises(UrdfError, match="tip frame 'tool9' is not a link"):
-        RobotModel.from_urdf_string(urdf(), tip_frame="tool9")
+        model_from_urdf_string(urdf(), tip_frame="tool9")
     with pytest.raises(UrdfError, match="base frame 'zz' is not a link"):
-        RobotModel.from_urdf_string(urdf(), base_frame="zz")
+        model_from_urdf_string(urdf(), base_frame="zz")
     with pytest.raises(UrdfError, match="not below base frame"):
-        RobotModel.from_urdf_string(urdf(), base_frame="c", tip_frame="a")
+        model_from_urdf_string(urdf(), base_frame="c", tip_frame="a")
     with pytest.raises(UrdfError, match="refers to link 'ghost'"):
-        RobotModel.from_urdf_string(urdf(extra_joints='<joint name="x" type="fixed"><parent link="c"/>'
+        model_from_urdf_string(urdf(extra_joints='<joint name="x" type="fixed"><parent link="c"/>'
                                          '<child link="ghost"/></joint>'))
 
 
@@ -224,14 +226,27 @@ def test_urdf_refuses_entity_expansion():
             '<!ENTITY lol3 "&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;">]>\n'
             '<robot name="&lol3;"><link name="a"/></robot>')
     with pytest.raises(UrdfError, match="unsafe XML"):
-        RobotModel.from_urdf_string(bomb)
+        model_from_urdf_string(bomb)
     external = '<?xml version="1.0"?><!DOCTYPE r [<!ENTITY x SYSTEM "file:///etc/passwd">]><robot name="&x;"/>'
     with pytest.raises(UrdfError, match="unsafe XML"):
-        RobotModel.from_urdf_string(external)
+        model_from_urdf_string(external)
 
 
 def test_urdf_not_xml_or_not_robot():
     with pytest.raises(UrdfError, match="not well-formed"):
-        RobotModel.from_urdf_string("<robot>")
+        model_from_urdf_string("<robot>")
     with pytest.raises(UrdfError, match="root element must be <robot>"):
-        RobotModel.from_urdf_string("<sdf/>")
+        model_from_urdf_string("<sdf/>")
+
+
+def test_model_does_not_import_the_urdf_importer():
+    """The URDF importer depends on the model, never the reverse (no model <-> urdf cycle)."""
+    import ast
+    import inspect
+
+    from rbot_kinematics import model
+
+    tree = ast.parse(inspect.getsource(model))
+    imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    imported |= {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    assert not {m for m in imported if m.split(".")[-1] in ("urdf", "tree", "loader")}, imported

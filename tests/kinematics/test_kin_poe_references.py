@@ -12,7 +12,7 @@ import pinocchio as pin
 import pytest
 
 from rbot_kinematics import poe, se3
-from rbot_kinematics.model import RobotModel
+from rbot_kinematics.urdf import model_from_urdf_file, model_from_urdf_string
 
 ROBOTS = ["ur3_robot.urdf", "ur5_robot.urdf", "ur10_robot.urdf"]
 
@@ -38,7 +38,7 @@ def pin_q(model: pin.Model, names, q: np.ndarray) -> np.ndarray:
 def ur(request, erd_urdf_dir):
     path = erd_urdf_dir / request.param
     xml = path.read_text()
-    ours = RobotModel.from_urdf_string(xml, base_frame="base_link", tip_frame="tool0")
+    ours = model_from_urdf_string(xml, base_frame="base_link", tip_frame="tool0")
     pm = pin.buildModelFromXML(xml)
     return ours, pm
 
@@ -102,7 +102,7 @@ def test_ee_twists_match_pinocchio_frame_velocity(ur):
 
 
 def test_batch_equals_one_by_one(erd_urdf_dir):
-    ours = RobotModel.from_urdf_file(erd_urdf_dir / "ur10_robot.urdf", "base_link", "tool0")
+    ours = model_from_urdf_file(erd_urdf_dir / "ur10_robot.urdf", "base_link", "tool0")
     rng = np.random.default_rng(14)
     Q = rng.uniform(-np.pi, np.pi, (600, 6))  # more than one internal block
     T = poe.fk_all(ours, Q)

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState, PointCloud2
 
 from node_probe import node_argv, node_running, stamp_ns, start_node, tf_matrix
-from rbot_kinematics.model import load_model
+from rbot_kinematics.loader import load_model
 from rbot_kinematics.poe import fk_all
 from rbot_bag.testing import NodeProcess
 from rbot_msgs_py.files import read_pcd, structured_to_xyz

@@ -20,8 +20,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
 from node_probe import FIXTURES, diag_status, node_argv, node_running, pose_matrix, stamp_ns
-from rbot_kinematics.model import RobotModel
 from rbot_kinematics.poe import ee_twists, fk_all, jacobian_body
+from rbot_kinematics.urdf import model_from_urdf_string
 from rbot_bag.testing import play_and_collect
 from rbot_msgs_py.node_utils import LATCHED_QOS
 
@@ -49,7 +49,7 @@ def _read_arm_bag(bag: pathlib.Path) -> tuple[str, list]:
 @pytest.fixture(scope="module")
 def arm():
     urdf, states = _read_arm_bag(FIXTURES / "arm")
-    return {"urdf": urdf, "states": states, "model": RobotModel.from_urdf_string(urdf)}
+    return {"urdf": urdf, "states": states, "model": model_from_urdf_string(urdf)}
 
 
 @pytest.fixture(scope="module")

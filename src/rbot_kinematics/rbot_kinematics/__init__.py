@@ -2,11 +2,13 @@
 
 Modules: ``so3``, ``se3`` (verbs hat, vee, exp, log, inverse, compose, act, adjoint, ad), ``rotations``
 (quaternions (w, x, y, z), axis-angle, Euler angles), ``screws``, ``poe`` (FK, Jacobians, twists),
-``model`` (RobotModel, YAML), ``urdf`` (URDF importer), ``mobility`` (Grübler-Kutzbach), ``cli`` (``rbot-fk``).
+``model`` (RobotModel, YAML), ``urdf`` (the URDF parser and chain importer), ``tree`` (URDF trees, tree FK),
+``loader`` (``load_model``), ``mobility`` (Grübler-Kutzbach), ``cli`` (``rbot-fk``).
 The ROS node lives in ``rbot_kinematics.nodes`` and is the only part that imports rclpy.
 """
 from .errors import JointError, KinematicsError, ModelError, ShapeError, UrdfError
-from .model import RobotModel, load_model
+from .loader import load_model
+from .model import RobotModel
 from .poe import ee_twists, fk_all, fk_body, fk_space, jacobian_body, jacobian_space, manipulability
 
 __all__ = [

@@ -20,7 +20,7 @@ import numpy as np
 
 from . import poe, rotations, se3
 from .errors import KinematicsError
-from .model import load_model
+from .loader import load_model
 
 PROG = "rbot-fk"
 

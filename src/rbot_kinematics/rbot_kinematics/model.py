@@ -9,9 +9,10 @@ chain in order, ending with ``tip_frame``.  ``frame_joint_count[i]`` is how many
 frame ``i``: its pose at ``q`` is ``exp([S_1] q_1) ... exp([S_c] q_c) link_frames_home[i]`` with
 ``c = frame_joint_count[i]``.
 
-Build one with :meth:`RobotModel.from_yaml`, :meth:`RobotModel.from_urdf_string`, :meth:`from_urdf_file`, or
-:func:`load_model` (``"ur5e"``, a ``.urdf`` path or a ``.yaml`` path).  The YAML format is documented in
-``rbot_kinematics/data/ur5e.yaml``.
+Build one with :meth:`RobotModel.from_yaml` (the format is documented in ``rbot_kinematics/data/ur5e.yaml``),
+:func:`rbot_kinematics.urdf.model_from_urdf_string` / ``model_from_urdf_file``, or
+:func:`rbot_kinematics.loader.load_model` (``"ur5e"``, a ``.urdf`` path or a ``.yaml`` path).  This module
+knows nothing of URDF: the importer depends on the model, never the reverse.
 """
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ import numpy as np
 from . import rotations, se3
 from .errors import ModelError, NotRigidError
 
-__all__ = ["RobotModel", "load_model", "JOINT_TYPES", "data_path"]
+__all__ = ["RobotModel", "JOINT_TYPES", "data_path"]
 
 JOINT_TYPES = ("revolute", "prismatic")
 
@@ -33,6 +34,29 @@ JOINT_TYPES = ("revolute", "prismatic")
 def data_path(name: str) -> pathlib.Path:
     """Path of a file shipped in ``rbot_kinematics/data`` (``ur5e.yaml``, ``ur5e.urdf``)."""
     return pathlib.Path(str(resources.files("rbot_kinematics") / "data" / name))
+
+
+def _yaml_screw(j: dict, where: str) -> np.ndarray:
+    """The (6,) space screw of a YAML joint given by ``screw``, or by ``axis`` (+ ``point`` for revolute)."""
+    if "screw" in j:
+        s = np.asarray(j["screw"], dtype=float)
+        if s.shape != (6,):
+            raise ModelError(f"{where}: screw must have 6 numbers, got shape {s.shape}")
+        return s
+    if "axis" not in j:
+        raise ModelError(f"{where}: give either screw or axis (+ point)")
+    w = np.asarray(j["axis"], dtype=float)
+    if w.shape != (3,) or np.linalg.norm(w) < 1e-12:
+        raise ModelError(f"{where}: axis must be a non-zero 3-vector, got {j['axis']}")
+    w = w / np.linalg.norm(w)
+    if j["type"] != "revolute":
+        return np.concatenate([np.zeros(3), w])
+    if "point" not in j:
+        raise ModelError(f"{where}: a revolute joint given by axis needs a point")
+    q = np.asarray(j["point"], dtype=float)
+    if q.shape != (3,):
+        raise ModelError(f"{where}: point must be a 3-vector, got {j['point']}")
+    return np.concatenate([w, -np.cross(w, q)])
 
 
 def _frozen(a, shape: tuple[int, ...], name: str) -> np.ndarray:
@@ -143,23 +167,6 @@ class RobotModel:
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def from_urdf_string(cls, xml: str, base_frame: str | None = None, tip_frame: str | None = None) -> "RobotModel":
-        """Import the serial chain ``base_frame`` -> ``tip_frame`` of a URDF (see :mod:`rbot_kinematics.urdf`)."""
-        from .urdf import model_from_urdf_string
-
-        return model_from_urdf_string(xml, base_frame=base_frame, tip_frame=tip_frame)
-
-    @classmethod
-    def from_urdf_file(cls, path, base_frame: str | None = None, tip_frame: str | None = None) -> "RobotModel":
-        """As :meth:`from_urdf_string`, reading ``path``."""
-        p = pathlib.Path(path)
-        try:
-            xml = p.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ModelError(f"cannot read URDF {str(p)!r}: {exc.strerror or exc}") from None
-        return cls.from_urdf_string(xml, base_frame=base_frame, tip_frame=tip_frame)
-
-    @classmethod
     def from_yaml(cls, path) -> "RobotModel":
         """Read the YAML model format (documented in ``rbot_kinematics/data/ur5e.yaml``)."""
         import yaml
@@ -192,26 +199,7 @@ class RobotModel:
             jt = j["type"]
             if jt not in JOINT_TYPES:
                 raise ModelError(f"{where} ({j['name']}): type must be one of {JOINT_TYPES}, got {jt!r}")
-            if "screw" in j:
-                s = np.asarray(j["screw"], dtype=float)
-                if s.shape != (6,):
-                    raise ModelError(f"{where} ({j['name']}): screw must have 6 numbers, got shape {s.shape}")
-            elif "axis" in j:
-                w = np.asarray(j["axis"], dtype=float)
-                if w.shape != (3,) or np.linalg.norm(w) < 1e-12:
-                    raise ModelError(f"{where} ({j['name']}): axis must be a non-zero 3-vector, got {j['axis']}")
-                w = w / np.linalg.norm(w)
-                if jt == "revolute":
-                    if "point" not in j:
-                        raise ModelError(f"{where} ({j['name']}): a revolute joint given by axis needs a point")
-                    q = np.asarray(j["point"], dtype=float)
-                    if q.shape != (3,):
-                        raise ModelError(f"{where} ({j['name']}): point must be a 3-vector, got {j['point']}")
-                    s = np.concatenate([w, -np.cross(w, q)])
-                else:
-                    s = np.concatenate([np.zeros(3), w])
-            else:
-                raise ModelError(f"{where} ({j['name']}): give either screw or axis (+ point)")
+            s = _yaml_screw(j, f"{where} ({j['name']})")
             names.append(j["name"])
             types.append(jt)
             S.append(s)
@@ -295,21 +283,3 @@ class RobotModel:
             tip_frame=prefix + self.tip_frame,
             joint_names=tuple(prefix + j for j in self.joint_names) if joints else self.joint_names,
         )
-
-
-def load_model(spec: str, base: str | None = None, tip: str | None = None) -> RobotModel:
-    """A model from ``"ur5e"`` (the shipped default), a ``.urdf`` path or a ``.yaml``/``.yml`` path.
-
-    ``base``/``tip`` pick the chain: for a URDF they select it in the link tree; for YAML models (and
-    ``"ur5e"``) they select a sub-chain of the model's frames (:meth:`RobotModel.subchain`).
-    """
-    spec = str(spec)
-    if spec == "ur5e":
-        model = RobotModel.from_yaml(data_path("ur5e.yaml"))
-    elif spec.lower().endswith(".urdf") or spec.lower().endswith(".xml"):
-        return RobotModel.from_urdf_file(spec, base_frame=base, tip_frame=tip)
-    elif spec.lower().endswith((".yaml", ".yml")):
-        model = RobotModel.from_yaml(spec)
-    else:
-        raise ModelError(f"model: expected 'ur5e', a .urdf or a .yaml path, got {spec!r}")
-    return model.subchain(base, tip) if (base or tip) else model

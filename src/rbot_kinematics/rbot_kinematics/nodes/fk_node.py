@@ -30,8 +30,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, String
 
 from rbot_kinematics.errors import KinematicsError
-from rbot_kinematics.model import RobotModel, load_model
+from rbot_kinematics.loader import load_model
+from rbot_kinematics.model import RobotModel
 from rbot_kinematics.poe import fk_all, jacobian_body, jacobian_space
+from rbot_kinematics.urdf import model_from_urdf_string
 from rbot_msgs_py.geometry import matrices_to_poses
 from rbot_msgs_py.joint_state import JointStateError, JointStateMerger
 from rbot_msgs_py.node_utils import (
@@ -55,7 +57,7 @@ def _build_model(robot_description: str, model_path: str, base_frame: str, tip_f
     """The chain from the first source given, or None when there is none (then the topic provides it)."""
     base, tip = base_frame or None, tip_frame or None
     if robot_description:
-        return RobotModel.from_urdf_string(robot_description, base_frame=base, tip_frame=tip)
+        return model_from_urdf_string(robot_description, base_frame=base, tip_frame=tip)
     if model_path:
         return load_model(model_path, base, tip)
     return None
