@@ -7,18 +7,14 @@ import trimesh
 from scipy.optimize import minimize
 from scipy.spatial import cKDTree
 
-from rbot_registration.closest import (
+from rbot_registration.closest import SegmentSet, TriangleMesh, closest_point_on_segments, closest_point_on_triangle
+from rbot_registration.closest_analytic import (
     Cylinder,
     ImplicitSurface,
     Plane,
-    PointSet,
-    SegmentSet,
     Sphere,
-    TriangleMesh,
     closest_point_on_curve,
-    closest_point_on_segments,
     closest_point_on_surface,
-    closest_point_on_triangle,
 )
 from rbot_registration.errors import EmptyInputError, MismatchedPointsError, NonFiniteError, RegistrationError
 
@@ -33,32 +29,6 @@ def _brute_triangles(q, a, b, c):
     p = closest_point_on_triangle(q[:, None], a[None], b[None], c[None])
     d = np.linalg.norm(p - q[:, None], axis=2)
     return d.min(1)
-
-
-# ------------------------------------------------------------------------------------------------ point sets
-def test_point_set_matches_brute_force_and_max_distance():
-    rng = np.random.default_rng(0)
-    pts = rng.uniform(size=(500, 3))
-    q = rng.uniform(-0.2, 1.2, size=(300, 3))
-    d = np.linalg.norm(q[:, None] - pts[None], axis=2)
-    res = PointSet(pts).closest(q)
-    np.testing.assert_array_equal(res.index, d.argmin(1))
-    np.testing.assert_allclose(res.distances, d.min(1), atol=1e-15)
-    np.testing.assert_array_equal(res.points, pts[d.argmin(1)])
-    lim = PointSet(pts).closest(q, max_distance=0.05)
-    inside = d.min(1) <= 0.05
-    assert 0 < inside.sum() < len(q)
-    np.testing.assert_array_equal(lim.found, inside)
-    assert np.all(lim.index[~inside] == -1) and np.isinf(lim.distances[~inside]).all()
-    assert np.isnan(lim.points[~inside]).all()
-
-
-def test_point_set_copies_input():
-    pts = np.zeros((3, 3))
-    pts[1, 0] = 1.0
-    ps = PointSet(pts)
-    pts[1, 0] = 100.0
-    assert ps.closest([[1.0, 0, 0]]).distances[0] == 0.0
 
 
 # ------------------------------------------------------------------------------------------------ segments
@@ -241,16 +211,16 @@ def test_face_normals_and_barycentric():
 
 def test_closest_input_errors():
     with pytest.raises(EmptyInputError):
-        PointSet(np.empty((0, 3)))
+        SegmentSet(np.empty((0, 3)), np.empty((0, 3)))
     with pytest.raises(MismatchedPointsError):
-        PointSet(np.zeros((4, 2)))
+        SegmentSet(np.zeros((4, 2)), np.zeros((4, 2)))
     with pytest.raises(NonFiniteError):
-        PointSet([[0, 0, np.nan], [1, 1, 1]])
+        SegmentSet([[0, 0, np.nan], [1, 1, 1]], np.zeros((2, 3)))
     with pytest.raises(MismatchedPointsError):
         SegmentSet(np.zeros((3, 3)), np.zeros((2, 3)))
     with pytest.raises(MismatchedPointsError):
         TriangleMesh(np.zeros((3, 3)), [[0, 1, 3]])
-    ps = PointSet(np.eye(3))
+    ps = SegmentSet(np.eye(3), 2 * np.eye(3))
     with pytest.raises(NonFiniteError):
         ps.closest([[np.inf, 0, 0]])
     with pytest.raises(RegistrationError):
@@ -280,9 +250,12 @@ def test_curve_circle_against_analytic_distance():
 def test_curve_helix_against_dense_sampling_and_endpoints():
     rng = np.random.default_rng(9)
     a, c = 1.0, 0.3  # r(t) = (a cos t, a sin t, c t), t in [0, 4 pi]
-    f = lambda t: np.stack([a * np.cos(t), a * np.sin(t), c * t], 1)
-    df = lambda t: np.stack([-a * np.sin(t), a * np.cos(t), c + 0 * t], 1)
-    ddf = lambda t: np.stack([-a * np.cos(t), -a * np.sin(t), 0 * t], 1)
+    def f(t):
+        return np.stack([a * np.cos(t), a * np.sin(t), c * t], 1)
+    def df(t):
+        return np.stack([-a * np.sin(t), a * np.cos(t), c + 0 * t], 1)
+    def ddf(t):
+        return np.stack([-a * np.cos(t), -a * np.sin(t), 0 * t], 1)
     q = rng.uniform([-2, -2, -1], [2, 2, 5], size=(300, 3))
     res = closest_point_on_curve(q, f, df, ddf, (0.0, 4 * np.pi), n_init=64)
     ts = np.linspace(0, 4 * np.pi, 200001)
@@ -334,12 +307,18 @@ def test_surface_torus_against_analytic_distance():
 def test_surface_sphere_parametrisation_against_analytic_distance():
     rng = np.random.default_rng(11)
     R = 0.8  # r(u, v) = R (cos u sin v, sin u sin v, cos v), poles at v = 0, pi
-    f = lambda u, v: R * np.stack([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)], 1)
-    fu = lambda u, v: R * np.stack([-np.sin(u) * np.sin(v), np.cos(u) * np.sin(v), 0 * u], 1)
-    fv = lambda u, v: R * np.stack([np.cos(u) * np.cos(v), np.sin(u) * np.cos(v), -np.sin(v)], 1)
-    fuu = lambda u, v: R * np.stack([-np.cos(u) * np.sin(v), -np.sin(u) * np.sin(v), 0 * u], 1)
-    fuv = lambda u, v: R * np.stack([-np.sin(u) * np.cos(v), np.cos(u) * np.cos(v), 0 * u], 1)
-    fvv = lambda u, v: R * np.stack([-np.cos(u) * np.sin(v), -np.sin(u) * np.sin(v), -np.cos(v)], 1)
+    def f(u, v):
+        return R * np.stack([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)], 1)
+    def fu(u, v):
+        return R * np.stack([-np.sin(u) * np.sin(v), np.cos(u) * np.sin(v), 0 * u], 1)
+    def fv(u, v):
+        return R * np.stack([np.cos(u) * np.cos(v), np.sin(u) * np.cos(v), -np.sin(v)], 1)
+    def fuu(u, v):
+        return R * np.stack([-np.cos(u) * np.sin(v), -np.sin(u) * np.sin(v), 0 * u], 1)
+    def fuv(u, v):
+        return R * np.stack([-np.sin(u) * np.cos(v), np.cos(u) * np.cos(v), 0 * u], 1)
+    def fvv(u, v):
+        return R * np.stack([-np.cos(u) * np.sin(v), -np.sin(u) * np.sin(v), -np.cos(v)], 1)
     q = rng.normal(size=(400, 3))
     res = closest_point_on_surface(q, f, fu, fv, fuu, fuv, fvv, (0, 2 * np.pi), (0, np.pi), n_init=(32, 16),
                                    periodic=(True, False))

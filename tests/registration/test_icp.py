@@ -29,7 +29,8 @@ def _apply(T, pts):
 def _errors(T_est, T_true):
     """(rotation error in degrees, translation error in metres) of T_est against T_true."""
     D = np.linalg.inv(T_true) @ T_est
-    return math.degrees(Rotation.from_matrix(D[:3, :3]).magnitude()), float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]))
+    rot = math.degrees(Rotation.from_matrix(D[:3, :3]).magnitude())
+    return rot, float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]))
 
 
 def _blob(n=2000, seed=0):
@@ -275,18 +276,15 @@ def test_tracked_nearest_neighbours_equal_a_fresh_scipy_search_at_every_step(max
     assert tracked.searched < tracked.calls * P.shape[0]  # and it did skip work
 
 
-_COMPILED = {"rbot_registration.icp": ("_plane_rows", "_cross_covariance", "_gather_matches",
-                                       "_plane_normal_equations", "_transform_points"),
-             "rbot_registration.kdtree": ("_certify",), "rbot_registration.preprocess": ("_voxel_groups",)}
+_COMPILED = ("plane_rows", "cross_covariance", "gather_matches", "plane_normal_equations", "transform_points",
+             "certify", "voxel_groups")
 
 
 @pytest.mark.parametrize("method", ["point_to_point", "point_to_plane"])
 def test_numpy_fallbacks_give_the_compiled_answer(monkeypatch, method):
     """Without numba, every compiled per-point loop has a numpy twin: switch them all off (and the kd-tree to
     pykdtree or scipy) and ICP must give the same result to rounding, from the same data."""
-    import importlib
-
-    from rbot_registration import kdtree
+    from rbot_registration import _kernels, kdtree
 
     pytest.importorskip("numba")
     target = _blob(3000)
@@ -294,11 +292,9 @@ def test_numpy_fallbacks_give_the_compiled_answer(monkeypatch, method):
     source = _apply(np.linalg.inv(T_true), target[::2]) + np.random.default_rng(2).normal(scale=5e-4, size=(1500, 3))
     settings = IcpSettings(method=method, max_correspondence_distance=0.02, max_iterations=40, voxel_size=0.004)
     compiled = icp(source, prepare_target(target, settings=settings), settings)
-    for module, names in _COMPILED.items():
-        mod = importlib.import_module(module)
-        for name in names:
-            assert getattr(mod, name) is not None, f"{module}.{name} is not compiled here"
-            monkeypatch.setattr(mod, name, None)
+    for name in _COMPILED:
+        assert getattr(_kernels, name) is not None, f"_kernels.{name} is not compiled here"
+        monkeypatch.setattr(_kernels, name, None)
     monkeypatch.setattr(kdtree, "BACKEND", "pykdtree" if kdtree._PyKDTree is not None else "scipy.cKDTree")
     fallback = icp(source, prepare_target(target, settings=settings), settings)
     assert fallback.iterations == compiled.iterations and fallback.num_inliers == compiled.num_inliers

@@ -118,13 +118,13 @@ def test_closed_form_flags_lines_and_points():
 def test_compiled_and_numpy_normals_agree(data_dir, monkeypatch, radius):
     """With numba the normals come from one compiled pass; without it from numpy stacks. Same formulas:
     the same normals and curvature to rounding, NaN in the same places."""
-    from rbot_registration import normals as mod
+    from rbot_registration import _kernels
 
     pytest.importorskip("numba")  # without it only the numpy path exists
-    assert mod._normals is not None
+    assert _kernels.normals is not None
     pts = structured_to_xyz(read_points(data_dir / "bun0.pcd"))[0]
     n1, c1 = estimate_normals(pts, k=20, radius=radius, return_curvature=True)
-    monkeypatch.setattr(mod, "_normals", None)
+    monkeypatch.setattr(_kernels, "normals", None)
     n2, c2 = estimate_normals(pts, k=20, radius=radius, return_curvature=True)
     np.testing.assert_array_equal(np.isnan(n1), np.isnan(n2))
     np.testing.assert_allclose(n1[~np.isnan(n1)], n2[~np.isnan(n2)], rtol=0, atol=1e-9)

@@ -2,8 +2,8 @@
 installed (imported only then).
 
 Why our own: ICP's matching is nearest-neighbour search over a whole frame at every iteration, and on the
-271k-point Kinect frame this tree answers a k=1 query set about 1.5x faster than pykdtree (C, OpenMP) and
-a k=2 set about 1.4x faster, with the same exact answers (``benchmarks/bench_registration.py`` and
+271k-point Kinect frame this tree answers k=1 and k=2 query sets faster than pykdtree (C, OpenMP), with the
+same exact answers (``benchmarks/bench_registration.py`` and
 ``tests/registration/test_kdtree.py`` check both). What makes the difference is its layout, not a cleverer
 search:
 
@@ -25,7 +25,10 @@ skip any whose plane distance is no longer below it. A point counts only if stri
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+
+from ._kernels import numba
+
+njit, prange = numba.njit, numba.prange
 
 _CHUNK = 512  # consecutive queries per parallel task
 

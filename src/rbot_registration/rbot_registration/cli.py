@@ -252,7 +252,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("paired", help="register measured points onto model points (Kabsch or Horn)")
-    p.add_argument("--model", required=True, help="model points (CSV x,y,z / PCD / PLY), row i pairs with measured row i")
+    p.add_argument("--model", required=True,
+                   help="model points (CSV x,y,z / PCD / PLY), row i pairs with measured row i")
     p.add_argument("--measured", required=True, help="measured points, same count and order as --model")
     p.add_argument("--method", choices=("kabsch", "horn"), default="kabsch")
     p.add_argument("--scale", action="store_true", help="also estimate a scale (similarity transform)")

@@ -1,68 +1,31 @@
-"""Closest-point operators (RBOT101 §3.1): point sets, segments, triangles, parametric and implicit entities.
+"""Discrete closest-point operators (RBOT101 §3.1): segments and triangles, one at a time and as sets.
 
 Every model type answers the same question with the same verb::
 
     result = model.closest(query, max_distance=np.inf)     # query: (M, 3) float64
     result.points      # (M, 3) the closest point on the model (NaN where none within max_distance)
     result.distances   # (M,)   Euclidean distance to it (inf where none within max_distance)
-    result.index       # (M,)   int64 index of the model element (point, segment, face); -1 where none
+    result.index       # (M,)   int64 index of the model element (segment, face); -1 where none
 
-Models: :class:`PointSet` (RBOT101 eq. 3.1.3), :class:`SegmentSet` (eqs. 3.1.4-3.1.5), :class:`TriangleMesh`
-(eqs. 3.1.6-3.1.7). The single-element operators :func:`closest_point_on_segments` and
-:func:`closest_point_on_triangle` are closed forms vectorised over many (query, element) pairs.
-Parametric curves and surfaces are solved by Newton's method from a tessellated start (eqs. 3.1.10-3.1.13),
-implicit surfaces ``g(r) = 0`` by Newton on the Lagrange system (eqs. 3.1.16-3.1.17).
-
-Exactness of the kd-tree searches over segments and triangles
----------------------------------------------------------------
-Each element ``j`` (a segment or a triangle) lies inside a ball with centre ``c_j`` and radius ``rho_j``
-(segment: midpoint and half-length; triangle: its smallest enclosing ball). For a query ``q``, by the triangle
-inequality every point ``x`` of element ``j`` has ``|q - x| >= |q - c_j| - rho_j``. The elements are grouped
-into buckets of similar radius; within a bucket with largest radius ``H``, let the kd-tree over the centres
-return the ``k`` nearest centres, the ``k``-th at distance ``r_k``. Every element *not* returned has
-``|q - c_j| >= r_k`` and therefore distance ``>= r_k - H``. If ``r_k - H >= d*`` (``d*`` the best exact
-distance found so far, over all buckets) or ``r_k - H >= max_distance``, no unreturned element can do better,
-so the bucket is finished for that query; otherwise ``k`` is doubled and the query repeated. When the bucket
-has fewer than ``k`` elements, or fewer than ``k`` centres lie within ``max_distance + H``, every element that
-could matter has been examined. Queries still open after ``k`` passes 32 (far from the model) take, instead, all
-centres within ``min(d*, max_distance) + H`` in one ball query: by the same bound no other element can be
-nearer than ``d*``. Hence the answer equals brute force (up to ties between equidistant elements).
+Models: :class:`SegmentSet` (eqs. 3.1.4-3.1.5) and :class:`TriangleMesh` (eqs. 3.1.6-3.1.7), searched exactly
+through kd-trees over bounding balls (:mod:`._ball_index`). A point set (eq. 3.1.3) is
+:class:`rbot_registration.kdtree.KdTree`. The single-element operators :func:`closest_point_on_segments` and
+:func:`closest_point_on_triangle` are closed forms vectorised over many (query, element) pairs. Parametric and
+implicit entities, solved by Newton's method, are in :mod:`.closest_analytic`.
 
 RBOT101 typos (implemented correctly here): eq. 3.1.4 writes the endpoints "bmr_1, r_2" and the point both
-``p`` and ``r``; eq. 3.1.6 gives the second vertex as ``(x, y, z)`` instead of ``(x_2, y_2, z_2)``;
-eq. 3.1.17 is written for a vector ``lambda``; for one scalar constraint it is ``2(r - p) + lambda grad g = 0``.
+``p`` and ``r``; eq. 3.1.6 gives the second vertex as ``(x, y, z)`` instead of ``(x_2, y_2, z_2)``.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from ._ball_index import BallIndex
 from .errors import EmptyInputError, MismatchedPointsError, NonFiniteError, RegistrationError
 
-__all__ = [
-    "ClosestResult",
-    "PointSet",
-    "SegmentSet",
-    "TriangleMesh",
-    "closest_point_on_segments",
-    "closest_point_on_triangle",
-    "ParametricClosestResult",
-    "closest_point_on_curve",
-    "closest_point_on_surface",
-    "ImplicitClosestResult",
-    "ImplicitSurface",
-    "Sphere",
-    "Plane",
-    "Cylinder",
-]
-
-# Pairs (query, candidate) evaluated at once in the exact searches; bounds the temporary memory (~100 MB).
-_PAIR_CHUNK = 1 << 18
-# Past this many nearest centres per query, the rest of a bucket's search is one radius query.
-_BALL_SWITCH_K = 32
+__all__ = ["ClosestResult", "SegmentSet", "TriangleMesh", "closest_point_on_segments", "closest_point_on_triangle"]
 
 
 # --------------------------------------------------------------------------------------------------- inputs
@@ -96,7 +59,7 @@ class ClosestResult:
     Attributes:
         points: (M, 3) float64, the closest model point; NaN rows where nothing lies within ``max_distance``.
         distances: (M,) float64, ``|query - points|``; ``inf`` where nothing lies within ``max_distance``.
-        index: (M,) int64, the model element (point, segment or face index); ``-1`` where none.
+        index: (M,) int64, the model element (segment or face index); ``-1`` where none.
     """
 
     points: np.ndarray
@@ -120,44 +83,6 @@ def _finish(points: np.ndarray, d2: np.ndarray, index: np.ndarray, max_distance:
     for a in (points, dist, index):
         a.setflags(write=False)
     return ClosestResult(points=points, distances=dist, index=index.astype(np.int64, copy=False))
-
-
-# --------------------------------------------------------------------------------------------------- points
-class PointSet:
-    """A point cloud model, searched with :class:`scipy.spatial.cKDTree` (RBOT101 eq. 3.1.3).
-
-    Args:
-        points: (N, 3) float64, finite; copied, so later changes by the caller do not reach the tree.
-        leafsize: kd-tree leaf size.
-    """
-
-    def __init__(self, points, leafsize: int = 16) -> None:
-        pts = np.array(_as_points(points, "points"), dtype=np.float64, copy=True)
-        pts.setflags(write=False)
-        self.points = pts
-        self.tree = cKDTree(pts, leafsize=leafsize, balanced_tree=False, compact_nodes=False)
-
-    def __len__(self) -> int:
-        return self.points.shape[0]
-
-    def closest(self, query, max_distance: float = np.inf, workers: int = -1) -> ClosestResult:
-        """Nearest model point of each query.
-
-        Args:
-            query: (M, 3) float64.
-            max_distance: only points within this distance count (the ICP maximum correspondence distance).
-            workers: threads for the kd-tree query (-1: all cores).
-        Returns:
-            ClosestResult with ``index`` into ``self.points``.
-        """
-        q = _as_points(query, "query", allow_empty=True)
-        md = _check_max_distance(max_distance)
-        dist, idx = self.tree.query(q, k=1, distance_upper_bound=md, workers=workers)
-        idx = np.asarray(idx, dtype=np.int64)
-        miss = idx >= len(self)
-        idx = np.where(miss, -1, idx)
-        pts = self.points[np.where(miss, 0, idx)] if len(q) else np.empty((0, 3))
-        return _finish(pts, np.asarray(dist, dtype=np.float64) ** 2, idx, md)
 
 
 # --------------------------------------------------------------------------------------------------- closed forms
@@ -268,137 +193,6 @@ def closest_point_on_triangle(query, a, b, c) -> np.ndarray:
     return _closest_on_triangles(p, a, ab, ac, _triangle_constants(ab, ac)).reshape(shape)
 
 
-# --------------------------------------------------------------------------------------------------- bounded search
-class _BallIndex:
-    """kd-trees over element bounding-ball centres, bucketed by radius; the exact search described above."""
-
-    def __init__(self, centres: np.ndarray, radii: np.ndarray, ratio: float = 4.0) -> None:
-        self.n = centres.shape[0]
-        self.centres = np.asarray(centres, dtype=np.float64)
-        self.radii = np.asarray(radii, dtype=np.float64)
-        rmin = max(float(radii[radii > 0].min()) if (radii > 0).any() else 1.0, 1e-300)
-        level = np.floor(np.log(np.maximum(radii, rmin) / rmin) / np.log(ratio)).astype(np.int64)
-        self.buckets = []  # (tree, element ids (n_b,), max radius)
-        for lv in np.unique(level):
-            ids = np.flatnonzero(level == lv)
-            tree = cKDTree(centres[ids], balanced_tree=False, compact_nodes=False)
-            self.buckets.append((tree, ids, float(radii[ids].max())))
-        self.buckets.sort(key=lambda bucket: -len(bucket[1]))  # big buckets first: a good d* early
-
-    def search(self, query: np.ndarray, exact: Callable, max_distance: float, k0: int, workers: int):
-        """Return (points (M,3), squared distances (M,), element index (M,)) of the exact nearest element.
-
-        ``exact(q (K,3), ids (K,)) -> closest points (K,3)`` evaluates query/element pairs. A candidate is
-        evaluated only when its own lower bound ``|q - c_j| - rho_j`` is below the best distance so far, and
-        the nearest centre is evaluated first so that bound bites early.
-        """
-        m = query.shape[0]
-        best_d2 = np.full(m, np.inf)
-        best_i = np.full(m, -1, dtype=np.int64)
-        best_p = np.full((m, 3), np.nan)
-        md = max_distance
-
-        def evaluate(qi, elem, lb, mask):
-            """Exact distances for the candidate grid (queries qi (m,), elements elem (m, kk)) where mask holds and
-            the bound lb (m, kk) can still win; update the best per query."""
-            keep = mask & (lb < np.minimum(np.sqrt(best_d2[qi]), md)[:, None])
-            rows, cols = np.nonzero(keep)
-            if rows.size == 0:
-                return
-            qr = qi[rows]
-            pts = exact(query[qr], elem[rows, cols])
-            diff = pts - query[qr]
-            d2 = np.full(keep.shape, np.inf)
-            d2[rows, cols] = _dot(diff, diff)
-            j = np.argmin(d2, axis=1)
-            ar = np.arange(keep.shape[0])
-            dmin = d2[ar, j]
-            better = np.flatnonzero(dmin < best_d2[qi])
-            if better.size == 0:
-                return
-            slot = np.full(keep.shape, -1, dtype=np.int64)
-            slot[rows, cols] = np.arange(rows.size)
-            pick = slot[better, j[better]]
-            qb = qi[better]
-            best_d2[qb] = dmin[better]
-            best_i[qb] = elem[better, j[better]]
-            best_p[qb] = pts[pick]
-
-        def evaluate_flat(qr, elem):
-            """Exact distances for flat pairs (query qr (K,), element elem (K,)), grouped by query; update best."""
-            lb = np.linalg.norm(query[qr] - self.centres[elem], axis=1) - self.radii[elem]
-            keep = lb < np.minimum(np.sqrt(best_d2[qr]), md)
-            qr, elem = qr[keep], elem[keep]
-            if qr.size == 0:
-                return
-            pts = exact(query[qr], elem)
-            diff = pts - query[qr]
-            d2 = _dot(diff, diff)
-            order = np.lexsort((d2, qr))  # by query, then distance: the first of each query is its best
-            qs = qr[order]
-            first = np.ones(qs.size, dtype=bool)
-            first[1:] = qs[1:] != qs[:-1]
-            sel = order[first]
-            better = sel[d2[sel] < best_d2[qr[sel]]]
-            best_d2[qr[better]] = d2[better]
-            best_i[qr[better]] = elem[better]
-            best_p[qr[better]] = pts[better]
-
-        for tree, ids, h in self.buckets:
-            nb = len(ids)
-            ub = md + h if np.isfinite(md) else np.inf
-            todo = np.arange(m)
-            # r_prev: per query, the k-th centre distance of the previous round. Every centre strictly
-            # nearer was returned then (whatever the order among ties), so only dc >= r_prev is new.
-            r_prev = np.full(m, -np.inf)
-            k_prev, k = 0, min(k0, nb)
-            while todo.size:
-                step = max(1, _PAIR_CHUNK // k)
-                still = []
-                for s in range(0, todo.size, step):
-                    qi = todo[s:s + step]
-                    dc, ic = tree.query(query[qi], k=k, distance_upper_bound=ub, workers=workers)
-                    dc = np.asarray(dc).reshape(len(qi), k)
-                    ic = np.asarray(ic).reshape(len(qi), k)
-                    valid = ic < nb
-                    new = valid & (dc >= r_prev[qi][:, None])
-                    elem = ids[np.where(valid, ic, 0)]
-                    lb = dc - self.radii[elem]
-                    # The nearest centre first (a good d* for the bounds), then the other new columns.
-                    for cols in (slice(0, k_prev + 1), slice(k_prev + 1, k)):
-                        if cols.start < cols.stop:
-                            evaluate(qi, elem[:, cols], lb[:, cols], new[:, cols])
-                    r_prev[qi] = dc[:, -1]
-                    # Resolved (see module docstring): all elements seen, fewer than k within ub,
-                    # or the k-th centre is too far for any unseen element to beat d* or max_distance.
-                    if k >= nb:
-                        continue
-                    lower = dc[:, -1] - h
-                    done = (~valid[:, -1]) | (lower >= np.sqrt(best_d2[qi])) | (lower >= md)
-                    still.append(qi[~done])
-                todo = np.concatenate(still) if still else np.empty(0, dtype=np.int64)
-                k_prev, k = k, min(2 * k, nb)
-                if todo.size and k > _BALL_SWITCH_K and k < nb:
-                    # Far queries need many candidates: fetch, in one ball query, every centre within
-                    # min(d*, max_distance) + H -- by the bound above, the complete candidate set.
-                    self._ball_round(tree, ids, h, query, todo, best_d2, md, evaluate_flat, workers)
-                    break
-        return best_p, best_d2, best_i
-
-    @staticmethod
-    def _ball_round(tree, ids, h, query, todo, best_d2, md, evaluate_flat, workers) -> None:
-        step = max(1, _PAIR_CHUNK // (4 * _BALL_SWITCH_K))
-        for s in range(0, todo.size, step):
-            qi = todo[s:s + step]
-            radius = np.minimum(np.sqrt(best_d2[qi]), md) + h
-            lists = tree.query_ball_point(query[qi], radius, workers=workers, return_sorted=False)
-            counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
-            if counts.sum() == 0:
-                continue
-            local = np.fromiter((j for x in lists for j in x), dtype=np.int64, count=int(counts.sum()))
-            evaluate_flat(np.repeat(qi, counts), ids[local])
-
-
 # --------------------------------------------------------------------------------------------------- segments
 class SegmentSet:
     """A set of line segments ``[a_j, b_j]`` (RBOT101 eq. 3.1.5), searched exactly through a kd-tree.
@@ -415,7 +209,7 @@ class SegmentSet:
         for x in (a, b):
             x.setflags(write=False)
         self.a, self.b = a, b
-        self._index = _BallIndex(0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1))
+        self._index = BallIndex(0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1))
 
     @classmethod
     def from_polyline(cls, vertices) -> "SegmentSet":
@@ -499,7 +293,7 @@ class TriangleMesh:
                   *self._consts):
             x.setflags(write=False)
         centre, radius = _min_enclosing_balls(self._a, self._b, self._c)
-        self._index = _BallIndex(centre, radius)
+        self._index = BallIndex(centre, radius)
 
     @classmethod
     def from_file(cls, path) -> "TriangleMesh":
@@ -540,372 +334,3 @@ class TriangleMesh:
             v = np.where(den > 0, (d11 * d20 - d01 * d21) / den, 0.0)
             w = np.where(den > 0, (d00 * d21 - d01 * d20) / den, 0.0)
         return np.stack([1.0 - v - w, v, w], axis=1)
-
-
-# --------------------------------------------------------------------------------------------------- parametric
-@dataclass(frozen=True)
-class ParametricClosestResult:
-    """Closest points on a parametric curve or surface.
-
-    Attributes:
-        points: (M, 3) closest points ``r(u*)``.
-        distances: (M,) ``|r(u*) - p|``.
-        params: (M,) curve parameter ``t*`` or (M, 2) surface parameters ``(u*, v*)``.
-        converged: (M,) bool, the Newton step fell below tolerance (or the minimum is on the domain boundary).
-        iterations: Newton iterations run.
-    """
-
-    points: np.ndarray
-    distances: np.ndarray
-    params: np.ndarray
-    converged: np.ndarray
-    iterations: int
-
-
-def _call(fn, *args, name: str, n: int) -> np.ndarray:
-    out = np.asarray(fn(*args), dtype=np.float64)
-    if out.shape != (n, 3):
-        raise MismatchedPointsError(f"{name} must map parameters of length {n} to shape ({n}, 3), got {out.shape}")
-    return out
-
-
-def _wrap(x, lo, hi, periodic):
-    if periodic:
-        return lo + np.mod(x - lo, hi - lo)
-    return np.clip(x, lo, hi)
-
-
-def closest_point_on_curve(query, f: Callable, df: Callable, ddf: Callable, t_range: Sequence[float],
-                           n_init: int = 64, periodic: bool = False, max_iterations: int = 50,
-                           tol: float = 1e-12) -> ParametricClosestResult:
-    """Closest point on a parametric space curve ``r(t)``, ``t in t_range`` (RBOT101 eqs. 3.1.8-3.1.13).
-
-    Start: tessellate the curve into ``n_init`` polyline segments and take the parameter of the closest
-    polyline point (interpolated along its segment). Then Newton on ``f(t) = |r(t) - p|^2`` (eq. 3.1.10):
-    ``f' = 2 r'.(r - p)``, ``f'' = 2 r''.(r - p) + 2 r'.r'`` (eqs. 3.1.12a/c) and ``t <- t - f'/f''``
-    (eq. 3.1.13), with a backtracking line search so ``f`` never increases, and a gradient step where
-    ``f'' <= 0``. Parameters are clipped to ``t_range`` (or wrapped when ``periodic``).
-
-    Args:
-        query: (M, 3) float64.
-        f, df, ddf: vectorised callables, (K,) parameters -> (K, 3) position, first and second derivative.
-        t_range: (t0, t1).
-        n_init: polyline segments of the start tessellation; it must be fine enough that the closest
-            polyline point lies in the basin of the true minimum.
-    """
-    p = _as_points(query, "query", allow_empty=True)
-    t0, t1 = (float(x) for x in t_range)
-    if not t1 > t0:
-        raise RegistrationError(f"t_range must be increasing, got {t_range}")
-    if n_init < 2:
-        raise RegistrationError(f"n_init must be >= 2, got {n_init}")
-    ts = np.linspace(t0, t1, n_init + 1)
-    poly = _call(f, ts, name="f", n=ts.size)
-    res = SegmentSet.from_polyline(poly).closest(p)
-    seg = res.index
-    a, b = poly[seg], poly[seg + 1]
-    ab = b - a
-    den = _dot(ab, ab)
-    u = np.where(den > 0, _dot(res.points - a, ab) / np.where(den > 0, den, 1.0), 0.0)
-    t = ts[seg] + np.clip(u, 0, 1) * (ts[seg + 1] - ts[seg])
-
-    def objective(tt):
-        r = _call(f, tt, name="f", n=tt.size)
-        return _dot(r - p_act, r - p_act), r
-
-    m = p.shape[0]
-    converged = np.zeros(m, dtype=bool)
-    active = np.arange(m)
-    it = 0
-    span = t1 - t0
-    for it in range(1, max_iterations + 1):
-        if active.size == 0:
-            it -= 1
-            break
-        p_act, ta = p[active], t[active]
-        r = _call(f, ta, name="f", n=ta.size)
-        r1 = _call(df, ta, name="df", n=ta.size)
-        r2 = _call(ddf, ta, name="ddf", n=ta.size)
-        e = r - p_act
-        g = 2.0 * _dot(r1, e)
-        h = 2.0 * _dot(r2, e) + 2.0 * _dot(r1, r1)
-        fcur = _dot(e, e)
-        step = np.where(h > 0, -g / np.where(h > 0, h, 1.0), -np.sign(g) * 1e-3 * span)
-        step = np.clip(step, -0.25 * span, 0.25 * span)
-        alpha = np.ones(active.size)
-        tn = _wrap(ta + step, t0, t1, periodic)
-        fn, _ = objective(tn)
-        for _ in range(30):  # backtracking: never accept an increase of f
-            worse = (fn > fcur) & ~((h > 0) & (np.abs(step) <= 1e-6 * span))
-            if not worse.any():
-                break
-            alpha[worse] *= 0.5
-            tn[worse] = _wrap(ta[worse] + alpha[worse] * step[worse], t0, t1, periodic)
-            fn, _ = objective(tn)
-        # In the quadratic regime (h > 0, tiny step) f cannot resolve the decrease: trust Newton there.
-        worse = (fn > fcur) & ~((h > 0) & (np.abs(step) <= 1e-6 * span))
-        tn[worse] = ta[worse]
-        moved = np.abs(tn - ta)
-        t[active] = tn
-        done = (moved <= tol * max(1.0, span)) | worse
-        converged[active[done]] = True
-        active = active[~done]
-    r = _call(f, t, name="f", n=t.size) if m else np.empty((0, 3))
-    d = np.linalg.norm(r - p, axis=1)
-    return ParametricClosestResult(points=r, distances=d, params=t, converged=converged, iterations=it)
-
-
-def closest_point_on_surface(query, f: Callable, fu: Callable, fv: Callable, fuu: Callable, fuv: Callable,
-                             fvv: Callable, u_range: Sequence[float], v_range: Sequence[float],
-                             n_init: int | tuple[int, int] = 32, periodic: tuple[bool, bool] = (False, False),
-                             max_iterations: int = 50, tol: float = 1e-12) -> ParametricClosestResult:
-    """Closest point on a parametric surface ``r(u, v)`` (RBOT101 eqs. 3.1.10-3.1.13).
-
-    Start: tessellate the ``(u, v)`` domain into an ``n_u x n_v`` grid of triangles, find the exact closest
-    point on that mesh and interpolate ``(u, v)`` barycentrically. Then Newton on ``f = |r - p|^2``
-    with gradient ``[f_u, f_v]`` (eqs. 3.1.12a-b) and Hessian (eq. 3.1.11, entries eqs. 3.1.12c-e); where the
-    Hessian is not positive definite it is shifted (Levenberg) to be so; a backtracking line search keeps
-    ``f`` from increasing. Parameters are clipped to the ranges, or wrapped for periodic directions.
-
-    Args:
-        query: (M, 3) float64.
-        f, fu, fv, fuu, fuv, fvv: vectorised callables ``(u (K,), v (K,)) -> (K, 3)``: position and partials.
-        u_range, v_range: parameter intervals.
-        n_init: grid cells per direction (int or (n_u, n_v)).
-        periodic: per direction, wrap instead of clip.
-    """
-    p = _as_points(query, "query", allow_empty=True)
-    lo = np.array([float(u_range[0]), float(v_range[0])])
-    hi = np.array([float(u_range[1]), float(v_range[1])])
-    if not (hi > lo).all():
-        raise RegistrationError(f"u_range and v_range must be increasing, got {u_range}, {v_range}")
-    nu, nv = (n_init, n_init) if np.isscalar(n_init) else n_init
-    if nu < 1 or nv < 1:
-        raise RegistrationError(f"n_init must be >= 1 per direction, got {n_init}")
-    us, vs = np.linspace(lo[0], hi[0], nu + 1), np.linspace(lo[1], hi[1], nv + 1)
-    uu, vv = np.meshgrid(us, vs, indexing="ij")
-    grid_uv = np.stack([uu.ravel(), vv.ravel()], axis=1)
-    verts = _call(f, grid_uv[:, 0], grid_uv[:, 1], name="f", n=grid_uv.shape[0])
-    ii, jj = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
-    v00 = (ii * (nv + 1) + jj).ravel()
-    v10, v01, v11 = v00 + (nv + 1), v00 + 1, v00 + nv + 2
-    faces = np.concatenate([np.stack([v00, v10, v11], 1), np.stack([v00, v11, v01], 1)])
-    mesh = TriangleMesh(verts, faces)
-    res = mesh.closest(p)
-    bary = mesh.barycentric(res.points, res.index) if p.shape[0] else np.empty((0, 3))
-    uv = np.einsum("kj,kji->ki", bary, grid_uv[faces[res.index]]) if p.shape[0] else np.empty((0, 2))
-    uv = np.clip(uv, lo, hi)
-    per = np.asarray(periodic, dtype=bool)
-    span = hi - lo
-
-    def wrap(x):
-        return np.where(per, lo + np.mod(x - lo, span), np.clip(x, lo, hi))
-
-    def objective(x, pp):
-        r = _call(f, x[:, 0], x[:, 1], name="f", n=x.shape[0])
-        return _dot(r - pp, r - pp)
-
-    m = p.shape[0]
-    converged = np.zeros(m, dtype=bool)
-    active = np.arange(m)
-    it = 0
-    for it in range(1, max_iterations + 1):
-        if active.size == 0:
-            it -= 1
-            break
-        pa, x = p[active], uv[active]
-        k = x.shape[0]
-        args = (x[:, 0], x[:, 1])
-        e = _call(f, *args, name="f", n=k) - pa
-        ru, rv = _call(fu, *args, name="fu", n=k), _call(fv, *args, name="fv", n=k)
-        ruu, ruv, rvv = (_call(fn, *args, name=nm, n=k) for fn, nm in ((fuu, "fuu"), (fuv, "fuv"), (fvv, "fvv")))
-        g = 2.0 * np.stack([_dot(ru, e), _dot(rv, e)], axis=1)                          # eq. 3.1.12a-b
-        huu = 2.0 * _dot(ruu, e) + 2.0 * _dot(ru, ru)                                   # eq. 3.1.12c
-        hvv = 2.0 * _dot(rvv, e) + 2.0 * _dot(rv, rv)                                   # eq. 3.1.12d
-        huv = 2.0 * _dot(ruv, e) + 2.0 * _dot(ru, rv)                                   # eq. 3.1.12e
-        H = np.stack([np.stack([huu, huv], -1), np.stack([huv, hvv], -1)], -2)          # eq. 3.1.11
-        lam_min = 0.5 * (huu + hvv) - np.sqrt(0.25 * (huu - hvv) ** 2 + huv ** 2)
-        shift = np.where(lam_min > 0, 0.0, -lam_min + 1e-6 * (np.abs(huu) + np.abs(hvv) + 1e-12))
-        H = H + shift[:, None, None] * np.eye(2)
-        step = -np.linalg.solve(H, g[..., None])[..., 0]                                 # eq. 3.1.13
-        step = np.clip(step, -0.25 * span, 0.25 * span)
-        fcur = _dot(e, e)
-        alpha = np.ones(k)
-        xn = wrap(x + step)
-        fn = objective(xn, pa)
-        quad = (lam_min > 0) & (np.abs(step) <= 1e-6 * span).all(axis=1)  # trust Newton (see the curve case)
-        for _ in range(30):
-            worse = (fn > fcur) & ~quad
-            if not worse.any():
-                break
-            alpha[worse] *= 0.5
-            xn[worse] = wrap(x[worse] + alpha[worse, None] * step[worse])
-            fn = objective(xn, pa)
-        worse = (fn > fcur) & ~quad
-        xn[worse] = x[worse]
-        moved = np.abs(xn - x).max(axis=1)
-        uv[active] = xn
-        done = (moved <= tol * max(1.0, float(span.max()))) | worse
-        converged[active[done]] = True
-        active = active[~done]
-    r = _call(f, uv[:, 0], uv[:, 1], name="f", n=m) if m else np.empty((0, 3))
-    d = np.linalg.norm(r - p, axis=1)
-    return ParametricClosestResult(points=r, distances=d, params=uv, converged=converged, iterations=it)
-
-
-# --------------------------------------------------------------------------------------------------- implicit
-@dataclass(frozen=True)
-class ImplicitClosestResult:
-    """Closest points on an implicit surface ``g(r) = 0``.
-
-    Attributes:
-        points: (M, 3) the solution ``r*`` of the Lagrange system.
-        distances: (M,) ``|r* - p|``.
-        multipliers: (M,) Lagrange multipliers ``lambda``.
-        converged: (M,) bool, the Newton step and ``|g(r*)|`` fell below tolerance.
-        iterations: Newton iterations run.
-    """
-
-    points: np.ndarray
-    distances: np.ndarray
-    multipliers: np.ndarray
-    converged: np.ndarray
-    iterations: int
-
-
-class ImplicitSurface:
-    """A surface ``g(r) = 0`` given by ``g``, its gradient and (optionally) its Hessian.
-
-    Args:
-        g: (K, 3) -> (K,).
-        grad: (K, 3) -> (K, 3).
-        hess: (K, 3) -> (K, 3, 3), or None for central finite differences of ``grad``.
-        fd_step: finite-difference step (metres) when ``hess`` is None.
-    """
-
-    def __init__(self, g: Callable, grad: Callable, hess: Callable | None = None, fd_step: float = 1e-6) -> None:
-        self._g, self._grad, self._hess, self.fd_step = g, grad, hess, float(fd_step)
-
-    def g(self, r: np.ndarray) -> np.ndarray:
-        return np.asarray(self._g(r), dtype=np.float64)
-
-    def grad(self, r: np.ndarray) -> np.ndarray:
-        return np.asarray(self._grad(r), dtype=np.float64)
-
-    def hess(self, r: np.ndarray) -> np.ndarray:
-        if self._hess is not None:
-            return np.asarray(self._hess(r), dtype=np.float64)
-        h = self.fd_step
-        cols = [(self.grad(r + h * e) - self.grad(r - h * e)) / (2 * h) for e in np.eye(3)]
-        H = np.stack(cols, axis=-1)
-        return 0.5 * (H + np.swapaxes(H, -1, -2))
-
-    def closest(self, query, r0=None, max_iterations: int = 50, tol: float = 1e-12) -> ImplicitClosestResult:
-        """Closest point on ``g = 0`` by Newton on the Lagrange system (RBOT101 eqs. 3.1.16-3.1.17).
-
-        Minimise ``|r - p|^2`` subject to ``g(r) = 0``: solve ``F(r, lambda) = [2 (r - p) + lambda grad g(r);
-        g(r)] = 0`` with the Jacobian ``[[2 I + lambda hess g, grad g], [grad g^T, 0]]``. Start from ``r0``
-        (e.g. the closest point on a tessellation, as RBOT101 suggests) or, by default, from a few
-        Newton projections of ``p`` onto ``g = 0`` along the gradient; ``lambda0`` is the least-squares
-        multiplier at the start. Newton converges to the stationary point near the start, so the start must be
-        in the basin of the nearest point (``converged`` does not tell a nearest from a farther stationary point).
-
-        Args:
-            query: (M, 3) float64.
-            r0: (M, 3) optional start.
-        """
-        p = _as_points(query, "query", allow_empty=True)
-        m = p.shape[0]
-        if r0 is None:
-            r = p.copy()
-            for _ in range(2):  # two Newton projections along the gradient: a start, not the answer
-                gv, gr = self.g(r), self.grad(r)
-                n2 = _dot(gr, gr)
-                r = r - np.where(n2 > 0, gv / np.where(n2 > 0, n2, 1.0), 0.0)[:, None] * gr
-        else:
-            r = np.array(_as_points(r0, "r0", allow_empty=True), dtype=np.float64, copy=True)
-            if r.shape != p.shape:
-                raise MismatchedPointsError(f"r0 must match query: {r.shape} vs {p.shape}")
-        gr = self.grad(r)
-        n2 = _dot(gr, gr)
-        lam = np.where(n2 > 0, -2.0 * _dot(r - p, gr) / np.where(n2 > 0, n2, 1.0), 0.0)
-        converged = np.zeros(m, dtype=bool)
-        active = np.arange(m)
-        it = 0
-        scale = 1.0 + (np.abs(p).max() if m else 0.0)
-        for it in range(1, max_iterations + 1):
-            if active.size == 0:
-                it -= 1
-                break
-            ra, pa, la = r[active], p[active], lam[active]
-            gv, gr, H = self.g(ra), self.grad(ra), self.hess(ra)
-            F = np.concatenate([2.0 * (ra - pa) + la[:, None] * gr, gv[:, None]], axis=1)
-            J = np.zeros((ra.shape[0], 4, 4))
-            J[:, :3, :3] = 2.0 * np.eye(3) + la[:, None, None] * H
-            J[:, :3, 3] = gr
-            J[:, 3, :3] = gr
-            ok = np.abs(np.linalg.det(J)) > 1e-300
-            delta = np.zeros((ra.shape[0], 4))
-            if ok.any():
-                delta[ok] = np.linalg.solve(J[ok], -F[ok][..., None])[..., 0]
-            r[active] = ra + delta[:, :3]
-            lam[active] = la + delta[:, 3]
-            small = np.abs(delta[:, :3]).max(axis=1) <= tol * scale
-            on = np.abs(self.g(r[active])) <= 1e3 * tol * scale * np.maximum(1.0, np.linalg.norm(gr, axis=1))
-            done = (small & on) | ~ok
-            converged[active[done & ok]] = True
-            active = active[~done]
-        d = np.linalg.norm(r - p, axis=1)
-        return ImplicitClosestResult(points=r, distances=d, multipliers=lam, converged=converged, iterations=it)
-
-
-def _unit(v, name):
-    v = np.asarray(v, dtype=np.float64).reshape(3)
-    n = np.linalg.norm(v)
-    if not np.isfinite(v).all() or n == 0:
-        raise RegistrationError(f"{name} must be a finite non-zero 3-vector, got {v}")
-    return v / n
-
-
-class Sphere(ImplicitSurface):
-    """Sphere ``g(r) = |r - c|^2 - rho^2`` (centre (3,), radius > 0)."""
-
-    def __init__(self, centre, radius: float) -> None:
-        self.centre = np.asarray(centre, dtype=np.float64).reshape(3)
-        self.radius = float(radius)
-        if not self.radius > 0:
-            raise RegistrationError(f"sphere radius must be > 0, got {radius}")
-        c, rho = self.centre, self.radius
-        super().__init__(lambda r: _dot(r - c, r - c) - rho ** 2, lambda r: 2.0 * (r - c),
-                         lambda r: np.broadcast_to(2.0 * np.eye(3), (r.shape[0], 3, 3)).copy())
-
-
-class Plane(ImplicitSurface):
-    """Plane ``g(r) = n . (r - r0)`` through ``point`` (3,) with normal ``normal`` (3,) (normalised here)."""
-
-    def __init__(self, point, normal) -> None:
-        self.point = np.asarray(point, dtype=np.float64).reshape(3)
-        self.normal = _unit(normal, "normal")
-        r0, n = self.point, self.normal
-        super().__init__(lambda r: (r - r0) @ n, lambda r: np.broadcast_to(n, r.shape).copy(),
-                         lambda r: np.zeros((r.shape[0], 3, 3)))
-
-
-class Cylinder(ImplicitSurface):
-    """Infinite circular cylinder ``g(r) = |(I - a a^T)(r - c)|^2 - rho^2`` (axis through ``point`` along ``axis``)."""
-
-    def __init__(self, point, axis, radius: float) -> None:
-        self.point = np.asarray(point, dtype=np.float64).reshape(3)
-        self.axis = _unit(axis, "axis")
-        self.radius = float(radius)
-        if not self.radius > 0:
-            raise RegistrationError(f"cylinder radius must be > 0, got {radius}")
-        c, a, rho = self.point, self.axis, self.radius
-        P = np.eye(3) - np.outer(a, a)
-
-        def g(r):
-            d = (r - c) @ P
-            return _dot(d, d) - rho ** 2
-
-        super().__init__(g, lambda r: 2.0 * (r - c) @ P,
-                         lambda r: np.broadcast_to(2.0 * P, (r.shape[0], 3, 3)).copy())

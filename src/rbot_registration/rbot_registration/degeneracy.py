@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rbot_kinematics import so3
+
 from .errors import RegistrationError
 
 __all__ = ["DegeneracyReport", "degeneracy_report", "normalised_hessian", "POSITIVE_DEFINITE",
@@ -72,10 +74,6 @@ class DegeneracyReport:
         return self.classification != POSITIVE_DEFINITE
 
 
-def _skew(c: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]])
-
-
 def normalised_hessian(hessian: np.ndarray, centroid: np.ndarray, length_scale: float,
                        total_weight: float) -> np.ndarray:
     """Move a Hessian over origin twists ``[ω; v]`` to normalised coordinates ``[L·ω; v_c]`` about ``centroid``.
@@ -85,7 +83,7 @@ def normalised_hessian(hessian: np.ndarray, centroid: np.ndarray, length_scale: 
     ``S = diag(1/L, 1/L, 1/L, 1, 1, 1)``.
     """
     a_inv = np.eye(6)
-    a_inv[3:, :3] = _skew(centroid)  # A⁻¹ = [[I, 0], [[c]×, I]]
+    a_inv[3:, :3] = so3.hat(centroid)  # A⁻¹ = [[I, 0], [[c]×, I]]
     h_c = a_inv.T @ hessian @ a_inv
     s = np.diag([1.0 / length_scale] * 3 + [1.0] * 3)
     return s @ h_c @ s / total_weight
@@ -145,6 +143,36 @@ def degeneracy_report(hessian, centroid, length_scale: float, total_weight: floa
     Raises:
         RegistrationError: bad shapes or values.
     """
+    h, c = _check_report_inputs(hessian, centroid, length_scale, total_weight, threshold)
+    hn = normalised_hessian(0.5 * (h + h.T), c, length_scale, total_weight)
+    evals, evecs = np.linalg.eigh(hn)
+    lam_max = float(evals[-1])
+    null = evals <= threshold * lam_max if lam_max > 0 else np.ones(6, bool)
+    names: list[str] = []
+    twists: list[np.ndarray] = []
+    if null.any():
+        n_space = evecs[:, null]  # (6, k) in [L·ω; v_c]
+        _, sing, vt = np.linalg.svd(n_space[:3], full_matrices=True)
+        rank_rot = int((sing > 1e-6).sum())
+        for name, twist in (_translations(n_space @ vt[rank_rot:].T)
+                            + _rotations(n_space @ vt[:rank_rot].T, c, length_scale)):
+            names.append(name)
+            twists.append(twist)
+    return DegeneracyReport(
+        classification=POSITIVE_SEMIDEFINITE if null.any() else POSITIVE_DEFINITE,
+        eigenvalues=evals,
+        eigenvectors=evecs,
+        condition_number=float(lam_max / evals[0]) if evals[0] > 0 else float("inf"),
+        threshold=float(threshold),
+        unconstrained=tuple(names),
+        unconstrained_twists=np.array(twists).reshape(-1, 6),
+        centroid=c.copy(),
+        length_scale=float(length_scale),
+        basis=basis,
+    )
+
+
+def _check_report_inputs(hessian, centroid, length_scale, total_weight, threshold):
     h = np.asarray(hessian, dtype=np.float64)
     c = np.asarray(centroid, dtype=np.float64).reshape(-1)
     if h.shape != (6, 6) or not np.isfinite(h).all():
@@ -157,56 +185,38 @@ def degeneracy_report(hessian, centroid, length_scale: float, total_weight: floa
         raise RegistrationError(f"total_weight must be positive, got {total_weight!r}")
     if not (0.0 < threshold < 1.0):
         raise RegistrationError(f"threshold must be in (0, 1), got {threshold!r}")
-    hn = normalised_hessian(0.5 * (h + h.T), c, length_scale, total_weight)
-    evals, evecs = np.linalg.eigh(hn)
-    lam_max = float(evals[-1])
-    condition = float(lam_max / evals[0]) if evals[0] > 0 else float("inf")
-    null = evals <= threshold * lam_max if lam_max > 0 else np.ones(6, bool)
-    names: list[str] = []
-    twists: list[np.ndarray] = []
-    if null.any():
-        n_space = evecs[:, null]  # (6, k) in [L·ω; v_c]
-        # Pure translations: combinations with no rotational part.
-        u, sing, vt = np.linalg.svd(n_space[:3], full_matrices=True)
-        rank_rot = int((sing > 1e-6).sum())
-        trans_combos = vt[rank_rot:].T  # (k, k - rank_rot)
-        rot_combos = vt[:rank_rot].T
-        if trans_combos.size:
-            t_space = n_space[3:] @ trans_combos
-            t_space, _ = np.linalg.qr(t_space)
-            for d in _aligned_basis(t_space):
-                names.append(f"translation along {_axis_name(d)} {_fmt(d)}".replace(" axis ", " "))
-                twists.append(np.concatenate([np.zeros(3), d]))
-        if rot_combos.size:
-            r_space = n_space @ rot_combos  # rotation-bearing null motions, orthonormal
-            w_space, _ = np.linalg.qr(r_space[:3])
-            for w_dir in _aligned_basis(w_space):
-                # The null motion whose rotational part is along w_dir: solve for its combination.
-                coef, *_ = np.linalg.lstsq(r_space[:3], w_dir, rcond=None)
-                motion = r_space @ coef
-                omega = motion[:3] / length_scale  # back to rad per unit
-                v_c = motion[3:]
-                scale = np.linalg.norm(omega)
-                omega, v_c = omega / scale, v_c / scale
-                # About c the motion is ω × (p - c) + v_c; the axis passes through a = c + ω × v_c (|ω| = 1),
-                # plus a pitch h = ω · v_c along the axis (a screw, zero for a pure rotation).
-                point = c + np.cross(omega, v_c)
-                pitch = float(omega @ v_c)
-                v_origin = v_c + np.cross(c, omega)  # about the origin: v = v_c - ω × c
-                text = f"rotation about {_axis_name(omega)} {_fmt(omega)} through {_fmt(point)}"
-                if abs(pitch) > 1e-3:
-                    text += f" with pitch {pitch:.3f} m/rad"
-                names.append(text.replace(" axis ", " "))
-                twists.append(np.concatenate([omega, v_origin]))
-    return DegeneracyReport(
-        classification=POSITIVE_SEMIDEFINITE if null.any() else POSITIVE_DEFINITE,
-        eigenvalues=evals,
-        eigenvectors=evecs,
-        condition_number=condition,
-        threshold=float(threshold),
-        unconstrained=tuple(names),
-        unconstrained_twists=np.array(twists).reshape(-1, 6),
-        centroid=c.copy(),
-        length_scale=float(length_scale),
-        basis=basis,
-    )
+    return h, c
+
+
+def _translations(trans_motions: np.ndarray) -> list[tuple[str, np.ndarray]]:
+    """Names and origin twists of the pure-translation null motions (6, j) (no rotational part)."""
+    if not trans_motions.size:
+        return []
+    t_space, _ = np.linalg.qr(trans_motions[3:])
+    return [(f"translation along {_axis_name(d)} {_fmt(d)}".replace(" axis ", " "), np.concatenate([np.zeros(3), d]))
+            for d in _aligned_basis(t_space)]
+
+
+def _rotations(r_space: np.ndarray, c: np.ndarray, length_scale: float) -> list[tuple[str, np.ndarray]]:
+    """Names and origin twists of the rotation-bearing null motions ``r_space`` (6, j), orthonormal, in
+    normalised coordinates ``[L·ω; v_c]`` about ``c``."""
+    out = []
+    if not r_space.size:
+        return out
+    w_space, _ = np.linalg.qr(r_space[:3])
+    for w_dir in _aligned_basis(w_space):
+        # The null motion whose rotational part is along w_dir: solve for its combination.
+        coef, *_ = np.linalg.lstsq(r_space[:3], w_dir, rcond=None)
+        motion = r_space @ coef
+        omega = motion[:3] / length_scale  # back to rad per unit
+        scale = np.linalg.norm(omega)
+        omega, v_c = omega / scale, motion[3:] / scale
+        # About c the motion is ω × (p - c) + v_c; the axis passes through a = c + ω × v_c (|ω| = 1),
+        # plus a pitch h = ω · v_c along the axis (a screw, zero for a pure rotation).
+        point = c + np.cross(omega, v_c)
+        pitch = float(omega @ v_c)
+        text = f"rotation about {_axis_name(omega)} {_fmt(omega)} through {_fmt(point)}"
+        if abs(pitch) > 1e-3:
+            text += f" with pitch {pitch:.3f} m/rad"
+        out.append((text.replace(" axis ", " "), np.concatenate([omega, v_c + np.cross(c, omega)])))
+    return out

@@ -3,18 +3,18 @@
 Backends, in order of preference (all exact, so the choice changes speed only, never an answer beyond ties
 between equidistant points):
 
-1. with numba installed, our compiled kd-tree (:mod:`rbot_registration._kdtree_numba`: about 1.5x faster
-   than pykdtree for ICP's k=1 queries on a 271k-point Kinect frame, 1.4x for k=2);
-2. ``pykdtree`` (C, OpenMP; about 1.5x faster than scipy's ``cKDTree`` on that frame);
+1. with numba installed, our compiled kd-tree (:mod:`rbot_registration._kdtree_numba`; the fastest of the
+   three on ICP's k=1 and k=2 queries, as ``benchmarks/bench_registration.py`` prints);
+2. ``pykdtree`` (C, OpenMP);
 3. ``scipy.spatial.cKDTree``.
 
 With numba installed, the certificate test of :class:`TrackedNearest` also runs as one compiled pass
-(``_certify_loop``), else in numpy.
+(``_kernels.certify_loop``), else in numpy.
 
 :func:`single_threaded_blas` keeps numpy's BLAS on one thread while ICP runs. The kd-tree query owns the
 cores; OpenBLAS worker threads keep spinning for a while after each matrix product, and on a 2-core machine
-they then steal the cores from the next query (measured: the query took 2x as long, a (N, 3) @ (3, 3)
-product 20x). The small products of an ICP iteration do not need more than one thread.
+they then steal the cores from the next query (it then runs several times slower, and so does a (N, 3) @
+(3, 3) product). The small products of an ICP iteration do not need more than one thread.
 """
 from __future__ import annotations
 
@@ -22,21 +22,18 @@ import contextlib
 
 import numpy as np
 
-try:  # pragma: no cover - which branch runs depends on the environment
-    import numba as _numba
-except ImportError:  # pragma: no cover
-    _numba = None
+from . import _kernels
+
 try:  # pragma: no cover - which branch runs depends on the environment
     from pykdtree.kdtree import KDTree as _PyKDTree
 except ImportError:  # pragma: no cover
     _PyKDTree = None
-_compiled = None
-if _numba is not None:  # pragma: no cover - which branch runs depends on the environment
-    from . import _kdtree_numba as _compiled
-from scipy.spatial import cKDTree
-
 from .errors import NonFiniteError, RegistrationError
 from .preprocess import as_points, finite_rows
+
+_compiled = None
+if _kernels.numba is not None:  # pragma: no cover - which branch runs depends on the environment
+    from . import _kdtree_numba as _compiled
 
 try:  # pragma: no cover
     from threadpoolctl import ThreadpoolController
@@ -93,6 +90,8 @@ class KdTree:
         elif self.backend == "pykdtree":
             self._tree = _PyKDTree(self.points, leafsize=16 if leafsize is None else leafsize)
         else:
+            from scipy.spatial import cKDTree  # the last resort: imported only when it is used
+
             self._scipy = cKDTree(self.points, leafsize=16 if leafsize is None else leafsize,
                                   balanced_tree=False, compact_nodes=False)
 
@@ -138,36 +137,6 @@ class KdTree:
         return dist, np.asarray(idx, dtype=np.int64)
 
 
-def _certify_loop(p, prev, j, lower, points, n, max_distance):
-    """The certificate of :class:`TrackedNearest` in one pass (compiled by numba when installed): lowers
-    ``lower`` in place by each point's motion since ``prev``, and returns the squared distance of each point
-    to its kept neighbour ``j`` (``inf`` for a miss, ``j == n``) and the rows whose certificate fails."""
-    m = p.shape[0]
-    d2 = np.empty(m)
-    redo = np.empty(m, dtype=np.int64)
-    k = 0
-    for i in range(m):
-        s0, s1, s2 = p[i, 0] - prev[i, 0], p[i, 1] - prev[i, 1], p[i, 2] - prev[i, 2]
-        lo = lower[i] - np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
-        lower[i] = lo
-        ji = j[i]
-        if ji < n:
-            e0, e1, e2 = p[i, 0] - points[ji, 0], p[i, 1] - points[ji, 1], p[i, 2] - points[ji, 2]
-            dd = e0 * e0 + e1 * e1 + e2 * e2
-            d2[i] = dd
-            ok = lo > 0.0 and dd < lo * lo
-        else:
-            d2[i] = np.inf
-            ok = lo > max_distance
-        if not ok:
-            redo[k] = i
-            k += 1
-    return d2, redo[:k]
-
-
-_certify = _numba.njit(cache=True, nogil=True)(_certify_loop) if _numba is not None else None
-
-
 class TrackedNearest:
     """Exact nearest neighbours of a moving point set, re-searching only the points whose neighbour may
     have changed (ICP moves the source a little at each iteration).
@@ -180,13 +149,12 @@ class TrackedNearest:
     needs no search. Only the others are searched again. Misses (nothing within the bound) stay misses
     while the accumulated motion is below ``margin``.
 
-    Searching two neighbours costs about 1.3x one with pykdtree and 1.6x with the numba tree (271k-point
-    Kinect frame: 48 ms against 30 ms), so while the points still move a lot (early ICP iterations) a plain
-    one-neighbour search is cheaper: the certificate is switched on when, on a sample of up to ``sample``
-    points (runs of consecutive rows), it would have passed for more than ``min_pass + 0.1`` of them over the
-    last step, and off again when fewer than ``min_pass`` of the queries pass (with a re-search at 1.3-1.6x
-    and ~10 % bookkeeping, it pays from about 35-40 % passing). This choice changes the speed only; every
-    answer is the exact nearest neighbour.
+    Searching two neighbours costs more than searching one (about 1.3-1.6x, depending on the backend), so
+    while the points still move a lot (early ICP iterations) a plain one-neighbour search is cheaper: the
+    certificate is switched on when, on a sample of up to ``sample`` points (runs of consecutive rows), it would
+    have passed for more than ``min_pass + 0.1`` of them over the last step, and off again when fewer than
+    ``min_pass`` of the queries pass (with a re-search at 1.3-1.6x and ~10 % bookkeeping, it pays from about
+    35-40 % passing). This choice changes the speed only; every answer is the exact nearest neighbour.
 
     Args:
         tree: the :class:`KdTree` of the target.
@@ -248,23 +216,10 @@ class TrackedNearest:
         tracking = self._j is not None and self._prev is not None and self._prev.shape == p.shape
         if tracking:
             j, lower = self._j, self._lower
-        if tracking and _certify is not None:
-            d2, redo = _certify(p, self._prev, j, lower, self.tree.points, n, self.max_distance)
+        if tracking and _kernels.certify is not None:
+            d2, redo = _kernels.certify(p, self._prev, j, lower, self.tree.points, n, self.max_distance)
         elif tracking:
-            step = p - self._prev
-            lower -= np.sqrt(np.einsum("ij,ij->i", step, step))
-            hit = j < n
-            all_hit = bool(hit.all())
-            e = np.take(self.tree.points, j if all_hit else np.where(hit, j, 0), axis=0)
-            np.subtract(p, e, out=e)
-            d2 = np.einsum("ij,ij->i", e, e)
-            if all_hit:  # lower <= 0 certifies nothing: clamp it to 0, and d2 < 0 is never true
-                bound2 = np.maximum(lower, 0.0)
-                ok = d2 < np.multiply(bound2, bound2, out=bound2)
-            else:
-                d2[~hit] = np.inf
-                ok = np.where(hit, (lower > 0) & (d2 < lower * lower), lower > self.max_distance)
-            redo = np.flatnonzero(~ok)
+            d2, redo = _certify_numpy(p, self._prev, j, lower, self.tree.points, n, self.max_distance)
         if tracking:
             if redo.size and final:
                 d2r, jr = self.tree.query(p[redo], k=1, max_distance=self.max_distance, squared=True)
@@ -296,3 +251,21 @@ class TrackedNearest:
                 idx[gated] = n
                 d2 = np.where(gated, np.inf, d2)
         return d2, idx
+
+
+def _certify_numpy(p, prev, j, lower, points, n, max_distance):
+    """The numpy twin of :func:`rbot_registration._kernels.certify_loop` (same arguments, same answer)."""
+    step = p - prev
+    lower -= np.sqrt(np.einsum("ij,ij->i", step, step))
+    hit = j < n
+    all_hit = bool(hit.all())
+    e = np.take(points, j if all_hit else np.where(hit, j, 0), axis=0)
+    np.subtract(p, e, out=e)
+    d2 = np.einsum("ij,ij->i", e, e)
+    if all_hit:  # lower <= 0 certifies nothing: clamp it to 0, and d2 < 0 is never true
+        bound2 = np.maximum(lower, 0.0)
+        ok = d2 < np.multiply(bound2, bound2, out=bound2)
+    else:
+        d2[~hit] = np.inf
+        ok = np.where(hit, (lower > 0) & (d2 < lower * lower), lower > max_distance)
+    return d2, np.flatnonzero(~ok)

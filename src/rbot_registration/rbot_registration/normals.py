@@ -5,24 +5,18 @@ For each point, the normal is the eigenvector of the smallest eigenvalue of the 
 nearest, optionally only those within ``radius`` (Open3D's ``KDTreeSearchParamHybrid(radius, max_nn=k)``;
 without a radius it is ``KDTreeSearchParamKNN(k)``).
 
-One kd-tree query for all points, in chunks to bound memory; then, with numba installed, one compiled parallel
-pass per chunk (:func:`_normals_loop`: each point's mean, scatter matrix and closed-form smallest eigenpair),
-else numpy: covariance stacks by ``np.matmul`` and the batched closed form :func:`smallest_eigenpairs`. Both
-paths use the same formulas and give the same normals to rounding. The sign of a PCA normal is arbitrary; we
-orient every normal towards a viewpoint (the sensor origin by default), as PCL does, so normals of a scan face
+One kd-tree query for all points, in chunks to bound memory; then, with numba installed, one compiled parallel pass per
+chunk (:func:`rbot_registration._kernels.normals_loop`: each point's mean, scatter matrix and closed-form smallest
+eigenpair), else numpy: covariance stacks by ``np.matmul`` and the batched closed form :func:`smallest_eigenpairs`. Both
+paths use the same formulas and give the same normals to rounding. The sign of a PCA normal is arbitrary; we orient
+every normal towards a viewpoint (the sensor origin by default), as PCL does, so normals of a scan face
 the camera.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-try:  # pragma: no cover - which branch runs depends on the environment
-    import numba as _numba
-except ImportError:  # pragma: no cover
-    _numba = None
-
+from . import _kernels
 from .errors import EmptyInputError, RegistrationError
 from .kdtree import KdTree
 from .preprocess import as_points
@@ -38,7 +32,7 @@ def smallest_eigenpairs(cov: np.ndarray):
     Eigenvalues by the trigonometric solution of the characteristic cubic (Smith 1961): with
     ``q = tr(A)/3``, ``p = sqrt(tr((A - qI)²)/6)``, ``B = (A - qI)/p`` and ``φ = acos(det(B)/2)/3``, the
     smallest is ``q + 2p·cos(φ + 2π/3)``. The eigenvector is the largest cross product of two rows of
-    ``A - λI`` (they span the plane orthogonal to it). About 5x faster than ``np.linalg.eigh`` on a stack.
+    ``A - λI`` (they span the plane orthogonal to it). (A stack of closed forms: cheaper than ``np.linalg.eigh``.)
 
     Returns:
         ``(lam (c,), vec (c, 3), ok (c,) bool)``; ``ok`` is False where the two smallest eigenvalues coincide
@@ -68,77 +62,6 @@ def smallest_eigenpairs(cov: np.ndarray):
     scale = np.maximum(np.abs(q) * 3.0, np.finfo(float).tiny)
     ok = (p > 0) & (mid - lam > 1e-12 * scale) & (size > 0)
     return lam, vec, ok
-
-
-def _normals_loop(pts, idx, n, normals, curvature):
-    """Normals of a chunk in one pass (compiled by numba, parallel over rows): for row ``i``, the neighbours
-    ``idx[i]`` (entries ``n`` are misses), their mean and scatter matrix (two passes, centred in the second),
-    and its smallest eigenpair by the closed form of :func:`smallest_eigenpairs` (same formulas, per matrix).
-    Writes ``normals[i]`` (NaN where fewer than 3 neighbours or no unique normal) and ``curvature[i]``."""
-    m, k = idx.shape
-    for i in _prange(m):
-        c = 0
-        s0 = s1 = s2 = 0.0
-        for a in range(k):
-            j = idx[i, a]
-            if j < n:
-                s0 += pts[j, 0]
-                s1 += pts[j, 1]
-                s2 += pts[j, 2]
-                c += 1
-        normals[i, 0] = normals[i, 1] = normals[i, 2] = curvature[i] = np.nan
-        if c < 3:
-            continue
-        m0, m1, m2 = s0 / c, s1 / c, s2 / c
-        a00 = a01 = a02 = a11 = a12 = a22 = 0.0
-        for a in range(k):
-            j = idx[i, a]
-            if j < n:
-                d0, d1, d2 = pts[j, 0] - m0, pts[j, 1] - m1, pts[j, 2] - m2
-                a00 += d0 * d0
-                a01 += d0 * d1
-                a02 += d0 * d2
-                a11 += d1 * d1
-                a12 += d1 * d2
-                a22 += d2 * d2
-        q = (a00 + a11 + a22) / 3.0
-        b00, b11, b22 = a00 - q, a11 - q, a22 - q
-        p2 = (b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0
-        p = math.sqrt(p2)
-        if not p > 0.0:
-            continue
-        det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
-        r = min(1.0, max(-1.0, det / (2.0 * p2 * p)))
-        phi = math.acos(r) / 3.0
-        lam = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
-        mid = q + 2.0 * p * math.cos(phi - 2.0 * math.pi / 3.0)
-        if not mid - lam > 1e-12 * max(abs(q) * 3.0, 2.2250738585072014e-308):
-            continue
-        # rows of A - lam I; the eigenvector is their largest cross product
-        r00, r11, r22 = a00 - lam, a11 - lam, a22 - lam
-        x0, x1, x2 = a01 * a12 - a02 * r11, a02 * a01 - r00 * a12, r00 * r11 - a01 * a01  # row0 x row1
-        y0, y1, y2 = a01 * r22 - a02 * a12, a02 * a02 - r00 * r22, r00 * a12 - a01 * a02  # row0 x row2
-        z0, z1, z2 = r11 * r22 - a12 * a12, a12 * a02 - a01 * r22, a01 * a12 - r11 * a02  # row1 x row2
-        nx, ny, nz = x0 * x0 + x1 * x1 + x2 * x2, y0 * y0 + y1 * y1 + y2 * y2, z0 * z0 + z1 * z1 + z2 * z2
-        if nx >= ny and nx >= nz:
-            v0, v1, v2, size = x0, x1, x2, nx
-        elif ny >= nz:
-            v0, v1, v2, size = y0, y1, y2, ny
-        else:
-            v0, v1, v2, size = z0, z1, z2, nz
-        if not size > 0.0:
-            continue
-        size = math.sqrt(size)
-        normals[i, 0], normals[i, 1], normals[i, 2] = v0 / size, v1 / size, v2 / size
-        curvature[i] = lam / (a00 + a11 + a22)
-
-
-if _numba is not None:  # pragma: no cover - which branch runs depends on the environment
-    _prange = _numba.prange
-    _normals = _numba.njit(parallel=True, cache=True, nogil=True)(_normals_loop)
-else:  # pragma: no cover
-    _prange = range
-    _normals = None
 
 
 def estimate_normals(points, k: int = 30, radius: float | None = None, viewpoint=(0.0, 0.0, 0.0),
@@ -182,29 +105,35 @@ def estimate_normals(points, k: int = 30, radius: float | None = None, viewpoint
     for start in range(0, n, _CHUNK):
         stop = min(start + _CHUNK, n)
         dist, idx = tree.query(pts[start:stop], k=k, max_distance=bound, squared=True)
-        if _normals is not None:
-            _normals(pts, idx, n, normals[start:stop], curvature[start:stop])
+        if _kernels.normals is not None:
+            _kernels.normals(pts, idx, n, normals[start:stop], curvature[start:stop])
             continue
-        if radius is None:  # k <= n nearest: always k of them
-            count = np.full(stop - start, k)
-            nbr = np.take(pts, idx, axis=0)  # (c, k, 3)
-            centred = nbr - nbr.mean(axis=1, keepdims=True)
-        else:
-            found = np.isfinite(dist)  # misses carry distance inf and index n
-            count = found.sum(axis=1)
-            nbr = np.take(pts, np.where(found, idx, 0), axis=0)
-            w = found[:, :, None]
-            mean = (nbr * w).sum(axis=1, keepdims=True) / np.maximum(count, 1)[:, None, None]
-            centred = (nbr - mean) * w
-        cov = np.matmul(centred.transpose(0, 2, 1), centred)  # (c, 3, 3) scatter matrices
-        lam, nrm, ok = smallest_eigenpairs(cov)
-        bad = (count < 3) | ~ok
-        nrm[bad] = np.nan
-        normals[start:stop] = nrm
-        with np.errstate(invalid="ignore", divide="ignore"):
-            curvature[start:stop] = np.where(bad, np.nan, lam / np.trace(cov, axis1=1, axis2=2))
+        _normals_numpy(pts, dist, idx, radius is not None, normals[start:stop], curvature[start:stop])
     if viewpoint is not None:
         view = np.asarray(viewpoint, dtype=np.float64).reshape(3)
         flip = np.einsum("ij,ij->i", normals, view - pts) < 0
         normals[flip] *= -1.0
     return (normals, curvature) if return_curvature else normals
+
+
+def _normals_numpy(pts, dist, idx, bounded: bool, normals, curvature) -> None:
+    """The numpy twin of :func:`rbot_registration._kernels.normals_loop` for one chunk of neighbour lists
+    ``idx`` (c, k) with squared distances ``dist`` (misses: inf, index n); writes ``normals`` and ``curvature``."""
+    if not bounded:  # k <= n nearest: always k of them
+        count = np.full(idx.shape[0], idx.shape[1])
+        nbr = np.take(pts, idx, axis=0)  # (c, k, 3)
+        centred = nbr - nbr.mean(axis=1, keepdims=True)
+    else:
+        found = np.isfinite(dist)
+        count = found.sum(axis=1)
+        nbr = np.take(pts, np.where(found, idx, 0), axis=0)
+        w = found[:, :, None]
+        mean = (nbr * w).sum(axis=1, keepdims=True) / np.maximum(count, 1)[:, None, None]
+        centred = (nbr - mean) * w
+    cov = np.matmul(centred.transpose(0, 2, 1), centred)  # (c, 3, 3) scatter matrices
+    lam, nrm, ok = smallest_eigenpairs(cov)
+    bad = (count < 3) | ~ok
+    nrm[bad] = np.nan
+    normals[:] = nrm
+    with np.errstate(invalid="ignore", divide="ignore"):
+        curvature[:] = np.where(bad, np.nan, lam / np.trace(cov, axis1=1, axis2=2))

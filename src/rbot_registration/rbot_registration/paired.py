@@ -232,7 +232,8 @@ def _check_weights(weights, n: int) -> np.ndarray:
     if w.shape != (n,):
         raise InvalidWeightsError(f"weights must have shape ({n},), got {np.shape(weights)}")
     if not np.isfinite(w).all():
-        raise InvalidWeightsError(f"weights must be finite, got non-finite at {np.flatnonzero(~np.isfinite(w))[:10].tolist()}")
+        bad = np.flatnonzero(~np.isfinite(w))[:10].tolist()
+        raise InvalidWeightsError(f"weights must be finite, got non-finite at {bad}")
     if (w < 0).any():
         raise InvalidWeightsError(f"weights must be >= 0, got min {w.min():g} at index {int(np.argmin(w))}")
     total = w.sum()
@@ -429,7 +430,8 @@ def _check_batched(model, measured, weights):
             raise InvalidWeightsError(f"weights must be >= 0, got min {w.min():g}")
         tot = w.sum(axis=1, keepdims=True)
         if not (tot > 0).all():
-            raise InvalidWeightsError(f"weights are all zero in problem(s) {np.flatnonzero(tot[:, 0] <= 0)[:10].tolist()}")
+            zero = np.flatnonzero(tot[:, 0] <= 0)[:10].tolist()
+            raise InvalidWeightsError(f"weights are all zero in problem(s) {zero}")
         w = w / tot
     return m, q, w
 

@@ -9,12 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import _kernels
 from .errors import EmptyInputError, RegistrationError
-
-try:  # pragma: no cover - which branch runs depends on the environment
-    import numba as _numba
-except ImportError:  # pragma: no cover
-    _numba = None
 
 __all__ = ["as_points", "finite_rows", "remove_nonfinite", "voxel_downsample"]
 
@@ -37,8 +33,9 @@ def as_points(points, name: str = "points") -> np.ndarray:
 def finite_rows(arr: np.ndarray) -> np.ndarray:
     """(N,) bool: rows of an (N, 3) float array with no NaN or infinity.
 
-    Fast path: a NaN or infinity makes the row sum non-finite (10x quicker than ``isfinite(...).all(axis=1)``);
-    only rows whose sum is not finite (which also catches finite rows whose sum overflows) are checked exactly.
+    Fast path: a NaN or infinity makes the row sum non-finite (one product instead of the (N, 3) temporaries of
+    ``isfinite(...).all(axis=1)``); only rows whose sum is not finite (which also catches finite rows whose sum
+    overflows) are checked exactly.
     """
     mask = np.isfinite(arr @ np.ones(arr.shape[1]))
     if not mask.all():
@@ -48,7 +45,7 @@ def finite_rows(arr: np.ndarray) -> np.ndarray:
 
 
 def _column_min_max(arr: np.ndarray):
-    """Per-column min and max (column by column: much faster than ``min(axis=0)`` on an (N, 3) array)."""
+    """Per-column min and max (column by column: contiguous passes, where ``min(axis=0)`` strides)."""
     lo = np.array([arr[:, j].min() for j in range(arr.shape[1])])
     hi = np.array([arr[:, j].max() for j in range(arr.shape[1])])
     return lo, hi
@@ -66,66 +63,8 @@ def remove_nonfinite(points, return_mask: bool = False):
     """
     arr = as_points(points)
     mask = finite_rows(arr)
-    kept = arr.copy() if mask.all() else arr[mask]  # a copy either way (a plain one is 3x quicker)
+    kept = arr.copy() if mask.all() else arr[mask]  # a copy either way (a plain copy is cheaper than a mask)
     return (kept, mask) if return_mask else kept
-
-
-def _voxel_groups_loop(arr, origin, voxel_size, dims):
-    """The voxel grouping in one pass (compiled by numba when it is installed): integer cell of each point,
-    its voxel found in an open-addressing hash table of the packed cell keys, then the voxels numbered in key
-    order and the centroids summed point by point (the same sums in the same order as ``np.bincount``)."""
-    n = arr.shape[0]
-    size = 1
-    while size < 2 * n:
-        size *= 2
-    mask = size - 1
-    table_key = np.full(size, -1, dtype=np.int64)
-    table_id = np.empty(size, dtype=np.int64)
-    first = np.empty(n, dtype=np.int64)
-    unique_keys = np.empty(n, dtype=np.int64)
-    m = 0
-    last_key, last_id = np.int64(-1), np.int64(0)
-    for i in range(n):
-        c0 = np.int64((arr[i, 0] - origin[0]) / voxel_size)
-        c1 = np.int64((arr[i, 1] - origin[1]) / voxel_size)
-        c2 = np.int64((arr[i, 2] - origin[2]) / voxel_size)
-        key = (c0 * dims[1] + c1) * dims[2] + c2
-        if key == last_key:  # neighbours in a scan share voxels: skip the table
-            first[i] = last_id
-            continue
-        h = (key * np.int64(-7046029254386353131)) >> np.int64(20)  # Fibonacci hashing
-        slot = h & mask
-        while table_key[slot] != -1 and table_key[slot] != key:
-            slot = (slot + 1) & mask
-        if table_key[slot] == -1:
-            table_key[slot] = key
-            table_id[slot] = m
-            unique_keys[m] = key
-            m += 1
-        last_key, last_id = key, table_id[slot]
-        first[i] = last_id
-    order = np.argsort(unique_keys[:m])
-    rank = np.empty(m, dtype=np.int64)
-    for j in range(m):
-        rank[order[j]] = j
-    inverse = np.empty(n, dtype=np.int64)
-    sums = np.zeros((m, 3))
-    counts = np.zeros(m)
-    for i in range(n):
-        v = rank[first[i]]
-        inverse[i] = v
-        sums[v, 0] += arr[i, 0]
-        sums[v, 1] += arr[i, 1]
-        sums[v, 2] += arr[i, 2]
-        counts[v] += 1.0
-    for j in range(m):
-        sums[j, 0] /= counts[j]
-        sums[j, 1] /= counts[j]
-        sums[j, 2] /= counts[j]
-    return sums, inverse
-
-
-_voxel_groups = _numba.njit(cache=True, nogil=True)(_voxel_groups_loop) if _numba is not None else None
 
 
 def voxel_downsample(points, voxel_size: float, return_inverse: bool = False):
@@ -134,7 +73,7 @@ def voxel_downsample(points, voxel_size: float, return_inverse: bool = False):
     The grid is anchored as Open3D's ``voxel_down_sample`` anchors it (origin at the cloud's minimum corner
     minus half a voxel), so the two give the same voxels; the output order differs (ours is sorted by voxel
     key, Open3D's follows a hash map). With numba installed: one compiled pass with a hash table of the integer
-    voxel keys (``_voxel_groups_loop``; ~1.5x faster on a Kinect frame at 1 cm). Else vectorised numpy: a
+    voxel keys (:func:`rbot_registration._kernels.voxel_groups_loop`). Else vectorised numpy: a
     per-cell count when the grid is small enough (no sort), else one ``np.unique``; ``np.bincount`` sums. Both
     give the same voxels, order and sums.
 
@@ -163,9 +102,15 @@ def voxel_downsample(points, voxel_size: float, return_inverse: bool = False):
     lo, hi = _column_min_max(arr)
     origin = lo - 0.5 * voxel_size
     dims = ((hi - origin) / voxel_size).astype(np.int64) + 1
-    if _voxel_groups is not None and float(np.prod(dims.astype(np.float64))) < 2.0**62:
-        centroids, inverse = _voxel_groups(np.ascontiguousarray(arr), origin, float(voxel_size), dims)
+    if _kernels.voxel_groups is not None and float(np.prod(dims.astype(np.float64))) < 2.0**62:
+        centroids, inverse = _kernels.voxel_groups(np.ascontiguousarray(arr), origin, float(voxel_size), dims)
         return (centroids, inverse) if return_inverse else centroids
+    centroids, inverse = _voxel_groups_numpy(arr, origin, float(voxel_size), dims)
+    return (centroids, inverse) if return_inverse else centroids
+
+
+def _voxel_groups_numpy(arr, origin, voxel_size: float, dims):
+    """The numpy twin of :func:`rbot_registration._kernels.voxel_groups_loop`: (V, 3) centroids, inverse (N,)."""
     # Per axis, on contiguous columns; >= 0, so truncation is the floor. The largest cell index is that of
     # the largest coordinate (subtraction and division are monotone), so the grid's extent needs no pass.
     cells = [((arr[:, axis] - origin[axis]) / voxel_size).astype(np.int64) for axis in range(3)]
@@ -192,4 +137,4 @@ def voxel_downsample(points, voxel_size: float, return_inverse: bool = False):
     centroids = np.empty((counts.size, 3))
     for axis in range(3):
         centroids[:, axis] = np.bincount(inverse, weights=arr[:, axis], minlength=counts.size) / counts
-    return (centroids, inverse) if return_inverse else centroids
+    return centroids, inverse

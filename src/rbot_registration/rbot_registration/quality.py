@@ -1,0 +1,86 @@
+"""How far to trust an ICP solution: its Gauss–Newton Hessian, covariance, residual variance and degeneracy report.
+
+The Hessian is ``Σ wᵢ Jᵢᵀ Aᵢ Jᵢ`` for a left perturbation ``T ← exp(ξ^) T``, ``ξ = [ω; v]`` in the target frame
+about its origin, with ``Aᵢ`` the point-to-surface information of each match: ``n nᵀ`` when the target has
+normals, ``I − d dᵀ`` for segments, ``I`` for a point cloud without normals. The covariance is ``σ² H⁺``,
+inverting only the constrained directions of the normalised Hessian of
+:func:`~rbot_registration.degeneracy.degeneracy_report` (RBOT101 ch. 2).
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from rbot_kinematics import so3
+
+from .degeneracy import DegeneracyReport, degeneracy_report
+from .matching import Matches
+from .settings import IcpSettings
+from .solvers import cross_rows, p2p_hessian, plane_jacobian
+from .target import Target
+
+__all__ = ["Quality", "quality"]
+
+
+class Quality(NamedTuple):
+    hessian: np.ndarray  # (6, 6), [ω; v] about the target origin
+    covariance: np.ndarray  # (6, 6) σ² H⁺, same order
+    sigma2: float  # residual variance per degree of freedom (m²)
+    report: DegeneracyReport
+
+
+def quality(P: np.ndarray, m: Matches, tgt: Target, settings: IcpSettings) -> Quality:
+    """The quality figures of the matches ``m`` of the moved source ``P`` (N, 3) at the solution."""
+    p = P if m.sel is None else P[m.sel]
+    w = np.ones(p.shape[0]) if m.w is None else m.w
+    wsum = float(w.sum())
+    centroid = w @ p / wsum
+    e = p - centroid
+    length = math.sqrt(max(float(w @ np.einsum("ij,ij->i", e, e)) / wsum, 1e-24))
+    H, r, dof, basis = _hessian(p, w, m, tgt)
+    H = 0.5 * (H + H.T)
+    n_match = p.shape[0]
+    sigma2 = float(np.dot(r, r) if m.w is None else w @ (r * r)) / max(dof, 1) * (n_match / wsum)
+    report = degeneracy_report(H, centroid, length, wsum, settings.degeneracy_threshold, basis)
+    return Quality(H, _covariance(report, sigma2, wsum, settings.degeneracy_threshold), sigma2, report)
+
+
+def _hessian(p: np.ndarray, w: np.ndarray, m: Matches, tgt: Target):
+    """(H, residuals, degrees of freedom, basis label) of the matched source points ``p`` (n, 3)."""
+    n_match = p.shape[0]
+    if m.rows is not None:  # point-to-plane matches: finite normals, residuals at hand
+        cross_rows(m.pT, m.rows[3:6], m.rows[:3])
+        J = m.rows[:6]  # [p × n; n]
+        return (J if m.w is None else J * w) @ J.T, m.r, n_match - 6, "point-to-plane"
+    if tgt.kind in ("points", "mesh") and tgt.normals is not None:  # point-to-point against a target with normals
+        nT = np.ascontiguousarray(tgt.normals[m.feature].T)
+        if not np.isfinite(nT).all():
+            nT = np.where(np.isfinite(nT), nT, 0.0)
+        pT = np.ascontiguousarray(p.T)
+        J = plane_jacobian(pT, nT)
+        r = np.einsum("ij,ij->j", pT - m.q.T, nT)
+        return (J if m.w is None else J * w) @ J.T, r, n_match - 6, "point-to-plane"
+    if tgt.kind == "segments":
+        d = tgt.directions[m.feature]
+        u = plane_jacobian(np.ascontiguousarray(p.T), np.ascontiguousarray(d.T))  # Jᵢᵀ d = [p × d; d]
+        e = p - m.q
+        r = np.sqrt(np.maximum((e * e).sum(axis=1) - np.einsum("ij,ij->i", e, d) ** 2, 0.0))
+        return p2p_hessian(p, w) - (u * w) @ u.T, r, 2 * n_match - 6, "point-to-line"
+    basis = "point-to-point (target without normals: sliding along a surface is not seen)"
+    return p2p_hessian(p, w), np.sqrt(m.d2), 3 * n_match - 6, basis
+
+
+def _covariance(report: DegeneracyReport, sigma2: float, wsum: float, threshold: float) -> np.ndarray:
+    """``σ² H⁺`` over origin twists ``[ω; v]``, from the constrained eigen-directions of the normalised Hessian
+    (the map back from normalised coordinates ``[L·ω; v_c]`` is ``M = A⁻¹ S`` of
+    :func:`~rbot_registration.degeneracy.normalised_hessian`)."""
+    keep = report.eigenvalues > threshold * report.eigenvalues[-1]
+    V = report.eigenvectors[:, keep]
+    hn_pinv = (V / report.eigenvalues[keep]) @ V.T
+    a_inv = np.eye(6)
+    a_inv[3:, :3] = so3.hat(report.centroid)
+    M = a_inv @ np.diag([1.0 / report.length_scale] * 3 + [1.0] * 3)
+    cov = sigma2 * (M @ hn_pinv @ M.T) / wsum
+    return 0.5 * (cov + cov.T)
