@@ -17,8 +17,18 @@ from hypothesis import strategies as st
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
-from rbot_msgs_py.pointcloud2 import (PointCloudError, array_to_cloud, cloud_to_array, cloud_to_xyz, create_cloud,
-                                      create_cloud_xyz, fiducials_from_cloud, pack_rgb, unpack_rgb, unpack_rgba)
+from rbot_msgs_py.pointcloud2 import (
+    PointCloudError,
+    array_to_cloud,
+    cloud_to_array,
+    cloud_to_xyz,
+    create_cloud,
+    create_cloud_xyz,
+    fiducials_from_cloud,
+    pack_rgb,
+    unpack_rgb,
+    unpack_rgba,
+)
 
 # datatype -> (struct code, size), from the PointField message definition (not from the module under test)
 STRUCT = {1: ("b", 1), 2: ("B", 1), 3: ("h", 2), 4: ("H", 2), 5: ("i", 4), 6: ("I", 4), 7: ("f", 4), 8: ("d", 8)}
@@ -362,3 +372,132 @@ def test_cloud_ids_from_an_id_field_or_the_index() -> None:
     arr["id"] = [0.5, 1, 2]
     with pytest.raises(PointCloudError, match="non-negative integers"):
         fiducials_from_cloud(array_to_cloud(arr))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# sensor_msgs_py's reading interface (read_points, read_points_numpy, read_points_list)
+# ---------------------------------------------------------------------------------------------------------------
+# sensor_msgs_py is not installable here (no wheel). The reference below is its documented behaviour (Jazzy,
+# sensor_msgs_py 5.3: count-k fields read as name_0..name_{k-1}, unnamed fields as unnamed_field_<i>, skip_nans
+# drops points with a NaN in any selected field, uvs are flat indices applied after skip_nans) built on the
+# struct decoder above, which shares no code with rbot_msgs_py.
+
+def reference_read_points(msg, field_names=None, skip_nans=False, uvs=None) -> list[tuple[str, list]]:
+    """[(field name, values over points)] in the order read_points returns, from reference_decode."""
+    named = [PointField(name=f.name or f"unnamed_field_{i}", offset=f.offset, datatype=f.datatype, count=f.count)
+             for i, f in enumerate(msg.fields)]
+    renamed = make_msg(named, bytes(msg.data), width=msg.width, height=msg.height, point_step=msg.point_step,
+                       row_step=msg.row_step, big=msg.is_bigendian)
+    ref = reference_decode(renamed)
+    columns = []
+    for f in named:
+        v = ref[f.name].reshape(msg.width * msg.height, *(() if f.count == 1 else (f.count,)))
+        columns += [(f.name, v.tolist())] if f.count == 1 else [(f"{f.name}_{a}", v[:, a].tolist())
+                                                                 for a in range(f.count)]
+    if field_names is not None:
+        by_name = dict(columns)
+        columns = [(n, by_name[n]) for n in field_names]
+    rows = list(range(msg.width * msg.height))
+    if skip_nans:
+        rows = [r for r in rows if not any(isinstance(c[r], float) and math.isnan(c[r]) for _, c in columns)]
+    if uvs is not None:
+        rows = [rows[i] for i in uvs]
+    return [(n, [c[r] for r in rows]) for n, c in columns]
+
+
+def _assert_read_points_match(got: np.ndarray, want: list[tuple[str, list]]) -> None:
+    assert list(got.dtype.names) == [n for n, _ in want]
+    for name, values in want:
+        np.testing.assert_array_equal(np.asarray(got[name]).reshape(-1).astype(np.float64),
+                                      np.asarray(values, dtype=np.float64), err_msg=name)
+
+
+@NAN_CAST
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(layouts(), st.booleans(), st.data())
+def test_read_points_matches_the_documented_sensor_msgs_py_result(msg, skip_nans, data):
+    from rbot_msgs_py.pointcloud2 import read_points
+
+    before = bytes(msg.data)
+    names = [n for n, _ in reference_read_points(msg)]
+    field_names = data.draw(st.one_of(st.none(), st.permutations(names).flatmap(
+        lambda p: st.integers(1, len(p)).map(lambda k: p[:k]))))
+    n_rows = len(reference_read_points(msg, field_names, skip_nans)[0][1])
+    uvs = data.draw(st.one_of(st.none(), st.lists(st.integers(0, n_rows - 1), max_size=5) if n_rows else st.none()))
+    got = read_points(msg, field_names=field_names, skip_nans=skip_nans, uvs=uvs)
+    _assert_read_points_match(got, reference_read_points(msg, field_names, skip_nans, uvs))
+    assert bytes(msg.data) == before  # sensor_msgs_py byteswaps big-endian messages in place; we never do
+
+
+def _lidar_like(big: bool, row_pad: int = 0):
+    """A 3 x 2 organized cloud: x, y, z FLOAT32, intensity FLOAT32, ring UINT16, a NaN point, packed by hand."""
+    rows = [(1.0, 2.0, 3.0, 10.0, 1), (math.nan, math.nan, math.nan, 0.0, 2), (4.0, 5.0, 6.0, 11.0, 3),
+            (7.0, 8.0, 9.0, 12.0, 4), (-1.0, -2.0, -3.0, 13.0, 5), (0.5, 0.25, 0.125, 14.0, 6)]
+    e = ">" if big else "<"
+    step, width, height = 20, 2, 3
+    data = b""
+    for r in range(height):
+        data += b"".join(struct.pack(e + "ffffH2x", *rows[r * width + c]) for c in range(width)) + b"\xee" * row_pad
+    fields = [PointField(name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate(("x", "y", "z",
+                                                                                          "intensity"))]
+    fields.append(PointField(name="ring", offset=16, datatype=PointField.UINT16, count=1))
+    return make_msg(fields, data, width=width, height=height, point_step=step, row_step=step * width + row_pad,
+                    big=big), rows
+
+
+@pytest.mark.parametrize("big", [False, True])
+@pytest.mark.parametrize("row_pad", [0, 6])
+def test_read_points_numpy_list_and_organized_shape(big, row_pad):
+    from rbot_msgs_py.pointcloud2 import read_points, read_points_list, read_points_numpy
+
+    msg, rows = _lidar_like(big, row_pad)
+    before = bytes(msg.data)
+    xyz = read_points_numpy(msg, field_names=["x", "y", "z"], skip_nans=True)
+    np.testing.assert_array_equal(xyz, np.array([r[:3] for r in rows if not math.isnan(r[0])], np.float32))
+    grid = read_points(msg, reshape_organized_cloud=True)
+    assert grid.shape == (3, 2)  # (height, width); sensor_msgs_py gives (width, height)
+    assert grid[1, 0]["ring"] == 3 and grid[2, 1]["x"] == np.float32(0.5)  # row 1, column 0 is point 2
+    assert read_points_numpy(msg, ["z", "x"], reshape_organized_cloud=True).shape == (3, 2, 2)
+    points = read_points_list(msg, field_names=["ring", "intensity"], uvs=[5, 0])
+    assert [type(p).__name__ for p in points] == ["Point", "Point"]
+    assert [(p.ring, p.intensity) for p in points] == [(6, 14.0), (1, 10.0)]
+    assert bytes(msg.data) == before
+    if not big:
+        assert not read_points(msg).flags.writeable or row_pad  # a view onto the message cannot write it
+
+
+def test_read_points_errors_are_value_errors_not_asserts():
+    from rbot_msgs_py.pointcloud2 import read_points, read_points_numpy
+
+    msg, _ = _lidar_like(False)
+    with pytest.raises(PointCloudError, match=r"\['nope'\] are not in the cloud"):
+        read_points(msg, field_names=["x", "nope"])
+    with pytest.raises(PointCloudError, match="one datatype"):
+        read_points_numpy(msg)  # float32 and uint16 fields together
+    with pytest.raises(PointCloudError, match="PointCloud2"):
+        read_points(b"not a cloud")
+    with pytest.raises(PointCloudError, match="reshape_organized_cloud"):
+        read_points(msg, skip_nans=True, reshape_organized_cloud=True)
+
+
+def test_skip_nans_does_not_trust_a_false_is_dense():
+    from rbot_msgs_py.pointcloud2 import read_points
+
+    msg, rows = _lidar_like(False)
+    msg.is_dense = True  # a wrong claim: point 1 is NaN
+    assert read_points(msg, skip_nans=True).shape == (5,)
+
+
+@pytest.mark.parametrize("where", ["intensity", "normal", "x"])
+def test_is_dense_false_when_any_float_field_holds_a_nan(where):
+    fields = [PointField(name="x", offset=0, datatype=7, count=1), PointField(name="y", offset=4, datatype=7, count=1),
+              PointField(name="z", offset=8, datatype=7, count=1),
+              PointField(name="intensity", offset=12, datatype=7, count=1),
+              PointField(name="normal", offset=16, datatype=8, count=3)]
+    pts = np.ones((4, 7))
+    column = {"x": 0, "intensity": 3, "normal": 5}[where]  # normal_1: a count-3 field's middle value
+    assert create_cloud("f", fields, pts).is_dense
+    pts[2, column] = np.nan
+    assert not create_cloud("f", fields, pts).is_dense
+    no_xyz = [PointField(name="normal", offset=0, datatype=8, count=3)]
+    assert not create_cloud("f", no_xyz, np.array([[0.0, np.nan, 1.0]])).is_dense

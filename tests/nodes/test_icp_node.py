@@ -14,12 +14,11 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TransformStamped
+from node_probe import FIXTURES, diag_status, diag_values, node_argv, node_running, stamp_ns, tf_matrix, truth
+from rosbags.highlevel import AnyReader
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2, PointField
 
-from rosbags.highlevel import AnyReader
-
-from node_probe import FIXTURES, diag_status, diag_values, node_argv, node_running, stamp_ns, tf_matrix, truth
 from rbot_bag.testing import play_and_collect
 from rbot_msgs_py.files import read_pcd, structured_to_xyz
 from rbot_msgs_py.pointcloud2 import cloud_to_xyz, create_cloud_xyz
@@ -206,3 +205,48 @@ def test_parameters_are_validated_on_set(icp_proc, probe) -> None:
         assert not result.successful and result.reason, (name, result)
     assert probe.set_parameters(NODE, {"initial_guess": [0.0, 0.0, 0.0, 0.0, 0.0, 0.1]})[0].successful
     assert probe.set_parameters(NODE, {"max_iterations": 40})[0].successful
+
+
+def test_tf_both_ways_round_and_the_pose_with_covariance(icp_proc, probe, scan0) -> None:
+    """/tf with the model as parent and inverted (the camera keeps its parent), read back from the messages alone;
+    ~/pose is the same pose with a ROS-ordered covariance (the conversion itself: test_msgs_registration_output)."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from node_probe import pose_matrix
+    from tf2_msgs.msg import TFMessage
+
+    from rbot_msgs_py.node_utils import TF_QOS
+
+    tf_items = probe.collect(TFMessage, "/tf", TF_QOS)
+    poses = probe.collect(PoseWithCovarianceStamped, f"/{NODE}/pose")
+    pub = probe.publisher(PointCloud2, SCAN, 10)
+    probe.wait_matched(pub)
+    xyz, shape, T = _moved(scan0)
+    T_model_cam = np.linalg.inv(T)
+    stamp = 40_000_000_000_000
+
+    def on_tf(params: dict):
+        nonlocal stamp
+        assert all(r.successful for r in probe.set_parameters(NODE, params))
+        stamp += 10**9
+        got = probe.publish_until(
+            pub, create_cloud_xyz(xyz, "cam", stamp, organized_shape=shape),
+            lambda: [t for _, m in tf_items for t in m.transforms if stamp_ns(t) == stamp], 30, f"/tf for {params}")
+        return got[0]
+
+    try:
+        t = on_tf({"publish_tf": True, "invert_tf": False})
+        assert (t.header.frame_id, t.child_frame_id) == ("model", "cam")
+        dt, dr = _err(tf_matrix(t) @ T)
+        assert dt <= 1e-3 and dr <= 0.1
+        pose = probe.wait_for(lambda: [m for _, m in poses if stamp_ns(m) == stamp], 10, "~/pose")[0]
+        assert pose.header.frame_id == "model"
+        np.testing.assert_allclose(pose_matrix(pose.pose.pose), tf_matrix(t), atol=1e-9)
+        C = np.array(pose.pose.covariance).reshape(6, 6)
+        assert np.isfinite(C).all() and np.allclose(C, C.T) and (np.diag(C) > 0).all()
+        assert np.linalg.eigvalsh(C).min() > -1e-12 * np.abs(C).max()  # positive semi-definite
+        t_inv = on_tf({"invert_tf": True})
+        assert (t_inv.header.frame_id, t_inv.child_frame_id) == ("cam", "model")
+        dt, dr = _err(T_model_cam @ tf_matrix(t_inv))
+        assert dt <= 1e-3 and dr <= 0.1
+    finally:
+        assert all(r.successful for r in probe.set_parameters(NODE, {"publish_tf": False, "invert_tf": False}))

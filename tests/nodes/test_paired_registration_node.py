@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray, TransformStamped
+from node_probe import FIXTURES, diag_status, diag_values, node_argv, node_running, stamp_ns, tf_matrix, truth
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Float64
 
-from node_probe import FIXTURES, diag_status, diag_values, node_argv, node_running, stamp_ns, tf_matrix, truth
 from rbot_bag.testing import play_and_collect
 from rbot_msgs_py.geometry import numpy_to_pose_array
 from rbot_msgs_py.node_utils import LATCHED_QOS
@@ -220,3 +220,88 @@ def test_parameters_are_validated_on_set(paired, probe) -> None:
         assert not result.successful and result.reason, (name, result)
     assert probe.set_parameters(NODE, {"method": "horn"})[0].successful
     assert probe.set_parameters(NODE, {"method": "kabsch"})[0].successful
+
+
+def _tf_at(items, stamp: int) -> list:
+    """TransformStamped entries of collected TFMessages stamped ``stamp``."""
+    return [t for _, m in items for t in m.transforms if stamp_ns(t) == stamp]
+
+
+
+
+def _static_tf(T: np.ndarray, parent: str, child: str) -> TransformStamped:
+    """A TransformStamped written field by field with scipy's (x, y, z, w) quaternion (not rbot_msgs_py's)."""
+    t = TransformStamped()
+    t.header.frame_id, t.child_frame_id = parent, child
+    t.transform.translation.x, t.transform.translation.y, t.transform.translation.z = (float(v) for v in T[:3, 3])
+    x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+    t.transform.rotation.x, t.transform.rotation.y, t.transform.rotation.z, t.transform.rotation.w = x, y, z, w
+    return t
+
+
+def test_tf_both_ways_round_and_via_base_frame(paired, probe, tracker) -> None:
+    """/tf with the model as parent, inverted (the sensor keeps its parent), and for a base_frame whose link to the
+    sensor comes from /tf_static; every transform is read back from the messages alone."""
+    from tf2_msgs.msg import TFMessage
+    from visualization_msgs.msg import MarkerArray
+
+    from rbot_msgs_py.node_utils import TF_QOS, TF_STATIC_QOS
+
+    tf_items = probe.collect(TFMessage, "/tf", TF_QOS)
+    markers = probe.collect(MarkerArray, f"/{NODE}/markers")
+    pub = probe.publisher(PoseArray, MEASURED, 10)
+    probe.wait_matched(pub)
+    q = _measured(tracker["model"])
+    T_model_tracker = np.linalg.inv(T_TRUE)
+    T_base_tracker = _T([0.0, 0.4, -0.1], [0.3, 0.0, 0.8])  # the tracker mounted on a robot base
+    static = probe.publisher(TFMessage, "/tf_static", TF_STATIC_QOS)
+    stamp = 11_000_000_000_000
+
+    def solved(params: dict) -> list:
+        nonlocal stamp
+        assert all(r.successful for r in probe.set_parameters(NODE, params))
+        stamp += 10**9
+        msg = numpy_to_pose_array(q, frame_id="tracker", stamp_ns=stamp)
+        return probe.publish_until(pub, msg, lambda: _tf_at(tf_items, stamp), 15, f"/tf for {params}")
+
+    try:
+        (t,) = solved({"publish_tf": True, "invert_tf": False})
+        assert (t.header.frame_id, t.child_frame_id) == ("model", "tracker")
+        np.testing.assert_allclose(tf_matrix(t), T_model_tracker, atol=1e-9)
+        (t,) = solved({"invert_tf": True})
+        assert (t.header.frame_id, t.child_frame_id) == ("tracker", "model")
+        np.testing.assert_allclose(tf_matrix(t), T_TRUE, atol=1e-9)
+
+        static.publish(TFMessage(transforms=[_static_tf(T_base_tracker, "base_link", "tracker")]))
+        (t,) = solved({"base_frame": "base_link", "invert_tf": False})
+        assert (t.header.frame_id, t.child_frame_id) == ("model", "base_link")
+        # tf2's composition from the messages alone: model -> base_link -> tracker is the measured pose
+        np.testing.assert_allclose(tf_matrix(t) @ T_base_tracker, T_model_tracker, atol=1e-9)
+        (t,) = solved({"invert_tf": True})
+        assert (t.header.frame_id, t.child_frame_id) == ("base_link", "model")
+        # base_link -> model beside base_link -> tracker: the tracker keeps its one parent
+        np.testing.assert_allclose(np.linalg.inv(T_base_tracker) @ tf_matrix(t), T_TRUE, atol=1e-9)
+    finally:
+        assert all(r.successful for r in probe.set_parameters(
+            NODE, {"publish_tf": False, "invert_tf": False, "base_frame": ""}))
+    arr = probe.wait_for(lambda: [m for _, m in markers if stamp_ns(m.markers[0]) == stamp], 10, "markers")[0]
+    by_ns = {m.ns: np.array([[p.x, p.y, p.z] for p in m.points]) for m in arr.markers}
+    np.testing.assert_allclose(by_ns["model_fiducials"], tracker["model"], atol=1e-12)
+    np.testing.assert_allclose(by_ns["measured_fiducials"], tracker["model"], atol=1e-9)  # exact data: on the model
+    assert by_ns["residuals"].shape == (2 * tracker["model"].shape[0], 3)
+    assert all(m.header.frame_id == "model" for m in arr.markers)
+
+
+def test_publish_tf_off_sends_nothing_on_tf(paired, probe, tracker) -> None:
+    from tf2_msgs.msg import TFMessage
+
+    from rbot_msgs_py.node_utils import TF_QOS
+
+    tf_items = probe.collect(TFMessage, "/tf", TF_QOS)
+    tfs = probe.collect(TransformStamped, TF)
+    pub = probe.publisher(PoseArray, MEASURED, 10)
+    probe.wait_matched(pub)
+    stamp = 12_000_000_000_000
+    probe.publish_until(pub, numpy_to_pose_array(_measured(tracker["model"]), frame_id="tracker", stamp_ns=stamp),
+                        lambda: [m for _, m in tfs if stamp_ns(m) == stamp], 10, "~/transform")
+    assert not _tf_at(tf_items, stamp)

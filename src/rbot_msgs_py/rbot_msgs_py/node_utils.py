@@ -6,6 +6,8 @@
 - :class:`Diagnostics` publishes one ``DiagnosticStatus`` at a time on ``/diagnostics``, stamped with the input
   message's stamp, and :meth:`Diagnostics.reject` is the one way a callback reports bad input: a throttled
   log line (one per error kind per period, with a count of the ones it held back) plus an ERROR status.
+- ``TF_QOS`` / ``TF_STATIC_QOS`` are tf2_ros's QoS for ``/tf`` and ``/tf_static``, for every broadcaster and
+  listener here.
 - :func:`run_node` is the standard ``main()``: ``rclpy.init()``, spin, Ctrl-C and external shutdown are a clean
   exit, a configuration error is one line and exit code 1, and ``destroy_node()`` + ``rclpy.try_shutdown()``
   always run.
@@ -27,7 +29,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, Executor, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -43,6 +45,8 @@ __all__ = [
     "NodeConfigError",
     "Parameters",
     "describe",
+    "TF_QOS",
+    "TF_STATIC_QOS",
     "run_node",
 ]
 
@@ -58,6 +62,12 @@ LATCHED_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+
+#: tf2_ros's broadcaster and listener QoS: /tf reliable, volatile, depth 100; /tf_static transient local.
+TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.VOLATILE)
+TF_STATIC_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def sensor_qos(depth: int) -> QoSProfile:

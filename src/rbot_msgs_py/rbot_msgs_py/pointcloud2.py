@@ -12,6 +12,10 @@ Writing (:func:`array_to_cloud`, :func:`create_cloud`, :func:`create_cloud_xyz`)
 bytes hold the uint32 ``0xAARRGGBB`` (alpha 255 when written here); ``rgba`` may be UINT32 or FLOAT32.
 
 Malformed messages raise :class:`PointCloudError`, naming the problem and the numbers involved.
+
+sensor_msgs_py's reading interface (``read_points``, ``read_points_numpy``, ``read_points_list``) is offered here
+too, so code written against ``sensor_msgs_py.point_cloud2`` ports by changing its import; it lives in
+:mod:`rbot_msgs_py.pointcloud2_compat`, which says where and why its results differ.
 """
 from __future__ import annotations
 
@@ -40,7 +44,12 @@ __all__ = [
     "create_cloud_xyz",
     "array_to_cloud",
     "fiducials_from_cloud",
+    "read_points",  # noqa: F822 (module __getattr__, below)
+    "read_points_numpy",  # noqa: F822
+    "read_points_list",  # noqa: F822
 ]
+_COMPAT = ("read_points", "read_points_numpy", "read_points_list")
+_PACKED_COLOUR = ("rgb", "rgba")
 
 _HOST_BIG = sys.byteorder == "big"
 
@@ -126,10 +135,15 @@ def cloud_to_array(msg: PointCloud2) -> np.ndarray:
     Raises PointCloudError when ``data`` is shorter than ``row_step * height``, ``row_step`` is shorter than
     ``width * point_step``, ``point_step`` is smaller than its fields, or a datatype/count is invalid.
     """
+    return _structured_view(msg, msg.fields)
+
+
+def _structured_view(msg: PointCloud2, fields: Sequence[PointField]) -> np.ndarray:
+    """cloud_to_array of ``msg``'s buffer read with the layout ``fields`` (msg.fields, or a renamed copy)."""
     height, width = int(msg.height), int(msg.width)
     point_step, row_step = int(msg.point_step), int(msg.row_step)
     big = bool(msg.is_bigendian)
-    dtype = dtype_from_fields(msg.fields, point_step, big_endian=big)
+    dtype = dtype_from_fields(fields, point_step, big_endian=big)
     shape = (height, width) if height > 1 else (height * width,)
     if height * width == 0:
         return np.empty(shape, dtype=dtype.newbyteorder("="))
@@ -290,7 +304,8 @@ def create_cloud(
         when ``fields`` is given, a plain ``(N, k)`` / ``(H, W, k)`` array whose columns fill the fields in
         order (a count-c field takes c columns). Values are cast to the field types.
 
-    The cloud is written in host byte order; ``is_dense`` is True iff every x/y/z (when present) is finite.
+    The cloud is written in host byte order; ``is_dense`` is True iff no float field (any count) holds a NaN and
+    every x/y/z (when present) is finite: readers that trust it (sensor_msgs_py's ``skip_nans``) then skip nothing.
     """
     header = _make_header(header_or_frame_id, stamp_ns)
     pts = np.asarray(points)
@@ -343,14 +358,26 @@ def _finish_cloud(header: Header, fields: Sequence[PointField], out: np.ndarray)
     msg.is_bigendian = _HOST_BIG
     msg.point_step = out.dtype.itemsize
     msg.row_step = out.dtype.itemsize * int(width)
-    names = out.dtype.names
-    if all(n in names for n in ("x", "y", "z")) and out.size:
-        _, mask = structured_to_xyz(out, remove_nonfinite=False)
-        msg.is_dense = bool(mask.all())
-    else:
-        msg.is_dense = True
+    msg.is_dense = _is_dense(out)
     msg.data = _bytes_as_message_data(out)
     return msg
+
+
+def _is_dense(points: np.ndarray) -> bool:
+    """No NaN in any float field (sub-array fields too), and x, y, z finite when the layout has them.
+
+    ``rgb``/``rgba`` are left out: PCL packs colour bits into a FLOAT32, and ``0xFFRRGGBB`` (alpha 255) *is* a NaN
+    bit pattern, so a float reading of them says nothing about the point."""
+    names = [n for n in points.dtype.names if n not in _PACKED_COLOUR]
+    if points.size == 0:
+        return True
+    with np.errstate(invalid="ignore"):
+        if any(points[n].dtype.kind == "f" and np.isnan(points[n]).any() for n in names):
+            return False
+    if all(n in names for n in ("x", "y", "z")):
+        _, mask = structured_to_xyz(points, remove_nonfinite=False)
+        return bool(mask.all())
+    return True
 
 
 def array_to_cloud(arr: np.ndarray, frame_id: str = "", stamp_ns: int = 0) -> PointCloud2:
@@ -422,9 +449,10 @@ def create_cloud_xyz(
 def fiducials_from_cloud(msg: PointCloud2, id_field: str = "id") -> tuple[np.ndarray, np.ndarray, bool]:
     """Measured markers of a PointCloud2: ``(xyz (M, 3) float64, ids (M,) int64, has_ids)``.
 
-    Id convention (README, paired_registration_node): a numeric field named ``id_field`` (any integer type, or a float holding an
-    integer) gives each point's marker id (the model's row); without it point ``i`` is marker ``i`` and a NaN point
-    marks an unseen marker, as for a PoseArray (:func:`rbot_msgs_py.geometry.fiducials_from_pose_array`).
+    Id convention (README, paired_registration_node): a numeric field named ``id_field`` (any integer type, or a
+    float holding an integer) gives each point's marker id (the model's row); without it point ``i`` is marker
+    ``i`` and a NaN point marks an unseen marker, as for a PoseArray
+    (:func:`rbot_msgs_py.geometry.fiducials_from_pose_array`).
     Non-finite points are left out. Raises PointCloudError for a malformed cloud or ids that are not non-negative
     integers.
     """
@@ -445,3 +473,13 @@ def fiducials_from_cloud(msg: PointCloud2, id_field: str = "id") -> tuple[np.nda
     else:
         ids = np.flatnonzero(finite).astype(np.int64)
     return xyz[finite], ids, has_ids
+
+
+def __getattr__(name: str):
+    """``read_points``, ``read_points_numpy`` and ``read_points_list`` from :mod:`rbot_msgs_py.pointcloud2_compat`
+    (imported on first use: that module builds on this one)."""
+    if name in _COMPAT:
+        from rbot_msgs_py import pointcloud2_compat
+
+        return getattr(pointcloud2_compat, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

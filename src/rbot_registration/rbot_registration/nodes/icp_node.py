@@ -7,6 +7,11 @@ The story: declare parameters (defaults from :class:`~rbot_registration.icp.IcpS
 
 - ``~/transform`` geometry_msgs/TransformStamped ``T_model_scan`` (header.frame_id = the model frame,
   child_frame_id = the scan's frame), when the result is good: converged and ``fitness >= min_fitness``;
+- ``~/pose``      geometry_msgs/PoseWithCovarianceStamped, the same good result as a pose of the moving frame
+  (the scan's frame, or ``base_frame``) in the model frame, with the covariance ICP computes converted to ROS's
+  ``(x, y, z, rot x, rot y, rot z)`` order (:mod:`rbot_msgs_py.registration_output`);
+- ``/tf``          the good result as tf2_msgs/TFMessage when ``publish_tf`` (``invert_tf``, ``base_frame``:
+  :mod:`rbot_registration.nodes.tf_output`, KISS-ICP's meaning);
 - ``~/aligned``   sensor_msgs/PointCloud2 of the scan's finite points in the model frame (``publish_aligned``);
 - ``/diagnostics`` fitness, inlier_rmse, iterations, stop reason, degeneracy, latency, dropped scans; a result
   that is not good is flagged here (WARN) and not published on ~/transform.
@@ -24,7 +29,7 @@ import threading
 import time
 
 import numpy as np
-from geometry_msgs.msg import TransformStamped
+from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
 from rclpy.node import Node
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
@@ -41,9 +46,11 @@ from rbot_msgs_py.node_utils import (
     sensor_qos,
 )
 from rbot_msgs_py.pointcloud2 import cloud_to_xyz, create_cloud_xyz
+from rbot_msgs_py.registration_output import pose_with_covariance_stamped
 from rbot_msgs_py.time import time_to_ns
 from rbot_registration.icp import KERNELS, METHODS, IcpResult, IcpSettings, Target, icp, prepare_target
 from rbot_registration.models import load_target
+from rbot_registration.nodes.tf_output import RegistrationTf, TfLookupError
 
 __all__ = ["IcpNode", "initial_guess_matrix", "main"]
 
@@ -137,6 +144,8 @@ class IcpNode(Node):
 
         self._pub_tf = self.create_publisher(TransformStamped, "~/transform", 10)
         self._pub_aligned = self.create_publisher(PointCloud2, "~/aligned", 2)
+        self._pub_pose = self.create_publisher(PoseWithCovarianceStamped, "~/pose", 10)
+        self._tf = RegistrationTf(self, p, "scan")
         self._diag = Diagnostics(self, "icp")
         self.create_subscription(PointCloud2, "~/model", self._on_model, LATCHED_QOS)
         self.create_subscription(PointCloud2, "~/scan", self._on_scan, _SCAN_QOS)
@@ -209,7 +218,7 @@ class IcpNode(Node):
                     return
                 rebuild, settings = self._target_dirty, self._settings
                 self._target_dirty = False
-                points, frame = self._model_points, self._model_frame
+                points = self._model_points
             if rebuild:
                 self._prepare(settings, points)
                 continue
@@ -260,7 +269,9 @@ class IcpNode(Node):
         frame = self._params.value("model_frame_id") or self._model_frame
         T = result.T_target_source
         if good:
-            self._pub_tf.publish(matrix_to_transform_stamped(T, frame, msg.header.frame_id or "scan", stamp_ns))
+            scan_frame = msg.header.frame_id or "scan"
+            self._pub_tf.publish(matrix_to_transform_stamped(T, frame, scan_frame, stamp_ns))
+            self._publish_pose(T, result.covariance, frame, scan_frame, stamp_ns, msg.header.stamp)
             with self._lock:
                 self._last_good = np.array(T)
             if self._params.value("publish_aligned"):
@@ -273,6 +284,17 @@ class IcpNode(Node):
             ": transform flagged, not published")
         self._diag.publish(level, message, _values(result, latency_ms, self._dropped, self._processed),
                            msg.header.stamp)
+
+    def _publish_pose(self, T: np.ndarray, cov: np.ndarray, frame: str, scan_frame: str, stamp_ns: int,
+                      stamp) -> None:
+        """~/pose and /tf for the moving frame (the scan's, or base_frame's when its link is known)."""
+        try:
+            T_moving, moving = self._tf.moving(T, scan_frame)
+        except TfLookupError as exc:
+            self._diag.publish(WARN, f"{exc}: ~/pose and /tf skipped for this scan", stamp=stamp)
+            return
+        self._pub_pose.publish(pose_with_covariance_stamped(T_moving, cov, frame, stamp_ns))
+        self._tf.publish(T_moving, frame, moving, stamp_ns)
 
     def destroy_node(self) -> None:
         with self._lock:

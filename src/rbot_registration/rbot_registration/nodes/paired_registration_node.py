@@ -8,6 +8,11 @@ PointCloud2) pair each measured marker with its model row by marker id; call
 - ``~/transform``  geometry_msgs/TransformStamped ``T_model_measured`` (header.frame_id = the model frame,
   child_frame_id = the measurement frame), only when ``FRE <= max_fre``;
 - ``~/fre``        std_msgs/Float64, the RMS fiducial registration error in metres, for every solved measurement;
+- ``/tf``          the good result as tf2_msgs/TFMessage when ``publish_tf`` (``invert_tf``, ``base_frame``:
+  :mod:`rbot_registration.nodes.tf_output`, KISS-ICP's meaning);
+- ``~/markers``    visualization_msgs/MarkerArray in the model frame, for every solved measurement while someone
+  subscribes: the model fiducials, the measured ones mapped into the model frame (``s R q + t``) and a residual
+  line between each pair, so a person sees the fit in RViz;
 - ``/diagnostics`` FRE, per-fiducial residuals, condition, scale, expected TRE and the status. A result with
   ``FRE > max_fre`` is flagged here (WARN, with the rejected transform) and *not* published as good.
 
@@ -27,6 +32,7 @@ from geometry_msgs.msg import PoseArray, TransformStamped
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float64, Header
+from visualization_msgs.msg import MarkerArray
 
 from rbot_msgs_py.files import read_points, structured_to_xyz
 from rbot_msgs_py.geometry import fiducials_from_pose_array, matrix_to_transform_stamped, pose_array_to_numpy
@@ -41,8 +47,10 @@ from rbot_msgs_py.node_utils import (
     sensor_qos,
 )
 from rbot_msgs_py.pointcloud2 import fiducials_from_cloud
+from rbot_msgs_py.registration_output import fiducial_markers
 from rbot_msgs_py.time import time_to_ns
 from rbot_registration.errors import EmptyInputError, MismatchedPointsError, TooFewPointsError
+from rbot_registration.nodes.tf_output import RegistrationTf, TfLookupError
 from rbot_registration.paired import PairedResult, register_paired
 
 __all__ = ["PairedRegistrationNode", "main"]
@@ -131,6 +139,10 @@ class PairedRegistrationNode(Node):
 
         self._pub_tf = self.create_publisher(TransformStamped, "~/transform", 10)
         self._pub_fre = self.create_publisher(Float64, "~/fre", 10)
+        self._pub_markers = self.create_publisher(MarkerArray, "~/markers", 10)
+        p.declare("marker_diameter", 0.01, "Metres: sphere size of ~/markers (residual lines are a fifth of it).",
+                  floating_range=(1e-6, 10.0))
+        self._tf = RegistrationTf(self, p, "measurement")
         self._diag = Diagnostics(self, "paired registration")
         self.create_subscription(PoseArray, "~/model", self._on_model, LATCHED_QOS)
         self.create_subscription(PoseArray, "~/measured", self._on_measured_poses, sensor_qos(p.value("qos_depth")))
@@ -213,10 +225,24 @@ class PairedRegistrationNode(Node):
         good = result.fre <= p.value("max_fre")
         if good:
             self._pub_tf.publish(tf)
+            self._broadcast(T, frame, child, stamp_ns, header)
+        if self._pub_markers.get_subscription_count():
+            mapped = result.s * q @ result.R.T + result.t
+            self._pub_markers.publish(fiducial_markers(m, mapped, frame, stamp_ns,
+                                                       diameter=p.value("marker_diameter")))
         self._diag.publish(OK if good else WARN,
                            "ok" if good else f"FRE {result.fre:.6g} m > max_fre {p.value('max_fre'):.6g} m: "
                                              "transform flagged, not published",
                            _values(result, ids, model.shape[0]), header.stamp)
+
+    def _broadcast(self, T: np.ndarray, frame: str, child: str, stamp_ns: int, header: Header) -> None:
+        """/tf for the moving frame (the measurement's, or base_frame's once its link to it is known)."""
+        try:
+            T_moving, moving = self._tf.moving(T, child)
+        except TfLookupError as exc:
+            self._diag.publish(WARN, f"{exc}: /tf skipped for this measurement", stamp=header.stamp)
+            return
+        self._tf.publish(T_moving, frame, moving, stamp_ns)
 
 
 def _values(r: PairedResult, ids: np.ndarray, n_model: int) -> list[tuple[str, object]]:
