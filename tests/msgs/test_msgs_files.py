@@ -10,8 +10,18 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rbot_msgs_py.files import (PointFieldError, PointFileError, read_csv_points, read_pcd, read_ply, read_points,
-                                structured_to_xyz, write_csv_points, write_pcd, write_ply)
+from rbot_msgs_py.files import (
+    PointFieldError,
+    PointFileError,
+    read_csv_points,
+    read_pcd,
+    read_ply,
+    read_points,
+    structured_to_xyz,
+    write_csv_points,
+    write_pcd,
+    write_ply,
+)
 
 # counts from data/pcl/README.md
 README_COUNTS = {"bun0.pcd": 397, "bun4.pcd": 361, "milk.pcd": 13704, "cturtle.pcd": 167198,
@@ -188,3 +198,48 @@ def test_structured_to_xyz_general_layout_and_inputs_untouched():
     assert arr.tobytes() == before
     np.testing.assert_array_equal(mask, [True, False, False, True])
     np.testing.assert_array_equal(xyz, [[1, 5, 9], [4, 8, 12]])
+
+
+def test_headerless_csv_as_np_savetxt_writes_it(tmp_path):
+    xyz = np.random.default_rng(3).normal(size=(6, 3))
+    xyz[2, 1] = np.nan
+    for name, kwargs in {"comma.csv": {"delimiter": ","}, "space.csv": {}, "commented.csv": {
+            "delimiter": ",", "header": "x,y,z written by numpy"}}.items():
+        np.savetxt(tmp_path / name, xyz, **kwargs)  # numpy writes it; %.18e reads back exactly
+        back = read_points(tmp_path / name)
+        assert back.dtype.names == ("x", "y", "z")
+        np.testing.assert_array_equal(np.stack([back[c] for c in "xyz"], axis=1), xyz)
+    np.savetxt(tmp_path / "four.csv", np.ones((2, 4)), delimiter=",")
+    with pytest.raises(PointFileError, match="line 1: a CSV without a header row must have 3 columns"):
+        read_csv_points(tmp_path / "four.csv")
+
+
+def test_bad_csv_row_is_reported_by_its_line_in_the_file(tmp_path):
+    # line 1 header, 2 a comment, 3 blank, 4 and 5 data, 6 the bad row (the 3rd data row)
+    (tmp_path / "h.csv").write_text("x,y,z\n# tracker export\n\n1,2,3\n4,5,6\n7,oops,9\n")
+    with pytest.raises(PointFileError, match=r"h\.csv: line 6: not a number in '7,oops,9'"):
+        read_csv_points(tmp_path / "h.csv")
+    (tmp_path / "n.csv").write_text("1,2,3\n4,5,6\n\n7,8\n")
+    with pytest.raises(PointFileError, match=r"line 4: 2 columns, the file has 3"):
+        read_csv_points(tmp_path / "n.csv")
+    (tmp_path / "empty.csv").write_text("\n# nothing\n")
+    with pytest.raises(PointFileError, match="no header and no rows"):
+        read_csv_points(tmp_path / "empty.csv")
+
+
+def test_the_registration_cli_reads_headerless_csv(tmp_path, capsys):
+    import json
+
+    from scipy.spatial.transform import Rotation
+
+    from rbot_registration.cli import main
+
+    model = np.random.default_rng(5).uniform(-0.1, 0.1, (6, 3))
+    R = Rotation.from_rotvec([0.1, 0.2, -0.3]).as_matrix()
+    np.savetxt(tmp_path / "model.csv", model, delimiter=",")  # no header
+    (tmp_path / "measured.csv").write_text("x,y,z\n" + "\n".join(",".join(f"{v:.17g}" for v in row)
+                                                                 for row in (model - [0.1, 0, 0]) @ R))
+    assert main(["paired", "--model", str(tmp_path / "model.csv"), "--measured", str(tmp_path / "measured.csv"),
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert float(out["fre"]) < 1e-9, out
