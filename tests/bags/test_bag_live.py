@@ -8,16 +8,15 @@ from __future__ import annotations
 import os
 import pathlib
 import re
-import shutil
 import signal
 import sys
 import time
 
 import pytest
 from geometry_msgs.msg import PoseArray
-from rosgraph_msgs.msg import Clock
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
@@ -131,7 +130,7 @@ def test_unimportable_type_is_skipped_with_one_warning(tmp_path: pathlib.Path) -
     env = {"PYTHONPATH": os.pathsep.join([str(shadow.parent), os.environ.get("PYTHONPATH", "")])}
     out = tmp_path / "bag"
     with running([sys.executable, str(PUBLISHER), "300", "200", "--unknown"]) as pub:
-        recorder = NodeProcess(bag_cli("record", "-o", out, "--all", "--max-duration", "4"), env=env,
+        recorder = NodeProcess(bag_cli("record", "-o", out, "--all", "--stop-after", "4"), env=env,
                                name="recorder").start()
         try:
             assert recorder.wait(timeout=60) == 0, recorder.describe()

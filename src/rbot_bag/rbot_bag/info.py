@@ -28,6 +28,9 @@ class BagInfo:
     end_ns: int
     size_bytes: int
     recovery_note: str
+    files: tuple[str, ...] = ()
+    storage_id: str = "mcap"
+    compression: str = ""
 
     @property
     def duration_s(self) -> float:
@@ -47,8 +50,13 @@ def bag_info(path: pathlib.Path | str) -> BagInfo:
             )
             for t in sorted(bag.topics.values(), key=lambda t: t.topic)
         )
-        return BagInfo(bag.path, topics, bag.message_count, bag.start_ns, bag.end_ns,
-                       bag.mcap_path.stat().st_size, bag.recovery.report())
+        names = tuple(f.name for f in bag.files)
+        storage = "sqlite3" if all(n.endswith((".db3", ".db3.zstd")) for n in names) else "mcap"
+        meta = bag.layout.metadata or {}
+        mode = str(meta.get("compression_mode") or "")
+        compression = f"{meta.get('compression_format') or 'zstd'} ({mode})" if mode else ""
+        return BagInfo(bag.path, topics, bag.message_count, bag.start_ns, bag.end_ns, bag.size_bytes,
+                       bag.recovery.report(), names, storage, compression)
 
 
 def _stamp(ns: int) -> str:
@@ -59,9 +67,9 @@ def _stamp(ns: int) -> str:
 def format_info(info: BagInfo) -> str:
     width = max([len(t.topic) for t in info.topics] + [5])
     lines = [
-        f"Files:             {info.path}",
+        f"Files:             {info.path}: " + (", ".join(info.files) or "-"),
         f"Bag size:          {info.size_bytes / 2**20:.2f} MiB",
-        "Storage id:        mcap",
+        f"Storage id:        {info.storage_id}" + (f", compression {info.compression}" if info.compression else ""),
         f"Duration:          {info.duration_s:.9f} s",
         f"Start:             {_stamp(info.start_ns)}",
         f"End:               {_stamp(info.end_ns)}",

@@ -37,11 +37,18 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from rbot_bag.storage import StreamingWriter, qos_to_rosbags
+from rbot_bag.bagdir import BagError
+from rbot_bag.player import apply_qos_override, load_qos_overrides
+from rbot_bag.selection import HIDDEN_BY_DEFAULT, TopicFilter
 from rbot_bag.typesupport import UnknownMessageType, message_class, message_definition
+from rbot_bag.writer import StreamingWriter, qos_to_rosbags
 
-#: Topics every ROS 2 process publishes; ``--all`` leaves them out unless listed with ``--topics``.
-HIDDEN_BY_DEFAULT = ("/rosout", "/parameter_events")
+__all__ = ["HIDDEN_BY_DEFAULT", "RecordError", "Recorder", "load_record_qos", "record", "subscription_qos"]
+load_record_qos = load_qos_overrides  # the same ros2 bag YAML format: {topic: {reliability: ..., depth: ...}}
+
+
+class RecordError(BagError):
+    """Recording stopped because the bag could not be written (the message says why and what was kept)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,14 +83,15 @@ def subscription_qos(offered: Sequence[QoSProfile], min_depth: int = 1000) -> Qo
 class Recorder(Node):
     """Subscribes to discovered topics and hands their raw messages to a writer thread."""
 
-    def __init__(self, writer: StreamingWriter, *, topics: Sequence[str] = (), all_topics: bool = False,
-                 discovery_period: float = 0.1, progress: bool = False) -> None:
+    def __init__(self, writer: StreamingWriter, *, select: TopicFilter, discovery_period: float = 0.1,
+                 progress: bool = False, qos_overrides: dict[str, dict[str, Any]] | None = None) -> None:
         super().__init__("rbot_bag_recorder")
-        if not topics and not all_topics:
-            raise ValueError("give topics to record, or all_topics=True")
+        if select.empty:
+            raise ValueError("give topics to record (--topics, --regex), or --all")
         self.writer = writer
-        self.wanted = {self.resolve_topic_name(t) for t in topics}
-        self.all_topics = all_topics
+        self.select = TopicFilter.build({self.resolve_topic_name(t) for t in select.topics}, select.regex,
+                                        select.exclude_topics, select.exclude_regex, select.all_topics)
+        self.qos_overrides = dict(qos_overrides or {})
         self.progress = progress
         self.counts: dict[str, int] = {}
         self.skipped: dict[str, str] = {}
@@ -99,9 +107,11 @@ class Recorder(Node):
 
     # -- discovery (executor thread)
     def _selected(self, topic: str) -> bool:
-        if topic in self.wanted:
-            return True
-        return self.all_topics and topic not in HIDDEN_BY_DEFAULT
+        return self.select(topic)
+
+    @property
+    def failed(self) -> bool:
+        return self._error is not None
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
@@ -131,7 +141,8 @@ class Recorder(Node):
                 recv = info.get("received_timestamp") or time.time_ns()
                 put((conn, recv, info.get("source_timestamp") or recv, data))
 
-            self._subs[topic] = self.create_subscription(cls, topic, callback, subscription_qos(offered), raw=True)
+            qos = apply_qos_override(subscription_qos(offered), self.qos_overrides.get(topic))
+            self._subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True)
             self.get_logger().info(f"recording {topic} [{msgtype}] from {len(offered)} publisher(s)")
 
     # -- writing (writer thread)
@@ -166,19 +177,25 @@ class Recorder(Node):
         """Let the writer thread drain the queue, then return (the caller closes the writer)."""
         self._running = False
         self._thread.join()
-        if self._error is not None:
-            raise RuntimeError(f"writing the bag failed: {self._error!r}") from self._error
 
 
-def record(output: pathlib.Path | str, *, topics: Sequence[str] = (), all_topics: bool = False,
-           max_duration: float | None = None, flush_interval: float = 0.05, chunk_bytes: int = 256 * 1024,
-           progress: bool = False, args: list[str] | None = None) -> RecordSummary:
-    """Record until SIGINT/SIGTERM or ``max_duration`` seconds; closes the bag cleanly and returns a summary.
+def record(output: pathlib.Path | str, *, select: TopicFilter | None = None, topics: Sequence[str] = (),
+           all_topics: bool = False, stop_after: float | None = None, flush_interval: float = 0.05,
+           chunk_bytes: int = 256 * 1024, progress: bool = False, args: list[str] | None = None,
+           max_bag_size: int = 0, max_bag_duration: float = 0.0, compression_mode: str = "none",
+           chunk_compression: str = "", qos_overrides: dict[str, dict[str, Any]] | None = None) -> RecordSummary:
+    """Record until SIGINT/SIGTERM or ``stop_after`` seconds; closes the bag cleanly and returns a summary.
 
-    Initializes and shuts down rclpy itself (call it from a process's main thread, as the CLI does).
+    ``select`` (or ``topics`` / ``all_topics``) says what to record. Initializes and shuts down rclpy itself
+    (call it from a process's main thread, as the CLI does). RecordError if the bag could not be written.
     """
     output = pathlib.Path(output)
-    writer = StreamingWriter(output, chunk_bytes=chunk_bytes, flush_interval=flush_interval)
+    select = select or TopicFilter.build(topics, all_topics=all_topics)
+    if select.empty:
+        raise ValueError("give topics to record (--topics, --regex), or --all")
+    writer = StreamingWriter(output, chunk_bytes=chunk_bytes, flush_interval=flush_interval, max_bag_size=max_bag_size,
+                             max_bag_duration=max_bag_duration, compression_mode=compression_mode,
+                             chunk_compression=chunk_compression)
     writer.open()
     stop = threading.Event()
 
@@ -190,25 +207,36 @@ def record(output: pathlib.Path | str, *, topics: Sequence[str] = (), all_topics
     node = None
     start = time.monotonic()
     try:
-        node = Recorder(writer, topics=topics, all_topics=all_topics, progress=progress)
+        node = Recorder(writer, select=select, progress=progress, qos_overrides=qos_overrides)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while not stop.is_set():
-            if max_duration is not None and time.monotonic() - start >= max_duration:
+        while not stop.is_set() and not node.failed:
+            if stop_after is not None and time.monotonic() - start >= stop_after:
                 break
             executor.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        counts, skipped = {}, {}
+        counts, skipped, error = {}, {}, None
         if node is not None:
             try:
                 node.stop()
             finally:
-                counts, skipped = dict(node.counts), dict(node.skipped)
+                counts, skipped, error = dict(node.counts), dict(node.skipped), node._error
                 node.destroy_node()
-        writer.close()
+        if error is None:
+            try:
+                writer.close()
+            except OSError as exc:
+                error = exc
+        if error is not None:
+            writer.abort()
         rclpy.try_shutdown()
         for s, h in previous.items():
             signal.signal(s, h)
+    if error is not None:
+        reason = error.strerror if isinstance(error, OSError) and error.strerror else repr(error)
+        raise RecordError(f"writing {output} failed ({reason}); stopped after {sum(counts.values())} messages. "
+                          f"What reached the files reads as a killed bag: `rbot-bag reindex {output}` "
+                          f"(on a disk with space) closes it") from error
     return RecordSummary(output, counts, skipped, time.monotonic() - start)
