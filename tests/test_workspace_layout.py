@@ -1,4 +1,4 @@
-"""The colcon install tree has what `ros2 run <pkg> <exe>` looks for, and the cores stay free of ROS.
+"""The colcon install tree has what `ros2 run <pkg> <exe>` looks for (the import graph: tests/test_package_graph.py).
 
 `ros2 run` finds a package through the ament index (share/ament_index/resource_index/packages/<pkg> under a
 prefix on AMENT_PREFIX_PATH) and runs <prefix>/lib/<pkg>/<exe>. tools/setup.sh runs `colcon build
@@ -15,11 +15,9 @@ import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 INSTALL = REPO / "ros2_ws" / "install"
-PACKAGES = ["rbot_msgs_py", "rbot_kinematics", "rbot_registration", "rbot_bag", "rbot_sim", "rbot_bringup"]
+PACKAGES = sorted(p.parent.name for p in (REPO / "src").glob("rbot_*/package.xml"))
 # rbot_msgs_py is a library of conversions: it installs no executable.
 EXECUTABLE_PACKAGES = [p for p in PACKAGES if p != "rbot_msgs_py"]
-ROS_MODULES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "sensor_msgs", "geometry_msgs",
-               "diagnostic_msgs", "rosgraph_msgs", "tf2_ros", "message_filters", "launch", "launch_ros"}
 
 
 def console_scripts(pkg: str) -> list[str]:
@@ -69,43 +67,3 @@ def test_ament_index_and_package_xml(install, pkg):
     exec_depends = [e.text for e in root.findall("exec_depend")]
     assert exec_depends and all(exec_depends), f"{pkg}/package.xml lists no exec_depend"
     assert root.find("export/build_type").text == "ament_python"
-
-
-def _imported_modules(path: pathlib.Path) -> set[str]:
-    tree = ast.parse(path.read_text(), filename=str(path))
-    mods = set()
-    for node in ast.walk(tree):  # walks function bodies too: lazy imports count
-        if isinstance(node, ast.Import):
-            mods.update(a.name.split(".")[0] for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            mods.add(node.module.split(".")[0])
-        elif isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", "")) in (
-                "import_module", "__import__") and node.args and isinstance(node.args[0], ast.Constant):
-            mods.add(str(node.args[0].value).split(".")[0])
-    return mods
-
-
-def core_modules() -> list[pathlib.Path]:
-    """Every module of rbot_kinematics and rbot_registration except nodes/ and cli.py, plus rbot_msgs_py.files."""
-    out = []
-    for pkg in ("rbot_kinematics", "rbot_registration"):
-        root = REPO / "src" / pkg / pkg
-        for path in sorted(root.rglob("*.py")):
-            rel = path.relative_to(root)
-            if rel.parts[0] == "nodes" or rel.name == "cli.py":
-                continue
-            out.append(path)
-    out.append(REPO / "src" / "rbot_msgs_py" / "rbot_msgs_py" / "files.py")
-    return out
-
-
-@pytest.mark.parametrize("path", core_modules(), ids=lambda p: str(p.relative_to(REPO / "src")))
-def test_cores_never_import_ros(path):
-    bad = _imported_modules(path) & ROS_MODULES
-    assert not bad, f"{path.relative_to(REPO)} imports {sorted(bad)}; cores use numpy/scipy only"
-
-
-def test_the_ros_scan_can_fail(tmp_path):
-    probe = tmp_path / "probe.py"
-    probe.write_text("def f():\n    from rclpy.node import Node\n    import sensor_msgs.msg\n")
-    assert _imported_modules(probe) >= {"rclpy", "sensor_msgs"}

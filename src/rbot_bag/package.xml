@@ -7,11 +7,16 @@
   <maintainer email="rbot@example.com">rbot maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- ROS packages this package imports -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rosbag2_interfaces</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>rbot_msgs_py</exec_depend>
+  <!-- Python packages by rosdep key; the -pip keys (rosbags) are pip-only -->
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-ruamel.yaml</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- pip-only (no rosdep key): backports.zstd lz4 mcap -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -12,7 +12,9 @@ setup(
     ],
     package_data={package_name: ["*.xml"]},
     include_package_data=True,
-    install_requires=["setuptools", "numpy", "PyYAML", "rosbags", "rbot_msgs_py"],
+    install_requires=[
+        "backports.zstd; python_version < '3.14'", "lz4", "mcap", "numpy", "rosbags", "ruamel.yaml", "PyYAML",
+    ],
     zip_safe=True,
     maintainer="rbot maintainers",
     maintainer_email="rbot@example.com",

@@ -7,11 +7,19 @@
   <maintainer email="rbot@example.com">rbot maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- ROS packages this package imports -->
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>rbot_msgs_py</exec_depend>
+  <!-- rbot packages -->
   <exec_depend>rbot_kinematics</exec_depend>
+  <exec_depend>rbot_msgs_py</exec_depend>
   <exec_depend>rbot_registration</exec_depend>
+  <!-- Python packages by rosdep key -->
   <exec_depend>python3-yaml</exec_depend>
+
+  <!-- the launch files (ros2 launch) -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -13,7 +13,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*")),
     ],
-    install_requires=["setuptools", "PyYAML", "rbot_msgs_py", "rbot_kinematics", "rbot_registration"],
+    install_requires=["PyYAML", "rbot_kinematics", "rbot_msgs_py", "rbot_registration"],
     zip_safe=True,
     maintainer="rbot maintainers",
     maintainer_email="rbot@example.com",

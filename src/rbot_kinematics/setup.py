@@ -15,7 +15,7 @@ setup(
     ],
     package_data={package_name: ["data/*", "data/**/*"]},
     include_package_data=True,
-    install_requires=["setuptools"],
+    install_requires=["defusedxml", "numba", "numpy", "PyYAML", "rbot_msgs_py"],
     zip_safe=True,
     maintainer="rbot maintainers",
     maintainer_email="rbot@example.com",

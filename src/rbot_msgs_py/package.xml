@@ -3,27 +3,29 @@
 <package format="3">
   <name>rbot_msgs_py</name>
   <version>0.1.0</version>
-  <description>Conversions between ROS 2 messages or files and numpy arrays, and mcap bag record/play/info tools.</description>
+  <description>Conversions between ROS 2 messages or files and numpy arrays, and the node plumbing every rbot node shares.</description>
   <maintainer email="rbot@example.com">rbot maintainers</maintainer>
   <license>Apache-2.0</license>
 
-  <exec_depend>rclpy</exec_depend>
+  <!-- ROS packages this package imports -->
   <exec_depend>builtin_interfaces</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <!-- rbot packages -->
   <!-- geometry.py imports rbot_kinematics' pure-numpy core (se3.check_rigid, rotations' quaternion<->matrix):
        the one implementation of that maths.  It is not declared here because rbot_kinematics declares
        rbot_msgs_py (for fk_node) and colcon refuses the cycle ("Unable to order packages topologically").
        Declaring it needs fk_node in a package of its own. -->
-  <!-- not in rosdep: rosbags (pip) -->
-  <!-- not in rosdep: mcap (pip) -->
-  <!-- not in rosdep: pypcd4 (pip) -->
-  <!-- not in rosdep: plyfile (pip) -->
+  <!-- Python packages by rosdep key; the -pip keys (plyfile) are pip-only -->
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-plyfile-pip</exec_depend>
+  <!-- pip-only (no rosdep key): pypcd4 -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

@@ -15,11 +15,12 @@ setup(
     ],
     package_data={package_name: ["data/*", "data/**/*"]},
     include_package_data=True,
-    install_requires=["setuptools"],
+    install_requires=["numpy", "plyfile", "pypcd4"],
     zip_safe=True,
     maintainer="rbot maintainers",
     maintainer_email="rbot@example.com",
-    description="Conversions between ROS 2 messages or files and numpy arrays, and the node plumbing every rbot node shares.",
+    description="Conversions between ROS 2 messages or files and numpy arrays, and the node plumbing every rbot "
+                "node shares.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -15,7 +15,10 @@ setup(
     ],
     package_data={package_name: ["data/*", "data/**/*"]},
     include_package_data=True,
-    install_requires=["setuptools"],
+    install_requires=[
+        "numba", "numpy", "plyfile", "pykdtree", "scipy", "threadpoolctl", "tqdm", "trimesh",
+        "rbot_kinematics", "rbot_msgs_py",
+    ],
     zip_safe=True,
     maintainer="rbot maintainers",
     maintainer_email="rbot@example.com",

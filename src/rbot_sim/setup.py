@@ -10,7 +10,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
     ],
-    install_requires=["setuptools", "numpy", "scipy", "rbot_msgs_py", "rbot_kinematics"],
+    install_requires=["numpy", "scipy", "trimesh", "rbot_kinematics", "rbot_msgs_py"],
     zip_safe=True,
     maintainer="rbot maintainers",
     maintainer_email="rbot@example.com",

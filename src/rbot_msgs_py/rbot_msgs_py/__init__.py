@@ -1,1 +1,1 @@
-"""rbot_msgs_py: Conversions between ROS 2 messages or files and numpy arrays, and mcap bag record/play/info tools."""
+"""rbot_msgs_py: conversions between ROS 2 messages or files and numpy arrays, and the nodes' shared plumbing."""
