@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 import rclpy
 import yaml
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
@@ -357,6 +358,22 @@ class Player:
             time.sleep(period)
 
 
+def _publish_when_acked(pub: Any, data: bytes, stop: threading.Event, timeout: float = 60.0) -> None:
+    """Flow control for KEEP_ALL: the writer's queue is full of unacknowledged samples (the middleware gave up
+    after its blocking time); wait for the readers to acknowledge, then publish again."""
+    deadline = time.monotonic() + timeout
+    while True:
+        pub.wait_for_all_acked(rclpy.duration.Duration(seconds=0.5))
+        try:
+            pub.publish(data)
+            return
+        except RCLError:
+            if stop.is_set() or time.monotonic() > deadline:
+                raise PlayOptionError(f"{pub.topic_name}: the subscribers acknowledged nothing for {timeout} s "
+                                      "(use --lossy, or a best_effort QoS override, for readers that cannot "
+                                      "keep up)") from None
+
+
 class _Run:
     """One pass of the publishing loop over ``schedule``, obeying the player's :class:`PlaybackControl`.
 
@@ -399,7 +416,11 @@ class _Run:
 
     def _publish(self, i: int) -> None:
         entry = self.schedule[i]
-        self.pubs[entry[1]].publish(self._payload(i))
+        pub, data = self.pubs[entry[1]], self._payload(i)
+        try:
+            pub.publish(data)
+        except RCLError:
+            _publish_when_acked(pub, data, self.stop)
         self.counts[self.names[entry[1]]] += 1
 
     def _requests(self) -> None:
@@ -493,20 +514,24 @@ def play(bag_path: pathlib.Path | str, *, rate: float = 1.0, loop: bool = False,
 
     context = Context()
     rclpy.init(args=args, context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    node = executor = keys = None
+    node = executor = keys = spinner = None
+    spinning = threading.Event()
     try:
         with open_bag(bag_path) as bag:
             node = Node("rbot_bag_player", context=context)
             player = Player(node, bag, topics=topics, remap=remap, qos_overrides=qos_overrides, clock_hz=clock_hz,
                             select=select, lossy=lossy)
             player.schedule(start_offset, playback_duration)  # an empty selection fails before any waiting
+            player.control.set_paused(start_paused)  # so ~/is_paused says so while we wait for subscribers
             if services:
                 from rbot_bag.controls import create_services
 
                 node._rbot_services = create_services(node, player.control)  # noqa: SLF001 - keep them alive
                 executor = SingleThreadedExecutor(context=context)
                 executor.add_node(node)
-                threading.Thread(target=_spin, args=(executor, context), daemon=True).start()
+                spinning.set()
+                spinner = threading.Thread(target=_spin, args=(executor, spinning), daemon=True)
+                spinner.start()
             if keyboard:
                 from rbot_bag.controls import Keyboard
 
@@ -519,6 +544,9 @@ def play(bag_path: pathlib.Path | str, *, rate: float = 1.0, loop: bool = False,
     finally:
         if keys is not None:
             keys.close()
+        spinning.clear()
+        if spinner is not None:
+            spinner.join(timeout=5.0)
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
         if node is not None:
@@ -526,11 +554,11 @@ def play(bag_path: pathlib.Path | str, *, rate: float = 1.0, loop: bool = False,
         rclpy.try_shutdown(context=context)
 
 
-def _spin(executor: Any, context: Any) -> None:
+def _spin(executor: Any, spinning: threading.Event) -> None:
     from rclpy.executors import ExternalShutdownException
 
     try:
-        while context.ok():
+        while spinning.is_set():
             executor.spin_once(timeout_sec=0.05)
     except (ExternalShutdownException, RuntimeError, Exception):  # noqa: BLE001 - shutting down under us
         return
