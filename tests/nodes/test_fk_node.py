@@ -14,21 +14,22 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import PoseArray, PoseStamped, TwistStamped
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from node_probe import FIXTURES, diag_status, node_argv, node_running, pose_matrix, stamp_ns, tf_matrix
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
+from tf2_msgs.msg import TFMessage
 
-from node_probe import FIXTURES, diag_status, node_argv, node_running, pose_matrix, stamp_ns
+from rbot_bag.testing import play_and_collect
 from rbot_kinematics.poe import ee_twists, fk_all, jacobian_body
 from rbot_kinematics.urdf import model_from_urdf_string
-from rbot_bag.testing import play_and_collect
-from rbot_msgs_py.node_utils import LATCHED_QOS
+from rbot_msgs_py.node_utils import LATCHED_QOS, TF_QOS
 
 pytestmark = pytest.mark.live
 
 NODE = "fk_node"
-OUT = {"/fk_node/ee_pose": PoseStamped, "/fk_node/link_poses": PoseArray, "/fk_node/ee_twist": TwistStamped,
+OUT = {"/fk_node/ee_pose": PoseStamped, "/fk_node/link_poses": TFMessage, "/fk_node/ee_twist": TwistStamped,
        "/fk_node/jacobian": Float64MultiArray}
 
 
@@ -97,12 +98,13 @@ def test_arm_bag_outputs_equal_the_core(fk, arm) -> None:
         checked += 1
     assert checked == len(poses)
 
-    for _, msg in got["/fk_node/link_poses"]:
-        q, _ = expected[stamp_ns(msg)]
+    for _, msg in got["/fk_node/link_poses"]:  # each transform names its frame: base_link <- frame
+        q, _ = expected[stamp_ns(msg.transforms[0])]
         T_all = fk_all(model, q)
-        assert len(msg.poses) == len(model.frame_names) == T_all.shape[0]
-        for pose, T in zip(msg.poses, T_all):
-            np.testing.assert_allclose(pose_matrix(pose), T, atol=1e-9, rtol=0)
+        assert [t.child_frame_id for t in msg.transforms] == list(model.frame_names)
+        assert {t.header.frame_id for t in msg.transforms} == {"base_link"}
+        for t, T in zip(msg.transforms, T_all):
+            np.testing.assert_allclose(tf_matrix(t), T, atol=1e-9, rtol=0)
 
     for _, msg in got["/fk_node/ee_twist"]:
         q, qd = expected[stamp_ns(msg)]
@@ -205,22 +207,36 @@ def test_parameters_are_validated_on_set(fk, probe) -> None:
     assert probe.set_parameters(NODE, {"frame_prefix": ""})[0].successful
 
 
-def test_publish_frequency_throttles_and_zero_answers_every_message(fk, probe) -> None:
+def test_publish_frequency_caps_tf_by_stamps_and_ignore_timestamp_sends_every_one(fk, probe) -> None:
+    """robot_state_publisher's rule: /tf for a joint at most publish_frequency times per second of JointState
+    stamps; ignore_timestamp sends every JointState; the chain outputs answer every JointState either way."""
     pub = probe.publisher(JointState, "/joint_states", 10)
+    tf = probe.collect(TFMessage, "/tf", TF_QOS)
     poses = probe.collect(PoseStamped, "/fk_node/ee_pose")
     probe.wait_matched(pub)
-    assert probe.set_parameters(NODE, {"publish_frequency": 10.0})[0].successful
-    try:
-        t0 = 7_000_000_000_000
-        stamps = [t0 + k * 2_000_000 for k in range(500)]
-        start = time.monotonic()
-        for k, s in enumerate(stamps):  # 500 JointStates over ~1 s
+    probe.wait_for(lambda: probe.node.count_publishers("/tf") > 0, 10, "fk_node's /tf publisher")
+
+    def run(t0: int, n: int) -> tuple[list[int], list[int]]:
+        stamps = [t0 + k * 2_000_000 for k in range(n)]  # stamps 2 ms apart, sent 5 ms apart (none dropped)
+        for k, s in enumerate(stamps):
             pub.publish(_good(s, q=0.001 * k))
-            time.sleep(max(0.0, start + (k + 1) * 0.002 - time.monotonic()))
-        time.sleep(0.5)
-        answered = [stamp_ns(m) for _, m in poses if stamp_ns(m) in set(stamps)]
-        assert 3 <= len(answered) <= 25, len(answered)  # ~10 Hz over ~1.5 s, not 500
+            time.sleep(0.005)
+        probe.wait_for(lambda: any(stamp_ns(m) == stamps[-1] for _, m in poses), 10, "the last ee_pose")
+        time.sleep(0.3)
+        sent = set(stamps)
+        return ([stamp_ns(m.transforms[0]) for _, m in tf if m.transforms and stamp_ns(m.transforms[0]) in sent],
+                [stamp_ns(m) for _, m in poses if stamp_ns(m) in sent])
+
+    assert probe.set_parameters(NODE, {"publish_frequency": 10.0, "ignore_timestamp": False})[0].successful
+    t0 = 7_000_000_000_000
+    tf_stamps, pose_stamps = run(t0, 200)  # 0.4 s of stamps
+    # 10 Hz by stamp: t0, t0 + 100 ms, ... t0 + 300 ms (a lost sample can only delay the next one).
+    assert 3 <= len(tf_stamps) <= 4 and tf_stamps[0] == t0, tf_stamps
+    assert np.all(np.diff(tf_stamps) >= 100_000_000), tf_stamps
+    assert len(pose_stamps) >= 0.95 * 200
+    try:
+        assert probe.set_parameters(NODE, {"ignore_timestamp": True})[0].successful
+        tf_stamps, _ = run(t0 + 10**10, 100)
+        assert len(tf_stamps) >= 95, len(tf_stamps)
     finally:
-        assert probe.set_parameters(NODE, {"publish_frequency": 0.0})[0].successful
-    s = t0 + 10**9 * 100
-    probe.publish_until(pub, _good(s), lambda: [m for _, m in poses if stamp_ns(m) == s], 10, "an immediate ee_pose")
+        assert probe.set_parameters(NODE, {"publish_frequency": 20.0, "ignore_timestamp": False})[0].successful

@@ -1,44 +1,58 @@
-"""fk_node: product-of-exponentials forward kinematics on live joint states (RBOT101 eq. 5.3.15).
+"""fk_node: robot_state_publisher's job on the whole URDF tree, plus the chain's pose, twist and Jacobian.
 
-The story: declare parameters, build a :class:`~rbot_kinematics.model.RobotModel` from ``robot_description``
-(URDF string, the parameter robot_state_publisher uses), ``model_path`` (URDF/YAML, or ``ur5e``) or, when
-both are empty, the latched ``robot_description`` topic; merge every ``joint_states`` message into the chain's
-joint order; call the core; publish, stamped with the JointState's stamp:
+The story: declare parameters, build the robot from ``robot_description`` (URDF text), ``model_path`` (a URDF
+file, a YAML chain or ``ur5e``) or, when both are empty, the latched ``robot_description`` topic; merge every
+``joint_states`` message (split publishers are fine); publish what somebody listens to:
 
-- ``~/ee_pose``     geometry_msgs/PoseStamped, ``T_base_tip`` in ``frame_prefix + base_frame``;
-- ``~/link_poses``  geometry_msgs/PoseArray, every frame of the chain (base first, tip last) in the base frame;
-- ``~/ee_twist``    geometry_msgs/TwistStamped, when the JointState carried velocities (and, merged, every joint
-  has one):
-  ``twist_frame = body`` (default) gives ``V_b = J_b q̇`` in the tip frame (linear = velocity of the tip origin),
-  ``space`` gives ``V_s = J_s q̇`` in the base frame (linear = velocity of the body point at the base origin);
-- ``~/jacobian``    std_msgs/Float64MultiArray, the (6, n) Jacobian of the same ``twist_frame``, row-major:
-  ``layout.dim[0]`` = rows ``[wx, wy, wz, vx, vy, vz]`` (size 6, stride 6n), ``layout.dim[1]`` = joints in the
-  chain's order (size n, stride n); the labels name the frame and the joints. (The message has no header: it is
-  published right after the ee_pose of the same JointState.)
+- ``/tf``          tf2_msgs/TFMessage, for the moving joints a JointState names (revolute, continuous, prismatic,
+  and the mimic joints that follow them), ``parent link <- child link``, stamped with the JointState's stamp;
+- ``/tf_static``   every fixed joint once per model (transient local, depth 1, stamped when published);
+- ``robot_description`` (latched std_msgs/String) the URDF, when it came from a parameter or a file;
+- ``~/ee_pose``    geometry_msgs/PoseStamped, ``T_base_tip`` of the chain ``base_frame -> tip_frame``;
+- ``~/link_poses`` tf2_msgs/TFMessage, ``T_base_frame`` of every chain frame (base first, tip last); each
+  transform names its frame in ``child_frame_id`` (``header.frame_id`` = the base frame);
+- ``~/ee_twist``   geometry_msgs/TwistStamped when the JointState carried velocities: ``twist_frame = body``
+  gives ``V_b = J_b q̇`` in the tip frame, ``space`` gives ``V_s = J_s q̇`` in the base frame;
+- ``~/jacobian``   std_msgs/Float64MultiArray, the (6, n) Jacobian of the same ``twist_frame``, row-major, rows
+  ``[wx, wy, wz, vx, vy, vz]``, columns the chain's joints (the labels say so).
 
-Bad input (NaN, length mismatch, duplicate names) is rejected by the merger; the node logs one throttled line,
-publishes an ERROR diagnostic and answers the next good message. Unknown joint names are warned about once each.
+As in robot_state_publisher: ``publish_frequency`` (Hz, default 20) caps /tf by the JointStates' stamps (a message
+is broadcast when its stamp is at least 1/f after the last broadcast of its joints); ``ignore_timestamp`` broadcasts
+every JointState; ``frame_prefix`` prefixes every frame id; joints a JointState does not name keep their last
+transform on /tf (they are not re-sent); floating and planar joints are left out with one warning; a JointState
+whose positions do not match its names is ignored. Where fk_node differs: see the README (fk_node section).
+
+The chain outputs answer every JointState once every chain joint is known. Bad input (NaN, length mismatch,
+duplicate names, names without positions, a robot_description that is too large, too deep or has no joints) is
+rejected with one throttled log line and an ERROR diagnostic; the node waits for the next message.
 """
 from __future__ import annotations
 
 import threading
+import time
+from dataclasses import dataclass
 
 import numpy as np
-from geometry_msgs.msg import Pose, PoseArray, PoseStamped, TwistStamped
+from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, String
+from std_msgs.msg import Float64MultiArray, String
+from tf2_msgs.msg import TFMessage
 
-from rbot_kinematics.errors import KinematicsError
+from rbot_kinematics.errors import KinematicsError, UrdfError
 from rbot_kinematics.loader import load_model
 from rbot_kinematics.model import RobotModel
+from rbot_kinematics.nodes.fk_outputs import ChainLinks, TreeBroadcast, check_description, jacobian_msg
 from rbot_kinematics.poe import fk_all, jacobian_body, jacobian_space
-from rbot_kinematics.urdf import model_from_urdf_string
+from rbot_kinematics.tree import TreeModel, tree_from_urdf
+from rbot_kinematics.urdf import model_from_urdf_string, read_urdf_text
 from rbot_msgs_py.geometry import matrices_to_poses
 from rbot_msgs_py.joint_state import JointStateError, JointStateMerger
 from rbot_msgs_py.node_utils import (
     LATCHED_QOS,
     OK,
+    TF_QOS,
     WARN,
     Diagnostics,
     NodeConfigError,
@@ -48,115 +62,180 @@ from rbot_msgs_py.node_utils import (
 )
 from rbot_msgs_py.time import ns_to_time
 
-__all__ = ["FkNode", "main"]
+__all__ = ["FkNode", "Robot", "build_robot", "main"]
 
 TWIST_FRAMES = ("body", "space")
+MODEL_KEYS = ("robot_description", "model_path", "base_frame", "tip_frame", "frame_prefix")
+#: tf2_ros's StaticBroadcasterQoS: one latched message holds every fixed transform.
+TF_STATIC_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+UNKNOWN_NAMES_KEPT = 1024  # unknown joint names remembered (warned about once each); beyond, warnings still throttled
+UNKNOWN_WARN_PERIOD_S = 1.0
+UNKNOWN_SHOWN = 8  # names listed in one warning line
 
 
-def _build_model(robot_description: str, model_path: str, base_frame: str, tip_frame: str) -> RobotModel | None:
-    """The chain from the first source given, or None when there is none (then the topic provides it)."""
-    base, tip = base_frame or None, tip_frame or None
-    if robot_description:
-        return model_from_urdf_string(robot_description, base_frame=base, tip_frame=tip)
-    if model_path:
-        return load_model(model_path, base, tip)
-    return None
+@dataclass(frozen=True, eq=False)
+class Robot:
+    """One loaded robot: the tree (for /tf; None for a YAML chain) and the chain (None when it cannot be picked)."""
+
+    tree: TreeModel | None
+    chain: RobotModel | None
+    names: tuple[str, ...]  # the joints a JointState sets, in merger order
+    index: dict[str, int]  # name -> its place in ``names``
+    chain_index: np.ndarray | None  # the chain's joints in ``names``
+    urdf: str  # republished on robot_description ("" for a YAML chain or a topic description)
+    note: str  # why there is no chain, if there is none
+    broadcast: TreeBroadcast | None
+    links: ChainLinks | None
+
+
+def _chain_of(urdf: str, base: str, tip: str) -> tuple[RobotModel | None, str]:
+    """The chain of a URDF; when neither end was asked for, a tree without one chain is fine (no chain outputs)."""
+    try:
+        chain = model_from_urdf_string(urdf, base_frame=base or None, tip_frame=tip or None)
+    except UrdfError as exc:
+        if base or tip:
+            raise
+        return None, f"no chain outputs: {exc}"
+    if chain.n_joints == 0:
+        return None, f"no chain outputs: the chain {chain.base_frame} -> {chain.tip_frame} has no moving joints"
+    return chain, ""
+
+
+def build_robot(urdf: str, model_path: str, base: str, tip: str, prefix: str, max_bytes: int,
+                republish: bool) -> Robot | None:
+    """The robot from the first source given (URDF text, then ``model_path``), or None when there is none."""
+    if not urdf and model_path.lower().endswith((".urdf", ".xml")):
+        urdf = read_urdf_text(model_path)
+    if urdf:
+        check_description(urdf, max_bytes)
+        tree = tree_from_urdf(urdf)
+        if tree.n_frames == 1:
+            raise UrdfError(f"URDF {tree.name!r} has no joints (one link, {tree.root!r}): nothing to publish")
+        chain, note = _chain_of(urdf, base, tip)
+        names = tree.variables
+    elif model_path:
+        tree, chain, note, urdf = None, load_model(model_path, base or None, tip or None), "", ""
+        names = chain.joint_names
+    else:
+        return None
+    index = {n: i for i, n in enumerate(names)}
+    return Robot(
+        tree=tree, chain=chain, names=names, index=index, urdf=urdf if republish else "", note=note,
+        chain_index=None if chain is None else np.array([index[n] for n in chain.joint_names], dtype=np.intp),
+        broadcast=None if tree is None else TreeBroadcast(tree, prefix),
+        links=None if chain is None else ChainLinks(chain.base_frame, chain.frame_names, prefix),
+    )
 
 
 class FkNode(Node):
-    """Forward kinematics of a serial chain for every (merged) JointState; see the module docstring."""
+    """robot_state_publisher's /tf and /tf_static for a URDF tree, and FK of one chain; see the module docstring."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__("fk_node", **kwargs)
         self._lock = threading.Lock()
-        self._params = Parameters(self, cross_check=self._check, on_change=self._apply)
-        p = self._params
-        p.declare("robot_description", "", "URDF of the robot (as robot_state_publisher takes it); wins over "
+        self._params = p = Parameters(self, cross_check=self._check, on_change=self._apply)
+        p.declare("robot_description", "", "URDF of the robot (robot_state_publisher's parameter); wins over "
                   "model_path. With both empty the node waits for the latched robot_description topic.")
-        p.declare("model_path", "", "Robot model file: a .urdf, a .yaml in rbot's POE format, or 'ur5e' "
-                  "(the shipped UR5e).")
-        p.declare("base_frame", "", "Base frame of the chain (empty: the model's root / its base_frame).")
-        p.declare("tip_frame", "", "Tip frame of the chain (empty: the URDF's only leaf / the model's tip_frame).")
-        p.declare("frame_prefix", "", "Prepended to every frame id this node publishes (like "
-                  "robot_state_publisher's frame_prefix); joint names are not prefixed.")
-        p.declare("publish_frequency", 0.0, "Hz. 0 publishes for every JointState; > 0 publishes the latest "
-                  "merged state at that rate (only when a new JointState arrived since the last publish).",
-                  floating_range=(0.0, 10000.0))
+        p.declare("model_path", "", "Robot model file: a .urdf, a .yaml chain in rbot's POE format, or 'ur5e' "
+                  "(the shipped UR5e chain). Only a URDF gives /tf.")
+        p.declare("base_frame", "", "Base frame of the chain outputs (empty: the URDF's root / the model's).")
+        p.declare("tip_frame", "", "Tip frame of the chain outputs (empty: the URDF's only leaf; a branching tree "
+                  "without tip_frame has no chain outputs, /tf still works).")
+        p.declare("frame_prefix", "", "Prepended to every frame id this node publishes (robot_state_publisher's "
+                  "frame_prefix); joint names are not prefixed.")
+        p.declare("publish_frequency", 20.0, "Hz, robot_state_publisher's: the most often /tf is sent for a joint, "
+                  "judged by the JointStates' stamps. 0: every JointState.", floating_range=(0.0, 1000.0))
+        p.declare("ignore_timestamp", False, "robot_state_publisher's: send /tf for every JointState, whatever "
+                  "publish_frequency and the stamps say.")
         p.declare("twist_frame", "body", "Frame of ~/ee_twist and ~/jacobian: body (tip frame, V_b = J_b q̇) or "
                   "space (base frame, V_s = J_s q̇).", choices=TWIST_FRAMES)
         p.declare("qos_depth", 1000, "Queue depth of joint_states (sensor QoS: best effort, volatile) and of the "
-                  "outputs: every JointState is answered, so a burst of this many is absorbed.",
-                  read_only=True, integer_range=(1, 100000))
+                  "chain outputs: a burst of this many is absorbed.", read_only=True, integer_range=(1, 100000))
+        p.declare("max_description_bytes", 4 << 20, "Largest robot_description accepted (characters); a longer one "
+                  "is refused before it is parsed.", read_only=True, integer_range=(1024, 256 << 20))
 
-        self._model: RobotModel | None = None
-        self._next_model: RobotModel | None = None
-        self._topic_urdf = ""  # the last robot_description received on the topic
+        self._robot: Robot | None = None
+        self._next: Robot | None = None
+        self._topic_urdf = ""  # the last robot_description taken from the topic
         self._merger: JointStateMerger | None = None
-        self._warned_unknown: set[str] = set()
-        self._pending = False
-        self._has_velocity = False  # whether the latest JointState carried velocities
-        self._timer = None
-        try:
-            self._set_model(_build_model(p.value("robot_description"), p.value("model_path"),
-                                         p.value("base_frame"), p.value("tip_frame")))
-        except (KinematicsError, OSError) as exc:
-            raise NodeConfigError(f"fk_node cannot load its robot model: {exc}") from None
-
+        self._unknown: set[str] = set()
+        self._pending_unknown: list[str] = []  # new unknown names not yet in a warning line (at most UNKNOWN_SHOWN)
+        self._pending_count, self._unknown_logged = 0, -UNKNOWN_WARN_PERIOD_S
+        self._last_tf = np.zeros(0, dtype=np.int64)  # per joint: stamp of its last /tf (publish_frequency)
+        self._published = 0
         depth = p.value("qos_depth")
-        self._out_pose, self._out_links = PoseStamped(), PoseArray()
+        self._pub_tf = self.create_publisher(TFMessage, "/tf", TF_QOS)
+        self._pub_static = self.create_publisher(TFMessage, "/tf_static", TF_STATIC_PUB_QOS)
+        self._pub_desc = self.create_publisher(String, "robot_description", LATCHED_QOS)
         self._pub_pose = self.create_publisher(PoseStamped, "~/ee_pose", depth)
-        self._pub_links = self.create_publisher(PoseArray, "~/link_poses", depth)
+        self._pub_links = self.create_publisher(TFMessage, "~/link_poses", depth)
         self._pub_twist = self.create_publisher(TwistStamped, "~/ee_twist", depth)
         self._pub_jac = self.create_publisher(Float64MultiArray, "~/jacobian", depth)
+        self._out_pose = PoseStamped()
         self._diag = Diagnostics(self, "forward kinematics")
-        self._sub_js = self.create_subscription(JointState, "joint_states", self._on_joint_state,
-                                                sensor_qos(depth))
-        self._sub_desc = self.create_subscription(String, "robot_description", self._on_description,
-                                                  LATCHED_QOS)
-        if self._model is None:
+        try:
+            self._set_robot(self._build({}))
+        except (KinematicsError, OSError) as exc:
+            raise NodeConfigError(f"fk_node cannot load its robot model: {exc}") from None
+        self._sub_js = self.create_subscription(JointState, "joint_states", self._on_joint_state, sensor_qos(depth))
+        self._sub_desc = self.create_subscription(String, "robot_description", self._on_description, LATCHED_QOS)
+        if self._robot is None:
             self.get_logger().info("no robot_description or model_path parameter: waiting for the "
                                    "latched robot_description topic")
-        self._apply({"publish_frequency"})
-        self._published = 0
         self._status_timer = self.create_timer(1.0, self._on_status)
         p.ready()
-        self.get_logger().info("ready" + ("" if self._model is not None else " (model: waiting for robot_description)"))
+        self.get_logger().info("ready" + ("" if self._robot is not None else " (model: waiting for robot_description)"))
 
-    # ------------------------------------------------------------------------------------------- parameters
+    # ------------------------------------------------------------------------------------------- the robot
+    def _build(self, changes: dict, topic_urdf: str = "") -> Robot | None:
+        v = {k: changes.get(k, self._params.value(k)) for k in MODEL_KEYS}
+        urdf = v["robot_description"] or topic_urdf
+        return build_robot(urdf, v["model_path"] if not urdf else "", v["base_frame"], v["tip_frame"],
+                           v["frame_prefix"], self._params.value("max_description_bytes"),
+                           republish=bool(v["robot_description"] or v["model_path"]))
+
     def _check(self, changes: dict) -> str | None:
         """Reject a model change that would not load (the old model stays in use)."""
-        keys = ("robot_description", "model_path", "base_frame", "tip_frame")
-        if not any(k in changes for k in keys):
+        if not any(k in changes for k in MODEL_KEYS):
             return None
-        v = {k: changes.get(k, self._params.value(k)) for k in keys}
         try:
-            model = _build_model(v["robot_description"] or self._topic_urdf, v["model_path"],
-                                 v["base_frame"], v["tip_frame"])
+            self._next = self._build(changes, self._topic_urdf)
         except (KinematicsError, OSError) as exc:
-            return f"robot model does not load with the new {', '.join(k for k in keys if k in changes)}: {exc}"
-        self._next_model = model
+            return f"robot model does not load with the new {', '.join(k for k in MODEL_KEYS if k in changes)}: {exc}"
         return None
 
     def _apply(self, names: set[str]) -> None:
-        if names & {"robot_description", "model_path", "base_frame", "tip_frame"}:
-            if self._next_model is not None:
-                self._set_model(self._next_model)
-        if "publish_frequency" in names:
-            if self._timer is not None:
-                self.destroy_timer(self._timer)
-                self._timer = None
-            hz = self._params.value("publish_frequency")
-            if hz > 0.0:
-                self._timer = self.create_timer(1.0 / hz, self._on_timer)
+        if names & set(MODEL_KEYS) and self._next is not None:
+            self._set_robot(self._next)
+            self._next = None
 
-    def _set_model(self, model: RobotModel | None) -> None:
+    def _set_robot(self, robot: Robot | None) -> None:
         with self._lock:
-            self._model = model
-            self._merger = JointStateMerger(model.joint_names) if model is not None else None
-            self._warned_unknown = set()
-        if model is not None:
-            self.get_logger().info(f"chain {model.base_frame} -> {model.tip_frame}: {model.n_joints} joints "
-                                   f"{list(model.joint_names)}, {len(model.frame_names)} frames")
+            self._robot = robot
+            self._merger = JointStateMerger(robot.names) if robot is not None and robot.names else None
+            self._unknown = set()
+            self._last_tf = np.full(len(robot.names) if robot else 0, np.iinfo(np.int64).min // 2, dtype=np.int64)
+        if robot is None:
+            return
+        log = self.get_logger()
+        if robot.urdf:
+            self._pub_desc.publish(String(data=robot.urdf))
+        if robot.tree is not None:
+            tree = robot.tree
+            self._pub_static.publish(robot.broadcast.static_message(self.get_clock().now().to_msg()))
+            log.info(f"tree {tree.name!r}: {tree.n_frames} frames from {tree.root!r}, {len(tree.variables)} joints "
+                     f"on /tf ({robot.broadcast.n_moving} moving frames), {int(tree.fixed_frames.sum())} fixed on "
+                     f"/tf_static")
+            if tree.skipped:
+                log.warning(f"floating/planar joints {[j for j, _ in tree.skipped]} are not published (a JointState "
+                            f"cannot set them), as robot_state_publisher does")
+        if robot.chain is not None:
+            c = robot.chain
+            log.info(f"chain {c.base_frame} -> {c.tip_frame}: {c.n_joints} joints {list(c.joint_names)}, "
+                     f"{len(c.frame_names)} frames")
+        else:
+            log.info(robot.note)
 
     # ------------------------------------------------------------------------------------------- callbacks
     def _on_description(self, msg: String) -> None:
@@ -166,114 +245,140 @@ class FkNode(Node):
         if msg.data == self._topic_urdf:
             return  # the same description again (e.g. a replayed bag): keep the merged joint state
         try:
-            model = _build_model(msg.data, "", self._params.value("base_frame"), self._params.value("tip_frame"))
+            robot = self._build({}, msg.data)
         except KinematicsError as exc:
             self._diag.reject("robot_description", exc)
             return
         self._topic_urdf = msg.data
-        self._set_model(model)
+        self._set_robot(robot)
 
     def _on_joint_state(self, msg: JointState) -> None:
         with self._lock:
-            merger, model = self._merger, self._model
+            merger, robot = self._merger, self._robot
             if merger is None:
-                self._diag.publish(WARN, "no robot model yet; JointState ignored", stamp=msg.header.stamp)
+                if robot is None:
+                    self._diag.publish(WARN, "no robot model yet; JointState ignored", stamp=msg.header.stamp)
+                return  # a robot with no moving joints: /tf_static says it all
+            if msg.name and len(msg.position) == 0:
+                self._diag.reject("JointState", f"it names {len(msg.name)} joints but has no positions "
+                                  f"(first: {msg.name[0]!r})", msg.header.stamp)
                 return
             try:
                 update = merger.update(msg)
             except (JointStateError, ValueError) as exc:
                 self._diag.reject("JointState", exc, msg.header.stamp)
                 return
-            new = [n for n in update.unknown_names if n not in self._warned_unknown]
-            if new:
-                self._warned_unknown.update(new)
-                self.get_logger().warning(f"joint_states names {new} are not joints of the chain "
-                                          f"{list(model.joint_names)}; ignoring them (warned once)")
+            if update.unknown_names:
+                self._warn_unknown(update.unknown_names, robot)
             if not update.updated:
                 if not msg.name:
                     self._diag.reject("JointState", "the message names no joints", msg.header.stamp)
                 return  # only other robots' joints (another publisher): nothing of ours changed
-            if not update.complete:
-                self._diag.publish(WARN, f"waiting for joints {list(merger.missing)}", stamp=msg.header.stamp)
-                return
-            if self._timer is not None:
-                self._pending = True
-                self._has_velocity = len(msg.velocity) > 0
-                return
-            self._has_velocity = len(msg.velocity) > 0
-            self._publish(model, merger, update.stamp_ns)
+            q = merger.positions
+            if robot.chain is not None:
+                self._publish_chain(robot, merger, q, update.stamp_ns, len(msg.velocity) > 0)
+            if robot.broadcast is not None:
+                self._publish_tf(robot, q, update, msg.header.stamp)
 
-    def _on_timer(self) -> None:
-        with self._lock:
-            if not self._pending or self._merger is None:
-                return
-            self._pending = False
-            self._publish(self._model, self._merger, self._merger.stamp_ns)
+    def _warn_unknown(self, names: tuple[str, ...], robot: Robot) -> None:
+        """Note names that are not the robot's joints: each is warned about once (while fewer than
+        UNKNOWN_NAMES_KEPT are remembered), in at most one line per UNKNOWN_WARN_PERIOD_S."""
+        new = [n for n in names if n not in self._unknown]
+        if not new:
+            return
+        self._unknown.update(new[:max(UNKNOWN_NAMES_KEPT - len(self._unknown), 0)])
+        shown = self._pending_unknown
+        shown.extend(new[:max(UNKNOWN_SHOWN - len(shown), 0)])
+        self._pending_count += len(new)
+        self._flush_unknown(robot)
+
+    def _flush_unknown(self, robot: Robot | None) -> None:
+        now = time.monotonic()
+        if not self._pending_count or now - self._unknown_logged < UNKNOWN_WARN_PERIOD_S or robot is None:
+            return
+        more = self._pending_count - len(self._pending_unknown)
+        names = ", ".join(repr(n) for n in self._pending_unknown) + (f" and {more} more" if more > 0 else "")
+        self.get_logger().warning(f"joint_states names {names} are not joints of robot {robot.names[:6]}...; "
+                                  f"ignoring them (each warned once, at most one line per "
+                                  f"{UNKNOWN_WARN_PERIOD_S:.0f} s)")
+        self._pending_unknown, self._pending_count, self._unknown_logged = [], 0, now
 
     def _on_status(self) -> None:
-        """A 1 Hz OK summary on /diagnostics, stamped with the last JointState's stamp."""
+        """A 1 Hz OK summary on /diagnostics, stamped with the last JointState's stamp; held-back warnings."""
+        with self._lock:
+            self._flush_unknown(self._robot)
         merger = self._merger
-        if merger is None or merger.stamp_ns is None or not merger.complete:
+        if merger is None or merger.stamp_ns is None:
             return
         self._diag.publish(OK, "publishing", {"published": self._published, "rejected": self._diag.rejected,
                                               "joints": " ".join(merger.joint_names)}, ns_to_time(merger.stamp_ns))
 
     # ------------------------------------------------------------------------------------------- publishing
-    def _publish(self, model: RobotModel, merger: JointStateMerger, stamp_ns: int) -> None:
-        """Compute and publish what someone listens to (an output without subscribers costs nothing)."""
+    def _publish_tf(self, robot: Robot, q: np.ndarray, update, stamp) -> None:
+        """/tf for the joints this JointState named (robot_state_publisher's rule), if somebody listens."""
+        if self._pub_tf.get_subscription_count() == 0:
+            return
+        index = [robot.index[n] for n in update.updated]
+        if not self._tf_due(index, update.stamp_ns):
+            return
+        msg = robot.broadcast.moving_message(q, tuple(index), stamp)
+        if msg is not None:
+            self._pub_tf.publish(msg)
+            self._last_tf[index] = update.stamp_ns
+
+    def _tf_due(self, index: list[int], stamp_ns: int) -> bool:
+        hz = self._params.value("publish_frequency")
+        if hz <= 0.0 or self._params.value("ignore_timestamp"):
+            return True
+        return stamp_ns >= int(self._last_tf[index].min()) + int(1e9 / hz)
+
+    def _publish_chain(self, robot: Robot, merger: JointStateMerger, q_all: np.ndarray, stamp_ns: int,
+                       has_velocity: bool) -> None:
+        """The chain outputs somebody listens to (an output without subscribers is not computed)."""
+        want_pose = self._pub_pose.get_subscription_count() > 0
         want_links = self._pub_links.get_subscription_count() > 0
         want_jac = self._pub_jac.get_subscription_count() > 0
-        want_twist = self._has_velocity and self._pub_twist.get_subscription_count() > 0
-        q = merger.positions
+        want_twist = has_velocity and self._pub_twist.get_subscription_count() > 0
+        if not (want_pose or want_links or want_jac or want_twist):
+            return
+        chain, q = robot.chain, q_all[robot.chain_index]
+        if not np.isfinite(q).all():
+            missing = [n for n, v in zip(chain.joint_names, q) if not np.isfinite(v)]
+            self._diag.publish(WARN, f"waiting for joints {missing}", stamp=ns_to_time(stamp_ns))
+            return
         body = self._params.value("twist_frame") == "body"
         prefix = self._params.value("frame_prefix")
-        base = prefix + model.base_frame
-        twist_frame = prefix + (model.tip_frame if body else model.base_frame)
         try:
-            T = fk_all(model, q)  # (k, 4, 4): T_base_frame for every frame of the chain (RBOT101 eq. 5.3.15)
-            J = twist = None
-            if want_jac or want_twist:
-                J = jacobian_body(model, q) if body else jacobian_space(model, q)
-                qdot = merger.velocities
-                # V = J q̇ (RBOT101 eqs. 5.7.9, 5.7.13): the product rbot_kinematics.poe.ee_twists forms.
-                twist = J @ qdot if want_twist and np.isfinite(qdot).all() else None
-            links = self._out_links
-            if len(links.poses) != T.shape[0]:  # output buffers, refilled for every message
-                links.poses = [Pose() for _ in range(T.shape[0])]
-            if want_links:
-                matrices_to_poses(T, links.poses)
-            else:
-                matrices_to_poses(T[-1:], links.poses[-1:])
+            T = fk_all(chain, q)  # (k, 4, 4): T_base_frame for every frame of the chain (RBOT101 eq. 5.3.15)
             stamp = ns_to_time(stamp_ns)
+            if want_pose:
+                ee = self._out_pose
+                matrices_to_poses(T[-1:], [ee.pose])
+                ee.header.stamp, ee.header.frame_id = stamp, prefix + chain.base_frame
+                self._pub_pose.publish(ee)  # publish serialises at once: the buffer is refilled next time
+            if want_links:
+                self._pub_links.publish(robot.links.fill(T, stamp))
+            if want_jac or want_twist:
+                qdot = merger.velocities[robot.chain_index]
+                self._publish_velocity(chain, q, qdot, body, prefix, stamp, want_jac, want_twist)
         except ValueError as exc:  # KinematicsError, TimeError, a non-rigid pose: never into the executor
             self._diag.reject("forward kinematics", exc, ns_to_time(stamp_ns))
             return
-        links.header.stamp, links.header.frame_id = stamp, base
-        ee = self._out_pose
-        ee.header, ee.pose = links.header, links.poses[-1]
-        self._pub_pose.publish(ee)  # publish serialises at once, so the buffers can be refilled next time
-        if want_links:
-            self._pub_links.publish(links)
-        if want_jac:
-            self._pub_jac.publish(_jacobian_msg(J, twist_frame, model.joint_names))
         self._published += 1
-        if twist is not None:
-            tw = TwistStamped(header=Header(stamp=stamp, frame_id=twist_frame))
-            tw.twist.angular.x, tw.twist.angular.y, tw.twist.angular.z = (float(v) for v in twist[:3])
-            tw.twist.linear.x, tw.twist.linear.y, tw.twist.linear.z = (float(v) for v in twist[3:])
+
+    def _publish_velocity(self, chain: RobotModel, q: np.ndarray, qdot: np.ndarray, body: bool, prefix: str,
+                          stamp, want_jac: bool, want_twist: bool) -> None:
+        J = jacobian_body(chain, q) if body else jacobian_space(chain, q)
+        frame = prefix + (chain.tip_frame if body else chain.base_frame)
+        if want_jac:
+            self._pub_jac.publish(jacobian_msg(J, frame, chain.joint_names))
+        if want_twist and np.isfinite(qdot).all():
+            twist = (J @ qdot).tolist()  # V = J q̇ (RBOT101 eqs. 5.7.9, 5.7.13)
+            tw = TwistStamped()
+            tw.header.stamp, tw.header.frame_id = stamp, frame
+            tw.twist.angular.x, tw.twist.angular.y, tw.twist.angular.z = twist[:3]
+            tw.twist.linear.x, tw.twist.linear.y, tw.twist.linear.z = twist[3:]
             self._pub_twist.publish(tw)
-
-
-def _jacobian_msg(J: np.ndarray, frame: str, joint_names) -> Float64MultiArray:
-    """(6, n) [ω; v] rows -> Float64MultiArray, row-major; labels name the frame and the joints."""
-    n = J.shape[1]
-    msg = Float64MultiArray()
-    msg.layout.dim = [
-        MultiArrayDimension(label=f"twist [wx wy wz vx vy vz] in {frame}", size=6, stride=6 * n),
-        MultiArrayDimension(label="joints " + " ".join(joint_names), size=n, stride=n),
-    ]
-    msg.data = J.ravel().tolist()
-    return msg
 
 
 def main(args: list[str] | None = None) -> int:
