@@ -11,6 +11,10 @@ reliable and best-effort subscribers, so any consumer can connect):
 | ``/joint_states`` | sensor_msgs/JointState | 500 Hz | UR5e joints on a smooth trajectory, non-alphabetical order, 1 in 50 lacks a joint |
 | ``/robot_description`` | std_msgs/String | latched | the UR5e URDF (rbot_kinematics/data/ur5e.urdf) |
 
+With ``camera_source:=simulated`` the depth frames are instead ray-cast from a table scene by a Kinect-like camera
+(:mod:`rbot_sim.sim_depth`, noise model in docs/depth_sim.md), with ``T_scene_camera`` as each frame's truth and
+the scene mesh written beside the truth file.
+
 The ground truth (parameters, and every published frame's exact transform or joint values) is written as
 JSON to ``truth_path`` when the node stops. With ``wait_for_subscribers`` > 0 the clock of the simulation
 (``t = 0``) starts only once every enabled sensor topic has that many subscribers; with ``duration`` > 0
@@ -27,11 +31,11 @@ import time
 from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import PoseArray
 import rclpy.duration
+from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
-from rclpy.serialization import serialize_message
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
 
@@ -40,8 +44,9 @@ from rbot_msgs_py.files import read_pcd
 from rbot_msgs_py.geometry import numpy_to_pose_array
 from rbot_msgs_py.node_utils import LATCHED_QOS, NodeConfigError, Parameters, finite, run_node
 from rbot_msgs_py.pointcloud2 import array_to_cloud, cloud_to_array, create_cloud_xyz, unpack_rgb
-from rbot_sim import ground_truth as gt
 from rbot_msgs_py.time import ns_to_time
+from rbot_sim import ground_truth as gt
+from rbot_sim.sim_depth import SimulatedDepth
 
 DEFAULT_SCANS = "kinect_seq_0.pcd,kinect_seq_1.pcd,kinect_seq_2.pcd"
 
@@ -106,6 +111,9 @@ class SimNode(Node):
                              "$RBOT_DATA_DIR, else the repository's data/pcl)", read_only=True)
         scans = p.declare("scans", DEFAULT_SCANS, "comma-separated organized PCD files, used in turn",
                           read_only=True)
+        self.camera_source = p.declare("camera_source", "scans", "depth frames: 'scans' (the real Kinect scans "
+                                       "moved) or 'simulated' (the ray-cast table scene, rbot_sim.sim_depth)",
+                                       read_only=True, choices=("scans", "simulated"))
         arm_rate = p.declare("arm_rate", 500.0, "joint state rate [Hz]", read_only=True,
                              floating_range=(1.0, 5000.0))
         self.missing_every = p.declare("arm_missing_every", 50, "every n-th joint state lacks one joint (0: never)",
@@ -138,7 +146,15 @@ class SimNode(Node):
                 "trajectory_T_tracker_model": _traj_dict(self.T_tracker_model), "frames": [],
             }
             self.create_timer(1.0 / tracker_rate, self._tracker_tick)
-        if self.use_camera:
+        if self.use_camera and self.camera_source == "simulated":
+            self.sim_depth = SimulatedDepth(self.seed, self.decimation)
+            self.cloud_pub = self.create_publisher(PointCloud2, "/camera/depth/points", _sensor_qos(20))
+            self.sensor_pubs.append(self.cloud_pub)
+            mesh_name = pathlib.Path(self.truth_path).with_suffix(".ply").name if self.truth_path else ""
+            self.truth["camera"] = {"topic": "/camera/depth/points", "rate_hz": camera_rate,
+                                    "decimation": self.decimation, **self.sim_depth.truth_header(mesh_name)}
+            self.create_timer(1.0 / camera_rate, self._sim_camera_tick)
+        elif self.use_camera:
             scan_path = _scan_folder(scan_dir)
             self._load_scans(scan_path, [s.strip() for s in scans.split(",") if s.strip()])
             self.T_camera_scan = gt.camera_trajectory(self.seed)
@@ -265,6 +281,17 @@ class SimNode(Node):
         self.truth["camera"]["frames"].append({"stamp_ns": stamp, "t": t, "scan": self.scan_names[k],
                                                 "T_camera_scan": T.tolist()})
 
+    def _sim_camera_tick(self) -> None:
+        now = self._now()
+        if now is None:
+            return
+        stamp, t = now
+        frames = self.truth["camera"]["frames"]
+        points, T = self.sim_depth.frame(len(frames), t)
+        self.cloud_pub.publish(create_cloud_xyz(points.reshape(-1, 3), "camera_depth_optical_frame", stamp,
+                                                organized_shape=self.sim_depth.shape))
+        frames.append({"index": len(frames), "stamp_ns": stamp, "t": t, "T_scene_camera": T.tolist()})
+
     def _arm_loop(self) -> None:
         next_ns = time.monotonic_ns()
         while not self._arm_stop.is_set():
@@ -305,6 +332,8 @@ class SimNode(Node):
             path = pathlib.Path(self.truth_path)
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps(self.truth, indent=1))
+            if self.use_camera and self.camera_source == "simulated":
+                self.sim_depth.write_mesh(path.with_suffix(".ply"))  # the truth's mesh_file, beside it
             self._truth_written = True
 
     def destroy_node(self) -> None:
