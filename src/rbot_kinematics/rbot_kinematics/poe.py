@@ -299,8 +299,7 @@ def ee_twists(model: RobotModel, q, qdot) -> tuple[np.ndarray, np.ndarray]:
     """Spatial and body twists of the tip from joint velocities (RBOT101 eqs. 5.7.9-5.7.13).
 
     ``V_s = J_s(q) q̇`` with ``[V_s] = Ṫ T⁻¹``, and ``V_b = J_b(q) q̇`` with ``[V_b] = T⁻¹ Ṫ``; ``V_s = Ad(T) V_b``.
-    RBOT101's eqs. 5.7.11-5.7.12 misprint the body twist: it is ``[V_b] = [[Rᵀ Ṙ, Rᵀ ṗ], [0, 0]]``, and
-    eq. 5.7.13's matrix should read ``[[R, [p] R], [0, R]]`` (for its (v; ω) order).
+    (RBOT101's eqs. 5.7.11-5.7.13 misprint the body twist and the map between them: see docs/ERRATA.md.)
     q, qdot: (n,) or (N, n) -> (V_s, V_b), each (6,) or (N, 6), ordered [ω; v].
     """
     plan = _plan_for(model)

@@ -47,10 +47,8 @@ _SINGULAR = 1e-9
 def matrix_from_quaternion(q_wxyz) -> np.ndarray:
     """Rotation matrix of a unit quaternion ``(w, x, y, z)``, Hamilton convention.
 
-    RBOT101's eq. 3.1.18 has two wrong entries: its (2,2) element reads ``q0² + q1² - q2² - q3²`` and
-    should be ``q0² - q1² + q2² - q3²``, and its (3,1) element reads ``2(q1 q3 + q0 q2)`` and should be
-    ``2(q1 q3 - q0 q2)``.  The correct matrix is used here (it agrees with scipy).  The quaternion is
-    normalised first; a zero or non-finite one raises.
+    RBOT101's eq. 3.1.18 misprints two entries (see docs/ERRATA.md); this is the correct matrix, equal to
+    scipy's.  The quaternion is normalised first; a zero or non-finite one raises.
 
     q_wxyz: (..., 4) float64 -> (..., 3, 3) float64.
     """
@@ -141,7 +139,7 @@ def matrix_from_axis_angle(axis, angle) -> np.ndarray:
 def axis_angle_from_matrix(R) -> tuple[np.ndarray, np.ndarray]:
     """``(axis, angle)`` with unit ``axis`` and ``angle ∈ [0, π]`` (RBOT101 eqs. 5.5.5-5.5.6, robust version).
 
-    RBOT101's eq. 5.5.6 divides by ``sin θ`` and is undefined at θ = 0 and θ = π.  Here (via
+    RBOT101's eq. 5.5.6 is undefined at θ = 0 and θ = π (see docs/ERRATA.md).  Here (via
     :func:`so3.log`): at θ = 0 any axis is right and we return ``(0, 0, 1)``; at θ = π both ``±axis`` are
     right and we return the one whose largest-magnitude component is positive.
 
@@ -180,8 +178,7 @@ def matrix_from_euler(angles, seq: str = "ZYZ", intrinsic: bool = True) -> np.nd
 
     intrinsic=True: ``R = R_seq[0](a) R_seq[1](b) R_seq[2](c)`` (current axes, post-multiplication);
     intrinsic=False: ``R = R_seq[2](c) R_seq[1](b) R_seq[0](a)`` (fixed axes, pre-multiplication).
-    RBOT101's eq. 5.5.8 drops the factor ``R_z(γ)`` from its middle line and writes ``θ`` for ``β``;
-    its final matrix is right.
+    (RBOT101's eq. 5.5.8 has typos in its middle line; its final matrix is right: see docs/ERRATA.md.)
 
     angles: (..., 3) radians -> (..., 3, 3).
     """
@@ -200,8 +197,8 @@ class EulerAngles:
     alternate: (3,) radians, the other branch (RBOT101 eq. 5.5.10 for ZYZ: b -> -b; Tait-Bryan: b -> π - b),
                first and third shifted by π.  Equal to ``primary`` when singular.
     singular:  True at gimbal lock (ZYZ: r13 = r23 = 0, i.e. b = 0 or π; Tait-Bryan: b = ±π/2).  Then only
-               a + c (b = 0) or a - c (b = π) is determined (RBOT101's "α + β" after homework 14 means
-               α + γ); we choose c = 0 and put the whole rotation about that axis into a.  (For an
+               a + c (b = 0) or a - c (b = π) is determined (RBOT101's "α + β" after homework 14: see
+               docs/ERRATA.md); we choose c = 0 and put the whole rotation about that axis into a.  (For an
                extrinsic sequence, solved as the reversed intrinsic one, it is the first angle that is 0.)
     seq, intrinsic: as passed in.
     """
@@ -225,9 +222,7 @@ def euler_from_matrix(R, seq: str = "ZYZ", intrinsic: bool = True) -> EulerAngle
     parity of ``(i, j, k)``:
     ``b = atan2(sqrt(1 - r_ii²), r_ii)``, ``a = atan2(r_ji, -ε r_ki)``, ``c = atan2(r_ij, ε r_ik)``.
     For ZYZ these are ``β = atan2(sqrt(1 - r33²), r33)``, ``α = atan2(r23, r13)``, ``γ = atan2(r32, -r31)``.
-    RBOT101's eq. 5.5.9a prints ``atan2(r33, sqrt(1 - r33²))`` (arguments swapped; with RBOT101's own
-    ``atan2(y, x)`` definition that would give π/2 - β) and 5.5.10a likewise; the formulas here are the
-    corrected ones.  For Tait-Bryan ``i j k``: ``b = asin(ε r_ik)``, ``a = atan2(-ε r_jk, r_kk)``,
+    (RBOT101's eqs. 5.5.9a and 5.5.10a swap atan2's arguments: see docs/ERRATA.md.)  For Tait-Bryan ``i j k``: ``b = asin(ε r_ik)``, ``a = atan2(-ε r_jk, r_kk)``,
     ``c = atan2(-ε r_ij, r_ii)``.  Extrinsic sequences are solved as the reversed intrinsic one.
 
     R: (3, 3) float64 (one rotation) -> :class:`EulerAngles`.

@@ -71,7 +71,7 @@ class ScrewAxis:
 
     plucker:   (6,) Plücker coordinates ``(L, M, N, P, Q, R)`` of the axis as in RBOT101 eq. 5.1.5:
                ``(L, M, N) = ω`` and ``(P, Q, R) = v - h ω`` (the moment of the axis line about the origin,
-               scaled by |ω|).  RBOT101's eq. 5.1.1b prints ``Q = S4 - p S2``; it is ``S5 - p S2``.
+               scaled by |ω|).  (RBOT101's eq. 5.1.1b misprints Q: see docs/ERRATA.md.)
                For infinite pitch (ω = 0) the axis is taken through the origin along v (Murray, Li &
                Sastry 2.2): ``(v, 0)``.
     direction: (3,) unit direction of the axis.

@@ -6,7 +6,7 @@ Names say where a transform maps from and to: ``T_target_source`` maps points ex
 *target*, and ``compose(T_a_b, T_b_c) == T_a_b @ T_b_c == T_a_c`` (RBOT101 eq. 5.6.6-5.6.7).
 
 Twists are 6-vectors ``[ω; v]``, angular first (Modern Robotics; RBOT101 eq. 5.3.6).  RBOT101's velocity
-equations 5.7.10, 5.7.12-5.7.15 print twists in the other order ``(v; ω)``; the Adjoint below is the same map
+equations 5.7.10, 5.7.12-5.7.15 order twists ``(v; ω)`` (see docs/ERRATA.md); the Adjoint below is the same map
 written for ``[ω; v]``: ``Ad_T = [[R, 0], [[p] R, R]]`` (as in RBOT101's Fig. 5.2 table).
 
 All functions take leading batch axes: ``(..., 4, 4)`` transforms, ``(..., 6)`` twists.
@@ -118,7 +118,7 @@ def exp(xi_theta) -> np.ndarray:
     """Transform ``exp(hat(ξ θ))`` of the exponential coordinates ``ξ θ = [ω θ; v θ]`` (RBOT101 eq. 5.3.12).
 
     For a unit-|ω| screw RBOT101's eq. 5.3.12 is ``[[e^{[ω]θ}, (I - e^{[ω]θ})(ω × v) + ω ωᵀ v θ], [0, 1]]``
-    (RBOT101 prints ``I`` in the bottom-right corner: it is the scalar 1), and for a pure translation
+    (with the scalar 1 in the corner; see docs/ERRATA.md), and for a pure translation
     (ω = 0) it is ``[[I, v θ], [0, 1]]``.  Both are the same closed form
     ``p = (I + ((1 - cos θ)/θ²) K + ((θ - sin θ)/θ³) K²) (v θ)`` with ``K = hat(ω θ)``, which is what is
     computed here (with Taylor series for θ < 1e-4), for any ξ θ, not only unit ones.
@@ -160,7 +160,7 @@ def log(T) -> np.ndarray:
 def inverse(T) -> np.ndarray:
     """``T⁻¹ = [[Rᵀ, -Rᵀ p], [0, 1]]``, so ``inverse(T_a_b) == T_b_a``.
 
-    RBOT101's eq. 5.6.8 prints ``g⁻¹ = (Rᵀ p, Rᵀ)``; the translation is ``-Rᵀ p``.
+    (RBOT101's eq. 5.6.8 misprints the translation; see docs/ERRATA.md.)
     T: (..., 4, 4) float64 -> (..., 4, 4) float64.
     """
     m = as_array(T, (4, 4), "T")

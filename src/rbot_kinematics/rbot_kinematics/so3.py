@@ -68,8 +68,8 @@ def exp(omega_theta) -> np.ndarray:
 
     ``R = I + sin θ [ω] + (1 - cos θ) [ω]²`` with ``θ = |ω θ|`` and unit ``ω``; written as
     ``I + (sin θ / θ) K + ((1 - cos θ) / θ²) K²`` with ``K = hat(ω θ)`` so that θ -> 0 needs no division
-    (Taylor series below 1e-4 rad).  RBOT101's expanded matrix, eq. 5.5.3, prints ``ω_y² v_θ + c_θ`` in the
-    (1,1) entry; it is ``ω_x² v_θ + c_θ``.
+    (Taylor series below 1e-4 rad).  RBOT101's expanded matrix, eq. 5.5.3, misprints its (1,1) entry
+    (see docs/ERRATA.md).
 
     omega_theta: (..., 3) float64 -> (..., 3, 3) float64.
     """
