@@ -13,8 +13,7 @@ through kd-trees over bounding balls (:mod:`._ball_index`). A point set (eq. 3.1
 :func:`closest_point_on_triangle` are closed forms vectorised over many (query, element) pairs. Parametric and
 implicit entities, solved by Newton's method, are in :mod:`.closest_analytic`.
 
-RBOT101 typos (implemented correctly here): eq. 3.1.4 writes the endpoints "bmr_1, r_2" and the point both
-``p`` and ``r``; eq. 3.1.6 gives the second vertex as ``(x, y, z)`` instead of ``(x_2, y_2, z_2)``.
+RBOT101's eqs. 3.1.4 and 3.1.6 have typos in their symbols (see docs/ERRATA.md).
 """
 from __future__ import annotations
 

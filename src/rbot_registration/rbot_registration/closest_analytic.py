@@ -4,8 +4,7 @@ with :class:`Sphere`, :class:`Plane` and :class:`Cylinder` as implicit surfaces.
 
 The tessellated starts use the exact discrete operators of :mod:`rbot_registration.closest`.
 
-RBOT101 typo (implemented correctly here): eq. 3.1.17 is written for a vector ``lambda``; for one scalar
-constraint it is ``2(r - p) + lambda grad g = 0``.
+For one scalar constraint eq. 3.1.17 is ``2(r - p) + lambda grad g = 0`` (see docs/ERRATA.md).
 """
 from __future__ import annotations
 

@@ -13,9 +13,8 @@
 and at the solution, the quality figures: :mod:`.quality`. Settings are :class:`IcpSettings`
 (:mod:`.settings`); a reusable model is a :class:`Target` (:mod:`.target`).
 
-Stopping. RBOT101 prints the loop as ``while τ > d_k − d_{k+1}``, which would stop at once; the intended
-test (Besl & McKay 1992) is the other way round: iterate *while* the mean-square error still drops by more
-than ``τ``. We stop when ``|d_k − d_{k+1}| < tolerance`` (the absolute value, because a distance gate,
+Stopping (RBOT101's Algorithm 1 prints the test the wrong way round; see docs/ERRATA.md): iterate while the
+mean-square error still drops by more than ``τ`` (Besl & McKay 1992). We stop when ``|d_k − d_{k+1}| < tolerance`` (the absolute value, because a distance gate,
 trimming or a kernel can change which points count, so the error need not fall monotonically), or when the
 update itself is smaller than ``transform_epsilon`` (norm of its twist ``[ω (rad); v (m)]``, as KISS-ICP
 does), or after ``max_iterations`` (then ``converged`` is False).

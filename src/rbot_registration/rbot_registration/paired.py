@@ -21,21 +21,8 @@ Scale: both use RBOT101's eq. 3.2.27, ``s = sum_i w_i m'_i . R q'_i / sum_i w_i 
 scale of the stated (asymmetric) cost, which is also Umeyama's (1991) ``c = tr(D S) / sigma_x^2``. Horn's
 symmetric scale ``sqrt(S_model / S_measured)`` minimises a different cost and is *not* used.
 
-RBOT101 typos and notebook bugs found while implementing (the formulas here are the corrected ones):
-
-* eq. 3.1.18: the quaternion rotation matrix has ``R_22 = q0^2 + q1^2 - q2^2 - q3^2`` (must be
-  ``q0^2 - q1^2 + q2^2 - q3^2``) and ``R_31 = 2(q1 q3 + q0 q2)`` (must be ``2(q1 q3 - q0 q2)``); also
-  "``R = q_R^T q_R``" is not a rotation matrix (that product is a scalar).
-* eq. 3.2.4: ``y_nl`` must be ``y_ni``; eq. 3.2.9's first line is garbled (``(S+L)^T U^T U (S+L) = R^T R``);
-  eq. 3.2.10 must read ``l_ij = sum_k sqrt(lambda_k) v_ki v_kj - s_ij``; eq. 3.2.12 must read
-  ``u_ij = sum_k b_ki a_kj``; ``R^T R`` is positive *semi*-definite (singular for planar sets).
-* eq. 3.2.17 must be the *sum* over i of ``|e_i|^2``; eq. 3.2.20's ``t' = t - t_bar + a R(d_l)`` must be
-  ``t' = t - d_bar_r + a R(d_bar_l)``; eqs. 3.2.25-3.2.27 switch the scale's name between ``a`` and ``s``.
-* eq. 3.2.30 itself is right (it matches Horn 1987's N and Besl & McKay 1992's Q(Sigma)) once
-  ``Sigma_lr`` is read as ``sum (measured - c_l)(model - c_r)^T``, measured first, as eq. 3.2.28 writes it.
-* the Kabsch notebook: ``scipy.linalg.svd`` returns ``V^T`` but the code uses it as ``V`` (so ``V@M@U.T``
-  is wrong); it centres (N, 3) arrays with ``np.mean(Q, 1)`` (the mean of each row instead of each column);
-  and its translation ``Q_ctr.T - R @ P.T`` mixes centred and uncentred points.
+The course's typos in §3.1-3.2 and the Kabsch notebook's bugs, and what is implemented instead, are in
+docs/ERRATA.md (eq. 3.2.30 itself is right once ``Sigma_lr`` is read measured first, as eq. 3.2.28 writes it).
 
 The expected target registration error (Fitzpatrick, West & Maurer 1998, eq. 46 and the FRE relation)::
 
