@@ -7,8 +7,8 @@
   Why: Fast DDS's default shared-memory segment is 512 KiB per participant. A 4.9 MB PointCloud2 is sent as ~77
   fragments of 64 KiB, which wrap that segment ~10 times in one publish, so buffers the reader has not taken yet
   are recycled: fragments, and the small messages of the same participant queued behind them, are lost and
-  resent by the reliable protocol hundreds of ms later (measured: JointState delivery p99 565 ms, max 790 ms;
-  with this profile p99 33 ms, max 110 ms). At 1 kHz with a KEEP_LAST 1000 writer, a delay over 1 s is a drop.
+  resent by the reliable protocol much later (`benchmarks/bench_bags.py --default-transport` records with and
+  without this profile). At 1 kHz with a KEEP_LAST 1000 writer, a delay over 1 s is a drop.
   A 64 MiB segment holds ~13 clouds; the deeper port queue holds their fragment descriptors.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">

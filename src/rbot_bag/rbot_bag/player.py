@@ -7,8 +7,9 @@ timing error of a message is (time ``publish()`` was called − due time); the s
 
 Where lateness comes from: the summary also gives how long the publishing thread was runnable but waiting for
 a CPU (``runqueue_wait_ms``, from Linux ``/proc/thread-self/schedstat``) and how long the garbage collector ran
-(``gc_ms``) during playback. On a loaded machine a p99 of tens of ms with a p50 of a few µs is the scheduler
-(a pure sleep+spin loop without ROS shows the same tail; see benchmarks/bench_bags.py), not the player, which
+(``gc_ms``) during playback. On a loaded machine a long tail over a small median is the scheduler (a pure
+sleep+spin loop without ROS shows the same tail; benchmarks/bench_bags.py runs it beside the player), not the
+player, which
 does no I/O while it waits: a message's bytes are copied out of the memory-mapped bag (chunks are decompressed
 when the bag is opened) before the wait for its due time. ``realtime_priority`` (off by default; needs
 CAP_SYS_NICE) runs the publishing thread under SCHED_FIFO for the playback.

@@ -102,7 +102,7 @@ class _Plan:
 _HAT_INDEX = np.array([0, 2, 1, 2, 0, 0, 1, 0, 0])
 _HAT_SIGN = np.array([0.0, -1.0, 1.0, 1.0, 0.0, -1.0, -1.0, 1.0, 0.0])
 # Batches are processed in blocks of this many configurations so the temporaries stay in cache
-# (one (10000, 96) temporary is ~8 MB; blocks of 256 are ~4x faster on this machine).
+# (one (10000, 96) float64 temporary is ~8 MB, larger than a core's cache).
 _BLOCK = 256
 
 

@@ -3,7 +3,7 @@
 Both functions take ``points: (N, 3)`` array-likes, never mutate them, and return new float64 arrays.
 
 Non-finite points go first. A real Kinect frame is about 12 % NaN (invalid pixels of an organized
-640x480 cloud); Open3D keeps NaNs by default, and on such a frame its ICP took 131 s to a wrong answer.
+640x480 cloud); Open3D keeps NaNs by default, and on such a frame its ICP ends at a wrong answer.
 """
 from __future__ import annotations
 

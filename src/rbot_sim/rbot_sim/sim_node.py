@@ -213,7 +213,7 @@ class SimNode(Node):
             # The cloud's point array, built once per scan; each frame only rewrites x, y, z.
             self.scan_template.append(cloud_to_array(create_cloud_xyz(self.scan_xyz[-1], rgb=rgb,
                                                                       organized_shape=arr.shape)).copy())
-            # rclpy's conversion of a 5 MB uint8[] takes ~0.1 s, too slow for 10 Hz at full resolution, so the
+            # rclpy's conversion of a 5 MB uint8[] is too slow for 10 Hz at full resolution, so the
             # node serializes one message per scan here and, per frame, patches the stamp and the point bytes
             # into a copy of it (CDR: 4-byte encapsulation, header.stamp.sec, .nanosec, ...; data[] is followed
             # only by the 1-byte is_dense). The bytes equal serialize_message() of the same message.

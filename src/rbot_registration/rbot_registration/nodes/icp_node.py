@@ -306,7 +306,7 @@ class IcpNode(Node):
 
 def _warm_up(target: Target, settings: IcpSettings) -> None:
     """One small untimed registration of the model against itself, so that the compiled loops are loaded
-    (or, on a machine's first run, compiled: seconds) here rather than while the first scan waits, when
+    (or, on a machine's first run, compiled) here rather than while the first scan waits, when
     newer scans would be skipped. Its result is discarded; a model it cannot register still serves."""
     sample = target.points[:: max(1, target.points.shape[0] // 500)]
     try:
