@@ -114,7 +114,8 @@ def test_subchain_and_prefix(yaml_model):
     expected = se3.inverse(full[i]) @ full[i : j + 1]
     np.testing.assert_allclose(poe.fk_all(sub, q[2:5]), expected, atol=1e-12)
     p = yaml_model.with_prefix("left_")
-    assert p.frame_names[0] == "left_base_link" and p.tip_frame == "left_tool0" and p.joint_names[0] == "left_shoulder_pan_joint"
+    assert p.frame_names[0] == "left_base_link" and p.tip_frame == "left_tool0"
+    assert p.joint_names[0] == "left_shoulder_pan_joint"
     np.testing.assert_array_equal(poe.fk_all(p, q), full)
 
 
@@ -154,7 +155,8 @@ def test_load_model_errors(tmp_path):
 CHAIN = """<robot name="t">
   <link name="a"/><link name="b"/><link name="c"/>{extra_links}
   <joint name="j1" type="{j1type}"><parent link="a"/><child link="b"/><origin xyz="0 0 1"/><axis xyz="0 0 1"/></joint>
-  <joint name="j2" type="prismatic"><parent link="b"/><child link="c"/><origin xyz="1 0 0" rpy="0 1.5707963267948966 0"/>
+  <joint name="j2" type="prismatic"><parent link="b"/><child link="c"/>
+    <origin xyz="1 0 0" rpy="0 1.5707963267948966 0"/>
     <axis xyz="1 0 0"/><limit lower="-0.5" upper="0.5" velocity="0.2" effort="1"/></joint>{extra_joints}
 </robot>"""
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 try:  # pragma: no cover - which branch runs depends on the environment
     import numba
 except ImportError:  # pragma: no cover
@@ -21,11 +23,17 @@ except ImportError:  # pragma: no cover
 __all__ = ["numba", "tree_fk", "chain_fk", "chain_jacobian"]
 
 
-def tree_fk_loop(q, coefs, index, scale, out):
-    """``out[b, i] = out[b, parent_i] @ (O_i + sin θ OA_i + (1 - cos θ) OB_i + θ OC_i)``, frames in tree order.
+#: Columns of a tree plan row (rbot_kinematics.tree._TreePlan.packed): parent, variable, multiplier, offset,
+#: kind (0 fixed, 1 revolute, 2 prismatic), then the top rows (3, 4) of O, O·A, O·B, O·C.
+TREE_PARENT, TREE_VAR, TREE_MULT, TREE_OFFSET, TREE_KIND, TREE_COEFS = 0, 1, 2, 3, 4, 5
 
-    q (N, n); coefs (F, 4, 3, 4) top rows of O, OA, OB, OC; index (F, 2) parent (-1: root) and variable
-    (-1: none); scale (F, 2) multiplier and offset; out (N, F, 4, 4).  Returns the count of non-finite q.
+
+def tree_fk_loop(q, packed, out):
+    """``out[b, i] = out[b, parent_i] @ T_parent_i``, frames in tree order (parents first).
+
+    ``T_parent_i = O + sin θ O·A + (1 - cos θ) O·B`` (revolute) or ``O + θ O·C`` (prismatic), ``O`` if fixed,
+    with ``θ = multiplier · q[variable] + offset``.  q (N, n); packed (F, 53) rows as described above;
+    out (N, F, 4, 4).  Returns the count of non-finite q.
     """
     N, F, n = out.shape[0], out.shape[1], q.shape[1]
     bad = 0
@@ -34,17 +42,19 @@ def tree_fk_loop(q, coefs, index, scale, out):
             if not math.isfinite(q[b, k]):
                 bad += 1
         for i in range(F):
-            v = index[i, 1]
-            th, s, c1 = 0.0, 0.0, 0.0
-            if v >= 0:
-                th = scale[i, 0] * q[b, v] + scale[i, 1]
-                s, c1 = math.sin(th), 1.0 - math.cos(th)
+            kind = packed[i, TREE_KIND]
+            th = s = c1 = 0.0
+            if kind != 0.0:
+                th = packed[i, TREE_MULT] * q[b, int(packed[i, TREE_VAR])] + packed[i, TREE_OFFSET]
+                if kind == 1.0:
+                    s, c1 = math.sin(th), 1.0 - math.cos(th)
             for r in range(3):  # the local transform's top rows, written in place
                 for c in range(4):
-                    out[b, i, r, c] = (coefs[i, 0, r, c] + s * coefs[i, 1, r, c] + c1 * coefs[i, 2, r, c]
-                                       + th * coefs[i, 3, r, c])
+                    e = TREE_COEFS + 4 * r + c
+                    out[b, i, r, c] = (packed[i, e] + s * packed[i, e + 12] + c1 * packed[i, e + 24]
+                                       + th * packed[i, e + 36])
             out[b, i, 3, 0], out[b, i, 3, 1], out[b, i, 3, 2], out[b, i, 3, 3] = 0.0, 0.0, 0.0, 1.0
-            p = index[i, 0]
+            p = int(packed[i, TREE_PARENT])
             if p < 0:
                 continue
             for c in range(4):  # parent @ local, one column at a time (column c is read before it is written)
@@ -55,10 +65,91 @@ def tree_fk_loop(q, coefs, index, scale, out):
     return bad
 
 
+def _advance_loop(P, coefs, j, theta):
+    """``P <- P @ e^{[S_j] θ}`` in place, P (3, 4) the top rows of a rigid transform,
+    ``e^{[S_j] θ} = I + sin θ A_j + (1 - cos θ) B_j + θ C_j`` with coefs (n, 3, 3, 4) the top rows of A, B, C."""
+    s, c1 = math.sin(theta), 1.0 - math.cos(theta)
+    for r in range(3):
+        p0, p1, p2 = P[r, 0], P[r, 1], P[r, 2]
+        for c in range(4):
+            e0 = s * coefs[j, 0, 0, c] + c1 * coefs[j, 1, 0, c] + theta * coefs[j, 2, 0, c]
+            e1 = s * coefs[j, 0, 1, c] + c1 * coefs[j, 1, 1, c] + theta * coefs[j, 2, 1, c]
+            e2 = s * coefs[j, 0, 2, c] + c1 * coefs[j, 1, 2, c] + theta * coefs[j, 2, 2, c]
+            P[r, c] += p0 * e0 + p1 * e1 + p2 * e2  # P @ (E - I) added to P; E's last row is [0 0 0 0] there
+
+
+def _start_loop(P):
+    """P <- the top rows of the identity."""
+    for r in range(3):
+        for c in range(4):
+            P[r, c] = 1.0 if r == c else 0.0
+
+
+def chain_fk_loop(q, coefs, counts, homes, out):
+    """Every frame ``out[b, f] = e^{[S_1] q_1} ... e^{[S_c] q_c} homes[f]``, ``c = counts[f]`` (non-decreasing).
+
+    q (N, n); coefs (n, 3, 3, 4); counts (k,); homes (k, 4, 4); out (N, k, 4, 4).  Returns the count of
+    non-finite q.
+    """
+    N, k, n = out.shape[0], out.shape[1], q.shape[1]
+    P = np.empty((3, 4))
+    bad = 0
+    for b in range(N):
+        _start(P)
+        j = 0
+        for f in range(k):
+            while j < counts[f]:
+                if not math.isfinite(q[b, j]):
+                    bad += 1
+                _advance(P, coefs, j, q[b, j])
+                j += 1
+            for r in range(3):
+                for c in range(4):
+                    out[b, f, r, c] = (P[r, 0] * homes[f, 0, c] + P[r, 1] * homes[f, 1, c]
+                                       + P[r, 2] * homes[f, 2, c] + (P[r, 3] if c == 3 else 0.0))
+            out[b, f, 3, 0], out[b, f, 3, 1], out[b, f, 3, 2], out[b, f, 3, 3] = 0.0, 0.0, 0.0, 1.0
+        for jj in range(j, n):
+            if not math.isfinite(q[b, jj]):
+                bad += 1
+    return bad
+
+
+def chain_jacobian_loop(q, coefs, S, out):
+    """Space Jacobian ``out[b, :, i] = Ad(e^{[S_1] q_1} ... e^{[S_{i-1}] q_{i-1}}) S_i`` (RBOT101 eq. 5.7.9).
+
+    For P = (R, p): ``ω' = R ω``, ``v' = R v + p × ω'``.  q (N, n); coefs (n, 3, 3, 4); S (6, n) ``[ω; v]``;
+    out (N, 6, n).  Returns the count of non-finite q.
+    """
+    N, n = q.shape[0], q.shape[1]
+    P = np.empty((3, 4))
+    bad = 0
+    for b in range(N):
+        _start(P)
+        for i in range(n):
+            if not math.isfinite(q[b, i]):
+                bad += 1
+            w0 = P[0, 0] * S[0, i] + P[0, 1] * S[1, i] + P[0, 2] * S[2, i]
+            w1 = P[1, 0] * S[0, i] + P[1, 1] * S[1, i] + P[1, 2] * S[2, i]
+            w2 = P[2, 0] * S[0, i] + P[2, 1] * S[1, i] + P[2, 2] * S[2, i]
+            v0 = P[0, 0] * S[3, i] + P[0, 1] * S[4, i] + P[0, 2] * S[5, i]
+            v1 = P[1, 0] * S[3, i] + P[1, 1] * S[4, i] + P[1, 2] * S[5, i]
+            v2 = P[2, 0] * S[3, i] + P[2, 1] * S[4, i] + P[2, 2] * S[5, i]
+            px, py, pz = P[0, 3], P[1, 3], P[2, 3]
+            out[b, 0, i], out[b, 1, i], out[b, 2, i] = w0, w1, w2
+            out[b, 3, i] = v0 + py * w2 - pz * w1
+            out[b, 4, i] = v1 + pz * w0 - px * w2
+            out[b, 5, i] = v2 + px * w1 - py * w0
+            if i + 1 < n:
+                _advance(P, coefs, i, q[b, i])
+    return bad
+
+
 def _compile(fn):
-    return numba.njit(cache=True, fastmath=False, nogil=True)(fn) if numba is not None else None
+    return numba.njit(cache=True, nogil=True)(fn) if numba is not None else None
 
 
+_advance = _compile(_advance_loop)
+_start = _compile(_start_loop)
 tree_fk = _compile(tree_fk_loop)
-chain_fk = None
-chain_jacobian = None
+chain_fk = _compile(chain_fk_loop)
+chain_jacobian = _compile(chain_jacobian_loop)

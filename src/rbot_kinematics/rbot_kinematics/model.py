@@ -123,21 +123,25 @@ class RobotModel:
             v = getattr(self, name)
             set_(name, _frozen(np.full(n, default) if v is None else v, (n,), name))
         if np.any(self.lower > self.upper):
-            raise ModelError(f"lower > upper for joints {[j for j, a, b in zip(self.joint_names, self.lower, self.upper) if a > b]}")
+            bad = [j for j, a, b in zip(self.joint_names, self.lower, self.upper) if a > b]
+            raise ModelError(f"lower > upper for joints {bad}")
         if not np.all(np.isfinite(self.screw_axes)):
             raise ModelError("screw_axes: not finite")
         for i, t in enumerate(self.joint_types):
             w, v = self.screw_axes[:3, i], self.screw_axes[3:, i]
             if t == "revolute" and abs(np.linalg.norm(w) - 1.0) > 1e-9:
-                raise ModelError(f"joint {self.joint_names[i]!r}: revolute screw axis needs |ω| = 1, got {np.linalg.norm(w):.6g}")
+                raise ModelError(f"joint {self.joint_names[i]!r}: revolute screw axis needs |ω| = 1, "
+                                 f"got {np.linalg.norm(w):.6g}")
             if t == "prismatic" and (np.linalg.norm(w) > 1e-12 or abs(np.linalg.norm(v) - 1.0) > 1e-9):
-                raise ModelError(f"joint {self.joint_names[i]!r}: prismatic screw axis needs ω = 0, |v| = 1, got {self.screw_axes[:, i]}")
+                raise ModelError(f"joint {self.joint_names[i]!r}: prismatic screw axis needs ω = 0, |v| = 1, "
+                                 f"got {self.screw_axes[:, i]}")
         if k < 1 or self.frame_names[0] != self.base_frame or self.frame_names[-1] != self.tip_frame:
             raise ModelError(f"frame_names must start with base_frame {self.base_frame!r} and end with tip_frame "
                              f"{self.tip_frame!r}, got {self.frame_names}")
         if len(self.frame_joint_count) != k or list(self.frame_joint_count) != sorted(self.frame_joint_count) \
                 or self.frame_joint_count[0] != 0 or self.frame_joint_count[-1] != n or min(self.frame_joint_count) < 0:
-            raise ModelError(f"frame_joint_count must be non-decreasing from 0 to {n} over {k} frames, got {self.frame_joint_count}")
+            raise ModelError(f"frame_joint_count must be non-decreasing from 0 to {n} over {k} frames, "
+                             f"got {self.frame_joint_count}")
         try:
             se3.check_rigid(self.link_frames_home, name="link_frames_home")
         except NotRigidError as exc:
@@ -163,7 +167,8 @@ class RobotModel:
         try:
             return self.frame_names.index(name)
         except ValueError:
-            raise ModelError(f"frame {name!r} is not in model {self.name!r}; frames: {list(self.frame_names)}") from None
+            raise ModelError(f"frame {name!r} is not in model {self.name!r}; "
+                             f"frames: {list(self.frame_names)}") from None
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -250,7 +255,8 @@ class RobotModel:
         b = self.frame_index(base_frame or self.base_frame)
         t = self.frame_index(tip_frame or self.tip_frame)
         if t < b:
-            raise ModelError(f"tip frame {self.frame_names[t]!r} comes before base frame {self.frame_names[b]!r} in the chain")
+            raise ModelError(f"tip frame {self.frame_names[t]!r} comes before base frame "
+                             f"{self.frame_names[b]!r} in the chain")
         cb, ct = self.frame_joint_count[b], self.frame_joint_count[t]
         # The new base moves with joints 1..cb; at home its pose is link_frames_home[b], so the screws of the
         # later joints seen from it at home are Ad(T_sb(0)^-1) S (valid for any q of the upstream joints).

@@ -2,9 +2,10 @@
 
 Space form (RBOT101 eq. 5.3.15, Brockett):   ``T_base_tip(q) = e^{[S_1] q_1} ... e^{[S_n] q_n} M``
 Body form:                                ``T_base_tip(q) = M e^{[B_1] q_1} ... e^{[B_n] q_n}``, ``B_i = Ad(M⁻¹) S_i``
-Every link frame ``i``:                   ``T_base_i(q) = e^{[S_1] q_1} ... e^{[S_c] q_c} M_i``, ``c`` = joints upstream.
+Every link frame ``i``:                   ``T_base_i(q) = e^{[S_1] q_1} ... e^{[S_c] q_c} M_i``, ``c`` joints upstream.
 
-Screw axes and twists are ``[ω; v]``.  Space Jacobian column ``i`` is ``Ad(e^{[S_1] q_1} ... e^{[S_{i-1}] q_{i-1}}) S_i``,
+Screw axes and twists are ``[ω; v]``.  Space Jacobian column ``i`` is
+``Ad(e^{[S_1] q_1} ... e^{[S_{i-1}] q_{i-1}}) S_i``,
 body Jacobian ``J_b = Ad(T⁻¹) J_s``; ``V_s = J_s q̇`` and ``V_b = J_b q̇`` are the spatial and body twists of the tip
 (RBOT101 eqs. 5.7.9-5.7.13: ``[V_s] = Ṫ T⁻¹``, ``[V_b] = T⁻¹ Ṫ``, ``V_s = Ad(T) V_b``).
 
@@ -16,11 +17,12 @@ leading shape ``(..., n)``.
 """
 from __future__ import annotations
 
+import math
 import weakref
 
 import numpy as np
 
-from . import so3
+from . import _kernels, so3
 from .errors import JointError, ShapeError
 from .model import RobotModel
 
@@ -97,6 +99,10 @@ class _Plan:
         self.G[:, 3, 1] = 1.0
         self.rev = rev.astype(float)[:, None]
         self.dir_coef = np.where(rev, np.einsum("ij,ij->i", w, v), 1.0)[:, None]
+        # For the compiled loops (rbot_kinematics._kernels): top rows of A, B, C and the frame bookkeeping.
+        self.coefs = np.ascontiguousarray(basis[:, :, :3, :])
+        self.counts64 = np.ascontiguousarray(self.counts, dtype=np.int64)
+        self.k = len(self.counts_list)
 
 
 _HAT_INDEX = np.array([0, 2, 1, 2, 0, 0, 1, 0, 0])
@@ -137,6 +143,19 @@ def _blocked(fn, tail: tuple[int, ...], *qs: np.ndarray) -> np.ndarray:
     out = np.empty((N,) + tail)
     for s in range(0, N, _BLOCK):
         out[s : s + _BLOCK] = fn(*(f[s : s + _BLOCK] for f in flat))
+    return out.reshape(lead + tail)
+
+
+def _compiled(kernel, plan: _Plan, q, tail: tuple[int, ...], *args) -> np.ndarray:
+    """Run a compiled loop of :mod:`._kernels` over q (..., n) -> (..., *tail); it checks finiteness itself."""
+    a = np.asarray(q, dtype=np.float64)
+    if a.ndim == 0 or a.shape[-1] != plan.n:
+        raise JointError(f"q: expected shape (n,) or (N, n) with n = {plan.n} joints, got {a.shape}")
+    lead = a.shape[:-1]
+    flat = a.reshape((math.prod(lead), plan.n))
+    out = np.empty((flat.shape[0],) + tail)
+    if kernel(flat, *args, out):
+        raise JointError("q: contains NaN or inf")
     return out.reshape(lead + tail)
 
 
@@ -188,6 +207,8 @@ def fk_all(model: RobotModel, q) -> np.ndarray:
     q: (n,) or (N, n) float64 (rad / m) -> (k, 4, 4) or (N, k, 4, 4) float64, k = len(model.frame_names).
     """
     plan = _plan_for(model)
+    if _kernels.chain_fk is not None:
+        return _compiled(_kernels.chain_fk, plan, q, (plan.k, 4, 4), plan.coefs, plan.counts64, plan.frames_home)
 
     def run(q):
         if q.ndim == 1:
@@ -255,6 +276,8 @@ def jacobian_space(model_or_S, q) -> np.ndarray:
     """
     if isinstance(model_or_S, RobotModel):
         plan = _plan_for(model_or_S)
+        if _kernels.chain_jacobian is not None:
+            return _compiled(_kernels.chain_jacobian, plan, q, (6, plan.n), plan.coefs, plan.S)
     else:
         S = _screws(model_or_S)
         plan = _Plan(S, np.eye(4)[None], (S.shape[1],))

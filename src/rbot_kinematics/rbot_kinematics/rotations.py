@@ -222,7 +222,8 @@ def euler_from_matrix(R, seq: str = "ZYZ", intrinsic: bool = True) -> EulerAngle
     parity of ``(i, j, k)``:
     ``b = atan2(sqrt(1 - r_ii²), r_ii)``, ``a = atan2(r_ji, -ε r_ki)``, ``c = atan2(r_ij, ε r_ik)``.
     For ZYZ these are ``β = atan2(sqrt(1 - r33²), r33)``, ``α = atan2(r23, r13)``, ``γ = atan2(r32, -r31)``.
-    (RBOT101's eqs. 5.5.9a and 5.5.10a swap atan2's arguments: see docs/ERRATA.md.)  For Tait-Bryan ``i j k``: ``b = asin(ε r_ik)``, ``a = atan2(-ε r_jk, r_kk)``,
+    (RBOT101's eqs. 5.5.9a and 5.5.10a swap atan2's arguments: see docs/ERRATA.md.)  For Tait-Bryan ``i j k``:
+    ``b = asin(ε r_ik)``, ``a = atan2(-ε r_jk, r_kk)``,
     ``c = atan2(-ε r_ij, r_ii)``.  Extrinsic sequences are solved as the reversed intrinsic one.
 
     R: (3, 3) float64 (one rotation) -> :class:`EulerAngles`.

@@ -100,7 +100,10 @@ def _not_rigid_reason(M: np.ndarray, atol: float) -> str:
 
 
 def hat(xi) -> np.ndarray:
-    """The se(3) matrix ``[[hat(ω), v], [0, 0]]`` of a twist ``[ω; v]`` (RBOT101 eq. 5.3.7).  (..., 6) -> (..., 4, 4)."""
+    """The se(3) matrix ``[[hat(ω), v], [0, 0]]`` of a twist ``[ω; v]`` (RBOT101 eq. 5.3.7).
+
+    xi: (..., 6) -> (..., 4, 4).
+    """
     x = as_array(xi, (6,), "xi")
     out = np.zeros(x.shape[:-1] + (4, 4))
     out[..., :3, :3] = so3.hat(x[..., :3])
@@ -174,7 +177,9 @@ def compose(T_a_b, T_b_c) -> np.ndarray:
 
 
 def act(T_a_b, x_b, w: float = 1.0) -> np.ndarray:
-    """Map coordinates in frame b into frame a: points with ``w = 1``, free vectors with ``w = 0`` (RBOT101 §5.6.1-5.6.5).
+    """Map coordinates in frame b into frame a: points with ``w = 1``, free vectors with ``w = 0``.
+
+    RBOT101 §5.6.1-5.6.5.
 
     A point moves as ``R x + p`` (homogeneous ``[x; 1]``); a vector, the difference of two points, as ``R x``
     (homogeneous ``[x; 0]``).

@@ -176,31 +176,35 @@ def tree_from_urdf(xml: str) -> TreeModel:
 
 # ---------------------------------------------------------------------------------------------- FK
 class _TreePlan:
-    """Per-tree arrays for the FK loops: ``T_parent_i = O + sin θ OA + (1 - cos θ) OB + θ OC``.
+    """Per-tree arrays for the FK loops: ``T_parent_i = O + sin θ O·A + (1 - cos θ) O·B + θ O·C``.
 
     With ``K = hat(a)``: revolute ``e^{[S] θ} = I + sin θ [[K, 0]] + (1 - cos θ) [[K², 0]]``; prismatic
     ``I + θ [[0, a]]``; so ``O e^{[S] θ}`` is linear in (sin θ, 1 - cos θ, θ) with the products O·A precomputed.
-    ``coefs`` (F, 4, 3, 4) holds the top three rows of O, OA, OB, OC; ``index`` (F, 2) parent and variable.
+    ``packed`` holds one row per frame for the compiled loop (columns: :mod:`._kernels`' ``TREE_*``).
     """
 
     def __init__(self, tree: TreeModel):
         F = tree.n_frames
         basis = np.zeros((F, 3, 4, 4))
+        kind = np.zeros(F)
         for i in range(F):
             a = tree.axes[i]
             if not a.any():
                 continue
             if tree.joint_types[i] == "prismatic":
                 basis[i, 2, :3, 3] = a
+                kind[i] = 2.0
             else:
                 K = so3.hat(a)
                 basis[i, 0, :3, :3] = K
                 basis[i, 1, :3, :3] = K @ K
+                kind[i] = 1.0
         self.O = np.ascontiguousarray(tree.origins)
         self.OB = tree.origins[:, None] @ basis  # (F, 3, 4, 4): O·A, O·B, O·C
-        self.coefs = np.ascontiguousarray(np.concatenate([self.O[:, None, :3], self.OB[:, :, :3]], axis=1))
-        self.index = np.ascontiguousarray(np.stack([tree.parent, tree.variable_of], axis=1).astype(np.int64))
-        self.scale = np.ascontiguousarray(np.stack([tree.multiplier, tree.offset], axis=1))
+        coefs = np.concatenate([self.O[:, None, :3], self.OB[:, :, :3]], axis=1).reshape(F, 48)
+        self.packed = np.ascontiguousarray(np.column_stack(
+            [tree.parent, tree.variable_of, tree.multiplier, tree.offset, kind, coefs]).astype(np.float64))
+        self.scale = np.stack([tree.multiplier, tree.offset], axis=1)
         self.n = len(tree.variables)
         self.F = F
         self.parent = [int(p) for p in tree.parent]
@@ -271,8 +275,8 @@ def fk_tree(tree: TreeModel, q) -> np.ndarray:
     if kernel is None:
         _check_finite(qa)
         return _fk_numpy(plan, qa)
-    flat = np.ascontiguousarray(qa.reshape((math.prod(qa.shape[:-1]), plan.n)))
-    out = np.empty((flat.shape[0], plan.F, 4, 4))
-    if kernel(flat, plan.coefs, plan.index, plan.scale, out):
+    lead = qa.shape[:-1]
+    out = np.empty(lead + (plan.F, 4, 4))
+    if kernel(qa.reshape((math.prod(lead), plan.n)), plan.packed, out.reshape((-1, plan.F, 4, 4))):
         raise JointError("q: contains NaN or inf")
-    return out.reshape(qa.shape[:-1] + (plan.F, 4, 4))
+    return out

@@ -171,12 +171,14 @@ def parse_urdf(xml: str) -> UrdfRobot:
     if not links:
         raise UrdfError(f"URDF {robot_name!r}: no <link> elements")
     if len(set(links)) != len(links):
-        raise UrdfError(f"URDF {robot_name!r}: duplicate link names {sorted({n for n in links if links.count(n) > 1})}")
+        dup = sorted({n for n in links if links.count(n) > 1})
+        raise UrdfError(f"URDF {robot_name!r}: duplicate link names {dup}")
     link_set = set(links)
     joints = tuple(_joint(el, link_set) for el in root.findall("joint"))
     names = [j.name for j in joints]
     if len(set(names)) != len(names):
-        raise UrdfError(f"URDF {robot_name!r}: duplicate joint names {sorted({n for n in names if names.count(n) > 1})}")
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise UrdfError(f"URDF {robot_name!r}: duplicate joint names {dup}")
     parent_joint: dict[str, UrdfJoint] = {}
     for j in joints:
         if j.child in parent_joint:

@@ -258,9 +258,10 @@ def pose_array_to_numpy(msg: PoseArray) -> tuple[np.ndarray, np.ndarray]:
 def fiducials_from_pose_array(msg: PoseArray) -> tuple[np.ndarray, np.ndarray]:
     """Measured markers of a PoseArray: ``(xyz (M, 3) float64, ids (M,) int64)``.
 
-    Id convention (README, paired_registration_node): ``poses[i]`` is marker ``i`` (the model's row i). A marker the tracker did not
-    see is sent with a NaN position, which keeps every other marker at its index; those rows (any non-finite
-    position) are left out here (``ids`` says which remain). Orientations are ignored (fiducials are points).
+    Id convention (README, paired_registration_node): ``poses[i]`` is marker ``i`` (the model's row i). A marker
+    the tracker did not see is sent with a NaN position, which keeps every other marker at its index; those rows
+    (any non-finite position) are left out here (``ids`` says which remain). Orientations are ignored (fiducials
+    are points).
     The message is not modified.
     """
     xyz = pose_array_positions(msg, allow_nonfinite=True)
