@@ -52,6 +52,8 @@ _COMPAT = ("read_points", "read_points_numpy", "read_points_list")
 _PACKED_COLOUR = ("rgb", "rgba")
 
 _HOST_BIG = sys.byteorder == "big"
+#: The largest marker id a fiducial cloud may carry (a float64 holds every integer up to 2**53 exactly).
+MAX_FIDUCIAL_ID = 2**31 - 1
 
 
 class PointCloudError(ValueError):
@@ -181,10 +183,24 @@ def cloud_to_xyz(msg: PointCloud2, *, remove_nonfinite: bool = True) -> tuple[np
     Raises PointCloudError for a malformed message or missing/non-scalar x, y, z fields.
     """
     arr = cloud_to_array(msg)
+    _check_xyz_apart(msg.fields)
     try:
         return structured_to_xyz(arr, remove_nonfinite=remove_nonfinite)
     except PointFieldError as exc:
         raise PointCloudError(f"PointCloud2 (frame {msg.header.frame_id!r}): {exc}") from exc
+
+
+def _check_xyz_apart(fields: Sequence[PointField]) -> None:
+    """Raise PointCloudError when the bytes of the x, y and z fields overlap: such a cloud reads as points on a
+    plane or a line that no sensor measured (issue 13 found them registered as good)."""
+    spans = {f.name: (f.offset, f.offset + DATATYPES[f.datatype].itemsize * f.count)
+             for f in fields if f.name in ("x", "y", "z") and f.datatype in DATATYPES}
+    names = sorted(spans)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            if spans[a][0] < spans[b][1] and spans[b][0] < spans[a][1]:
+                raise PointCloudError(f"PointFields {a!r} (bytes {spans[a][0]}..{spans[a][1]}) and {b!r} "
+                                      f"(bytes {spans[b][0]}..{spans[b][1]}) overlap")
 
 
 def _packed_colour(arr_or_field: np.ndarray, names: Sequence[str]) -> np.ndarray:
@@ -467,12 +483,21 @@ def fiducials_from_cloud(msg: PointCloud2, id_field: str = "id") -> tuple[np.nda
         if raw.shape[0] != xyz.shape[0]:
             raise PointCloudError(f"fiducial cloud: field {id_field!r} must be scalar, got shape {arr[id_field].shape}")
         good = raw[finite]
-        if not (np.isfinite(good).all() and (good >= 0).all() and (good == np.round(good)).all()):
-            raise PointCloudError(f"fiducial cloud: {id_field!r} must hold non-negative integers, got {good.tolist()}")
+        # Bounded before the int64 cast: a float id >= 2**63 would wrap to a negative index (issue 13, defect 1).
+        if not (np.isfinite(good).all() and (good >= 0).all() and (good <= MAX_FIDUCIAL_ID).all()
+                and (good == np.round(good)).all()):
+            raise PointCloudError(f"fiducial cloud: {id_field!r} must hold non-negative integers up to {MAX_FIDUCIAL_ID}, got "
+                                  f"{_head(good)}")
         ids = good.astype(np.int64)
     else:
         ids = np.flatnonzero(finite).astype(np.int64)
     return xyz[finite], ids, has_ids
+
+
+def _head(values: np.ndarray, n: int = 10) -> str:
+    """The first ``n`` values for an error message (a cloud may hold millions)."""
+    head = values[:n].tolist()
+    return f"{head}{f' ... ({values.size} values)' if values.size > n else ''}"
 
 
 def __getattr__(name: str):

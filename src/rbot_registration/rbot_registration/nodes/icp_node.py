@@ -51,6 +51,7 @@ from rbot_msgs_py.time import time_to_ns
 from rbot_registration.icp import KERNELS, METHODS, IcpResult, IcpSettings, Target, icp, prepare_target
 from rbot_registration.models import load_target
 from rbot_registration.nodes.tf_output import RegistrationTf, TfLookupError
+from rbot_registration.sanity import icp_problems, points_problems, scene_bounds
 
 __all__ = ["IcpNode", "initial_guess_matrix", "main"]
 
@@ -58,6 +59,7 @@ _DEFAULTS = IcpSettings()  # the core's defaults are the node's defaults
 #: Parameters that change how the model is prepared (normals, downsampling): the target is rebuilt for them.
 _TARGET_PARAMS = {"method", "voxel_size", "downsample_target", "normal_k", "normal_radius", "model_path"}
 _SCAN_QOS = sensor_qos(1)
+MIN_SCAN_POINTS = 10  # fewer finite points than this cannot vouch for a 6-DOF pose (issue 13's quality rule)
 
 
 def initial_guess_matrix(values) -> np.ndarray:
@@ -131,6 +133,7 @@ class IcpNode(Node):
         self._model_points: np.ndarray | None = None  # a ~/model cloud, kept to re-prepare it
         self._model_frame = "model"
         self._target: Target | None = None
+        self._bounds = None  # the target's SceneBounds, set with it by the worker
         self._target_dirty = False
         self._last_good: np.ndarray | None = None
         self._dropped = 0
@@ -249,6 +252,7 @@ class IcpNode(Node):
         _warm_up(target, settings)
         with self._lock:
             self._target, self._model_frame = target, frame
+            self._bounds = scene_bounds(target.points)  # only the worker reads it, with this target
         self.get_logger().info(f"model prepared: {target.kind}, {target.points.shape[0]} points"
                                f"{', normals' if target.has_normals else ''} in {time.monotonic() - t0:.2f} s")
 
@@ -261,9 +265,19 @@ class IcpNode(Node):
         try:
             stamp_ns = time_to_ns(msg.header.stamp)
             xyz, _ = cloud_to_xyz(msg)
-            result = icp(xyz, target, settings, init)
+            bad_input = points_problems(xyz, MIN_SCAN_POINTS)
+            result = None if bad_input else icp(xyz, target, settings, init)
         except ValueError as exc:  # PointCloudError, RegistrationError (empty, all-NaN, too few matches)
             self._diag.reject("scan", exc, msg.header.stamp)
+            return
+        # The output-quality rule (rbot_registration.sanity): a result the scene cannot vouch for is an ERROR,
+        # never published as good and never a tracking seed, whatever fitness says (1.0 at an infinite distance).
+        problems = bad_input or icp_problems(result, xyz, self._bounds, min_overlap=self._params.value("min_fitness"),
+                                             max_correspondence_distance=settings.max_correspondence_distance)
+        if problems:
+            self._processed += 1
+            self._diag.reject("scan", "result not vouched for: " + "; ".join(problems), msg.header.stamp,
+                              dict(_values(result, 0.0, self._dropped, self._processed)) if result else None)
             return
         good = result.converged and result.fitness >= self._params.value("min_fitness")
         frame = self._params.value("model_frame_id") or self._model_frame

@@ -52,6 +52,7 @@ from rbot_msgs_py.time import time_to_ns
 from rbot_registration.errors import EmptyInputError, MismatchedPointsError, TooFewPointsError
 from rbot_registration.nodes.tf_output import RegistrationTf, TfLookupError
 from rbot_registration.paired import PairedResult, register_paired
+from rbot_registration.sanity import paired_problems, points_problems
 
 __all__ = ["PairedRegistrationNode", "main"]
 
@@ -59,6 +60,7 @@ __all__ = ["PairedRegistrationNode", "main"]
 _CORE = {k: v.default for k, v in inspect.signature(register_paired).parameters.items()}
 METHODS = ("kabsch", "horn")
 MIN_POINTS = 3  # the fewest fiducials a rigid registration can use
+_MAX_LISTED = 64  # per-fiducial entries in one diagnostic (a huge measurement must not make a huge status)
 
 
 def _load_model_file(path: str) -> np.ndarray:
@@ -86,6 +88,8 @@ def pair_by_id(model: np.ndarray, xyz: np.ndarray, ids: np.ndarray,
         raise MismatchedPointsError(
             f"measurement has {n_entries} fiducials but the model has {n}, and it carries no marker ids (send one "
             "entry per marker with NaN for an unseen one, or a PointCloud2 with an 'id' field)")
+    if ids.size and int(ids.min()) < 0:  # a reader's bug must be an error here, never a negative index
+        raise MismatchedPointsError(f"measurement has negative marker ids {ids[ids < 0].tolist()[:10]}")
     if ids.size and int(ids.max()) >= n:
         raise MismatchedPointsError(f"measurement has marker ids {ids[ids >= n].tolist()}, but the model has only "
                                     f"{n} markers (ids 0..{n - 1})")
@@ -208,6 +212,9 @@ class PairedRegistrationNode(Node):
             if q.shape[0] < p.value("min_points"):
                 raise TooFewPointsError(f"{q.shape[0]} of {model.shape[0]} fiducials seen (ids {ids.tolist()}); "
                                         f"min_points is {p.value('min_points')}")
+            bad_input = points_problems(q, MIN_POINTS, check_collinear=False)  # the core checks collinearity
+            if bad_input:
+                raise MismatchedPointsError("; ".join(bad_input))
             result = register_paired(m, q, method=p.value("method"), with_scale=p.value("with_scale"),
                                      targets=np.reshape(p.value("target_points"), (-1, 3)) if fle > 0 else None,
                                      fle=fle if fle > 0 else None,
@@ -219,7 +226,12 @@ class PairedRegistrationNode(Node):
             T[:3, :3], T[:3, 3] = result.R, result.t
             tf = matrix_to_transform_stamped(T, frame, child, stamp_ns)
         except ValueError as exc:  # RegistrationError, PoseError, TimeError: never into the executor
-            self._diag.reject(what, exc, header.stamp, {"marker_ids": ids.tolist()})
+            self._diag.reject(what, exc, header.stamp, {"marker_ids": ids.tolist()[:_MAX_LISTED]})
+            return
+        problems = paired_problems(result, m)  # the output-quality rule: never good when it cannot be vouched for
+        if problems:
+            self._diag.reject(what, "result not vouched for: " + "; ".join(problems), header.stamp,
+                              dict(_values(result, ids, model.shape[0])))
             return
         self._pub_fre.publish(Float64(data=result.fre))
         good = result.fre <= p.value("max_fre")
@@ -246,13 +258,13 @@ class PairedRegistrationNode(Node):
 
 
 def _values(r: PairedResult, ids: np.ndarray, n_model: int) -> list[tuple[str, object]]:
-    missing = sorted(set(range(n_model)) - set(ids.tolist()))
+    missing = sorted(set(range(n_model)) - set(ids.tolist()))[:_MAX_LISTED]
     vals: list[tuple[str, object]] = [
         ("fre", r.fre), ("condition", r.condition), ("method", r.method), ("scale", r.s),
         ("n_fiducials", r.n_points), ("missing_ids", missing),
         ("translation", r.t), ("quaternion_wxyz", r.quaternion_wxyz),
     ]
-    vals += [(f"residual[{int(i)}]", float(e)) for i, e in zip(ids, r.residuals)]
+    vals += [(f"residual[{int(i)}]", float(e)) for i, e in zip(ids[:_MAX_LISTED], r.residuals)]
     if r.fre_expected is not None:
         vals.append(("fre_expected", r.fre_expected))
     if r.tre_expected is not None:
