@@ -19,6 +19,7 @@ imports it.
 from __future__ import annotations
 
 import math
+import os
 import sys
 import threading
 import time
@@ -276,7 +277,11 @@ def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | N
 
     ``factory`` returns one node or several (a composed process); a :class:`NodeConfigError` while building them
     is one line on stderr and exit code 1. Ctrl-C, SIGTERM and an external shutdown are a clean exit (0).
+    ``-h``/``--help`` before any ``--ros-args`` prints the node's usage and docstring and starts nothing.
     """
+    if _wants_help(args):
+        _print_help(factory)
+        return 0
     rclpy.init(args=args)
     nodes: list[Node] = []
     executor = None
@@ -300,3 +305,18 @@ def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | N
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _wants_help(args: list[str] | None) -> bool:
+    argv = list(sys.argv[1:] if args is None else args)
+    own = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv  # --ros-args -h is rcl's own help
+    return "-h" in own or "--help" in own
+
+
+def _print_help(factory: Callable[..., Any]) -> None:
+    """Usage and the node module's docstring (topics, parameters), without touching rclpy or DDS."""
+    module = sys.modules.get(getattr(factory, "__module__", ""))
+    doc = (getattr(module, "__doc__", None) or getattr(factory, "__doc__", None) or "").strip()
+    prog = os.path.basename(sys.argv[0]) or "node"
+    print(f"usage: {prog} [-h] [--ros-args [-p NAME:=VALUE] [--params-file FILE] [-r FROM:=TO] ...]\n\n{doc}\n\n"
+          "Each parameter's description and range: `ros2 param describe <node> <name>` on the running node.")

@@ -12,8 +12,8 @@ A registration node solves ``T_model_sensor`` (the sensor frame's pose in the mo
   inverse, so the moving frame keeps the parent it has and the model frame hangs below it (KISS-ICP's
   ``invert_odom_tf``).
 
-:class:`TfTree` is the small listener ``base_frame`` needs: the newest transform of each child frame, composed
-along the tree (no time interpolation; meant for the static extrinsics between a sensor and its base).
+:class:`rbot_msgs_py.tf_tree.TfTree` is the small listener ``base_frame`` needs (the newest transform of each
+child frame, composed along the tree; no time interpolation: meant for a sensor's static extrinsics).
 """
 from __future__ import annotations
 
@@ -24,60 +24,12 @@ from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
 
 from rbot_kinematics import se3
-from rbot_msgs_py.geometry import matrix_to_transform_stamped, transform_to_matrix
-from rbot_msgs_py.node_utils import TF_QOS, TF_STATIC_QOS, Parameters
+from rbot_msgs_py.geometry import matrix_to_transform_stamped
+from rbot_msgs_py.node_utils import TF_QOS, Parameters
 from rbot_msgs_py.registration_output import tf_message
+from rbot_msgs_py.tf_tree import TfLookupError, TfTree
 
-__all__ = ["TfLookupError", "TfTree", "RegistrationTf"]
-
-_MAX_DEPTH = 64  # a deeper chain is a loop in what was heard, not a robot
-
-
-class TfLookupError(ValueError):
-    """Two frames are not (yet) connected by what ``/tf`` and ``/tf_static`` carried."""
-
-
-class TfTree:
-    """Newest ``T_parent_child`` of every child frame heard on ``/tf`` and ``/tf_static``."""
-
-    def __init__(self, node: Node) -> None:
-        from tf2_msgs.msg import TFMessage
-
-        self._edges: dict[str, tuple[str, np.ndarray]] = {}
-        self._lock = threading.Lock()
-        node.create_subscription(TFMessage, "/tf", self._on_tf, TF_QOS)
-        node.create_subscription(TFMessage, "/tf_static", self._on_tf, TF_STATIC_QOS)
-
-    def _on_tf(self, msg) -> None:
-        for tf in msg.transforms:
-            try:
-                T = transform_to_matrix(tf.transform)
-            except ValueError:  # a broken transform from someone else: not ours to report, just not used
-                continue
-            with self._lock:
-                self._edges[tf.child_frame_id] = (tf.header.frame_id, T)
-
-    def _to_ancestors(self, frame: str) -> dict[str, np.ndarray]:
-        """``{ancestor: T_ancestor_frame}`` from ``frame`` itself up to its root, nearest first."""
-        out, T, f = {frame: np.eye(4)}, np.eye(4), frame
-        with self._lock:
-            for _ in range(_MAX_DEPTH):
-                if f not in self._edges:
-                    break
-                f, T_parent_f = self._edges[f]
-                T = T_parent_f @ T
-                if f in out:
-                    break
-                out[f] = T
-        return out
-
-    def lookup(self, target: str, source: str) -> np.ndarray:
-        """(4, 4) ``T_target_source`` through the two frames' nearest common ancestor; raises TfLookupError."""
-        up_source, up_target = self._to_ancestors(source), self._to_ancestors(target)
-        for ancestor, T_a_source in up_source.items():
-            if ancestor in up_target:
-                return se3.inverse(up_target[ancestor]) @ T_a_source
-        raise TfLookupError(f"no transform between {target!r} and {source!r} on /tf or /tf_static yet")
+__all__ = ["TfLookupError", "TfTree", "RegistrationTf"]  # the listener is rbot_msgs_py.tf_tree's, re-exported
 
 
 class RegistrationTf:

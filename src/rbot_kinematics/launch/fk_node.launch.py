@@ -1,0 +1,28 @@
+"""fk_node alone: forward kinematics and the robot's frames from joint states (README, fk_node's table).
+
+    ros2 launch rbot_kinematics fk_node.launch.py [model_path:=ur5e|/path/robot.urdf] [params_file:=my_fk.yaml]
+
+With ``model_path:=''`` and no ``robot_description`` in the params file, fk_node takes the URDF from the latched
+``/robot_description`` topic, as robot_state_publisher's listeners do.
+"""
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
+from launch_ros.substitutions import FindPackageShare
+
+
+def generate_launch_description() -> LaunchDescription:
+    arg = LaunchConfiguration
+    return LaunchDescription([
+        DeclareLaunchArgument("params_file", description="fk_node's ROS 2 params file",
+                              default_value=PathJoinSubstitution([FindPackageShare("rbot_kinematics"), "config",
+                                                                  "fk_node.yaml"])),
+        DeclareLaunchArgument("model_path", default_value="ur5e",
+                              description="a .urdf, a .yaml in rbot's POE format, or a built-in model name"),
+        DeclareLaunchArgument("joint_states_topic", default_value="joint_states", description="JointState in"),
+        Node(package="rbot_kinematics", executable="fk_node", name="fk_node", output="screen",
+             parameters=[arg("params_file"), {"model_path": ParameterValue(arg("model_path"), value_type=str)}],
+             remappings=[("joint_states", arg("joint_states_topic"))]),
+    ])
