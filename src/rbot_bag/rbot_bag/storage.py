@@ -308,7 +308,7 @@ def open_bag(path: pathlib.Path | str, *, topics: Sequence[str] | None = None) -
             differ.append(f"{topic}: metadata {recorded}, files {info.count}")
     if keep is not None:
         infos = {t: i for t, i in infos.items() if t in keep}
-    open_files = [(f, r) for f, r in zip(layout.files, results) if not r.closed and not r.note]
+    open_files = [(f, r) for f, r in zip(layout.files, results) if not r.closed]
     notes = list(layout.notes) + [r.note for r in results if r.note]
     for f, r in open_files[:-1] if len(layout.files) > 1 else []:
         notes.append(f"{f.name} was not closed: read {r.scan.used} of {r.size} bytes ({r.scan.stop_reason or 'no footer'})")

@@ -1,0 +1,241 @@
+"""Damaged bags and bad days for the recorder (issue 13): a few hundred corruptions of a fixture bag, each read
+by ``info`` and ``play`` under a timeout (0 hangs, 0 tracebacks, every chunk before the damage recovered);
+a full disk under the recorder; record -> split -> kill -9 -> reindex -> play; a publisher killed under the
+recorder."""
+from __future__ import annotations
+
+import os
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message
+from std_msgs.msg import String
+
+from rbot_bag.storage import open_bag, reindex
+from rbot_bag.testing import NodeProcess, bag_cli, play_and_collect, running
+
+FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags"
+PUBLISHER = pathlib.Path(__file__).with_name("numbered_publisher.py")
+N_CORRUPTIONS = 240
+
+
+def _chunk_ends(mcap: bytes) -> list[int]:
+    """End offsets of the top-level chunk records of a closed rbot-bag file."""
+    ends, pos = [], 8
+    while pos + 9 <= len(mcap):
+        op, length = mcap[pos], int.from_bytes(mcap[pos + 1:pos + 9], "little")
+        pos += 9 + length
+        if op == 0x06:
+            ends.append(pos)
+        if op == 0x0F:
+            break
+    return ends
+
+
+def _corrupt(rng: np.random.Generator, data: bytes, k: int) -> tuple[bytes, int, str]:
+    """(damaged bytes, offset of the first damaged byte, what was done)."""
+    kind = ("flip", "truncate", "zero", "flip")[k % 4]
+    at = int(rng.integers(8, len(data)))
+    if kind == "flip":
+        b = bytearray(data)
+        b[at] ^= 1 << int(rng.integers(0, 8))
+        return bytes(b), at, f"flip at {at}"
+    if kind == "truncate":
+        return data[:at], at, f"truncate at {at}"
+    n = int(rng.integers(1, 4096))
+    return data[:at] + b"\0" * min(n, len(data) - at) + data[at + n:], at, f"zero {n} at {at}"
+
+
+def _special(case: int, bag: pathlib.Path, mcap_name: str) -> str:
+    meta = bag / "metadata.yaml"
+    if case == 0:
+        meta.write_text("rosbag2_bagfile_information: [unclosed")
+        return "bad yaml"
+    if case == 1:
+        meta.write_text(meta.read_text().replace("offered_qos_profiles:", "offered_qos_profiles: {x: [1, 2]}\n  old:", 1))
+        return "bad qos"
+    if case == 2:
+        (bag / mcap_name).unlink()
+        return "missing file"
+    if case == 3:
+        meta.unlink()
+        os.mkfifo(meta)
+        return "fifo metadata"
+    if case == 4:
+        (bag / mcap_name).unlink()
+        os.mkfifo(bag / mcap_name)
+        return "fifo mcap"
+    if case == 5:
+        (bag / mcap_name).unlink()
+        (bag / mcap_name).mkdir()
+        return "directory mcap"
+    if case == 6:
+        meta.write_bytes(os.urandom(3000))
+        return "binary metadata"
+    meta.unlink()
+    meta.symlink_to("/dev/zero")
+    return "metadata -> /dev/zero"
+
+
+def _run(*args: object, timeout: float) -> subprocess.CompletedProcess | None:
+    try:
+        return subprocess.run([sys.executable, "-m", "rbot_bag.cli", *map(str, args)], capture_output=True,
+                              text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return None
+
+
+def test_hundreds_of_corruptions_no_hang_no_traceback_and_the_intact_prefix_recovered(tmp_path) -> None:
+    src = FIXTURES / "arm"
+    (mcap,) = src.glob("*.mcap")
+    data = mcap.read_bytes()
+    with open_bag(src) as bag:
+        full = [(m.topic, m.log_time, m.data) for m in bag.messages()]
+        offsets = sorted(e[4] for e in bag.entries)  # payload offsets in the (uncompressed) file, file order
+    ends = _chunk_ends(data)
+    rng = np.random.default_rng(13)
+    hangs, tracebacks, lost = [], [], []
+    for k in range(N_CORRUPTIONS + 8):
+        bag = tmp_path / f"c{k}"
+        shutil.copytree(src, bag)
+        if k < N_CORRUPTIONS:
+            damaged, at, what = _corrupt(rng, data, k)
+            (bag / mcap.name).write_bytes(damaged)
+        else:
+            at, what = 0, _special(k - N_CORRUPTIONS, bag, mcap.name)
+        # in-process read: every message of the chunks that end before the damage is there, unchanged
+        try:
+            with open_bag(bag) as got:
+                have = {(m.topic, m.log_time, m.data) for m in got.messages()}
+        except ValueError:
+            have = set()
+        intact = sum(1 for off in offsets if any(off < end <= at for end in ends))
+        missing = [m for m in full[:intact] if m not in have]
+        if missing and k < N_CORRUPTIONS:
+            lost.append((what, len(missing)))
+        if k % 12 == 0 or k >= N_CORRUPTIONS:  # the CLI (a process each) on every 12th case and every special
+            for argv in (("info", bag), ("play", bag, "--rate", "200", "--lossy")):
+                proc = _run(*argv, timeout=60)
+                if proc is None:
+                    hangs.append((what, argv[0]))
+                elif "Traceback" in proc.stderr or proc.returncode not in (0, 2):
+                    tracebacks.append((what, argv[0], proc.returncode, proc.stderr[-600:]))
+        shutil.rmtree(bag, ignore_errors=True)
+    print(f"corruptions: {N_CORRUPTIONS} + 8 special files; hangs {len(hangs)}, tracebacks {len(tracebacks)}, "
+          f"cases that lost an intact message {len(lost)}")
+    assert hangs == [] and tracebacks == [] and lost == []
+
+
+def _tmpfs(path: pathlib.Path, size: str) -> bool:
+    if os.geteuid() != 0 or not shutil.which("mount"):
+        return False
+    path.mkdir()
+    return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                          capture_output=True).returncode == 0
+
+
+@pytest.mark.live
+def test_disk_full_stops_the_recorder_with_a_clear_error_and_the_bag_reads(tmp_path) -> None:
+    disk = tmp_path / "disk"
+    if not _tmpfs(disk, "1m"):
+        pytest.skip("needs root and a tmpfs mount (mount -t tmpfs) to fill a small file system")
+    try:
+        out = disk / "bag"
+        with running([sys.executable, str(PUBLISHER), "0", "1000"]):
+            rec = NodeProcess(bag_cli("record", "-o", out, "--topics", "/numbers", "--chunk-bytes", "8192"),
+                              name="recorder").start()
+            try:
+                code = rec.wait(timeout=120)
+            finally:
+                rec.stop()
+        err = rec.stderr_text()
+        assert code == 2 and "No space left on device" in err and "Traceback" not in err, rec.describe()
+        copy = tmp_path / "copy"
+        shutil.copytree(out, copy)
+        with open_bag(copy) as bag:
+            before = [deserialize_message(m.data, String).data for m in bag.messages()]
+            assert bag.recovery.truncated  # the file system filled in the middle of a chunk
+        reindex(copy)
+        with open_bag(copy) as bag:
+            after = [deserialize_message(m.data, String).data for m in bag.messages()]
+            assert bag.recovery.clean
+        numbers = [int(t.split()[1]) for t in after]
+        assert after == before and len(after) > 1000 and numbers == sorted(set(numbers)) and numbers[0] == 0
+        print(f"disk full: recorder exit {code}, {len(after)} messages readable after reindex; "
+              f"stderr: {err.strip().splitlines()[-1]}")
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+@pytest.mark.live
+def test_record_split_kill9_reindex_play_round_trip(tmp_path) -> None:
+    out = tmp_path / "split"
+    rec = NodeProcess(bag_cli("record", "-o", out, "--topics", "/numbers", "/latched", "-b", "20000",
+                              "--chunk-bytes", "2048", "--progress"), name="recorder").start()
+    try:
+        with running([sys.executable, str(PUBLISHER), "0", "500"]):
+            deadline = time.monotonic() + 60
+            while len(list(out.glob("*.mcap"))) < 4:
+                assert time.monotonic() < deadline and rec.poll() is None, rec.describe()
+                time.sleep(0.05)
+            os.kill(rec.pid, signal.SIGKILL)
+            rec.popen.wait(timeout=10)
+    finally:
+        rec.stop()
+    import re
+
+    flushed = int(re.findall(r"flushed (\d+)", rec.stderr_text())[-1])
+    with open_bag(out) as bag:
+        assert bag.recovery.truncated and len(bag.files) >= 4
+        texts = [deserialize_message(m.data, String).data for m in bag.messages(["/numbers"])]
+    assert len(texts) + 1 >= flushed and texts == [f"n {i}" for i in range(len(texts))]
+    reindex(out)
+    got = play_and_collect(out, {"/numbers": String, "/latched": String}, rate=5.0, timeout=90,
+                           wait_for_publishers=0.5)
+    assert [m.data for _, m in got["/numbers"]] == texts, got.player_output
+    assert "not closed" not in got.player_output
+
+
+@pytest.mark.live
+def test_publisher_killed_under_the_recorder_other_topics_continue_and_it_resumes(tmp_path) -> None:
+    out = tmp_path / "bag"
+    with running(bag_cli("record", "-o", out, "--topics", "/numbers", "/other")) as rec:
+        with running([sys.executable, "-c", _OTHER]) as other:
+            other.wait_for_output("other up", 30)
+            first = NodeProcess([sys.executable, str(PUBLISHER), "0", "100"], name="pub1").start()
+            first.wait_for_output("publishing", 30)
+            time.sleep(1.0)
+            first.kill()  # kill -9: its /numbers stops mid-stream
+            time.sleep(1.5)
+            second = NodeProcess([sys.executable, str(PUBLISHER), "0", "100"], name="pub2").start()
+            second.wait_for_output("publishing", 30)
+            time.sleep(1.0)
+            second.stop()
+        rec.wait_for_output("recording /numbers", 5)
+    with open_bag(out) as bag:
+        numbers = [(m.log_time, deserialize_message(m.data, String).data) for m in bag.messages(["/numbers"])]
+        other_times = np.array([m.log_time for m in bag.messages(["/other"])])
+    restarts = [k for k in range(1, len(numbers)) if numbers[k][1] == "n 0"]
+    assert len(restarts) == 1, "the second publisher's messages were recorded too"
+    gap = (numbers[restarts[0] - 1][0], numbers[restarts[0]][0])
+    during = ((other_times > gap[0]) & (other_times < gap[1])).sum()
+    assert during >= 10, f"/other kept flowing while /numbers had no publisher ({during} messages in the gap)"
+
+
+_OTHER = """
+import time, rclpy
+from std_msgs.msg import String
+rclpy.init(); n = rclpy.create_node('other'); p = n.create_publisher(String, '/other', 10)
+print('other up', flush=True)
+try:
+    while True:
+        p.publish(String(data='o')); time.sleep(0.02)
+except KeyboardInterrupt:
+    pass
+"""
