@@ -119,8 +119,8 @@ def _pacing_peer(period_ns: int, n: int, spin_margin_ns: int = 800_000) -> tuple
     return errors / 1e6, ((wait1 - wait0) / 1e6 if wait0 is not None and wait1 is not None else float("nan"))
 
 
-def bench_play_timing(tmp: pathlib.Path, seconds: float, realtime: int = 0) -> None:
-    """1x playback of 500 Hz JointState into a recorder in another process.
+def bench_play_timing(tmp: pathlib.Path, seconds: float, realtime: int = 0, hz: float = 500.0) -> None:
+    """1x playback of JointState at ``hz`` (500 Hz, 1 kHz) into a recorder in another process.
 
     Timing error (the issue's figure) is measured in the player: time publish() is called minus the message's
     due time on the schedule. As a check from the outside, the recorder's receive times (DDS reception stamps,
@@ -129,15 +129,15 @@ def bench_play_timing(tmp: pathlib.Path, seconds: float, realtime: int = 0) -> N
     """
     import rclpy
 
-    n = int(500 * seconds)
+    n = int(hz * seconds)
     names = ["wrist_3_joint", "shoulder_pan_joint", "elbow_joint", "wrist_1_joint", "shoulder_lift_joint", "wrist_2_joint"]
     msgs = [serialize_message(JointState(name=names, position=[0.001 * i] * 6, velocity=[0.0] * 6)) for i in range(n)]
-    bag = tmp / f"js500_{realtime}"
-    synthetic_bag(bag, "/joint_states", "sensor_msgs/msg/JointState", msgs, 500.0)
-    peer, peer_wait = _pacing_peer(2_000_000, n)
+    bag = tmp / f"js{hz:.0f}_{realtime}"
+    synthetic_bag(bag, "/joint_states", "sensor_msgs/msg/JointState", msgs, hz)
+    peer, peer_wait = _pacing_peer(int(1e9 / hz), n)
     print(f"  peer (same sleep+spin loop, no ROS) at load {os.getloadavg()[0]:.2f}: p50 {np.percentile(peer, 50):.3f} ms, "
           f"p99 {np.percentile(peer, 99):.3f} ms, max {peer.max():.3f} ms; waited {peer_wait:.0f} ms for a CPU")
-    rec_dir = tmp / f"js500_{realtime}_rec"
+    rec_dir = tmp / f"js{hz:.0f}_{realtime}_rec"
     recorder = NodeProcess(bag_cli("record", "-o", rec_dir, "--topics", "/joint_states"), name="recorder").start()
     context, node, contents, player = _in_process_player(bag)
     try:
@@ -154,7 +154,11 @@ def bench_play_timing(tmp: pathlib.Path, seconds: float, realtime: int = 0) -> N
         recv = np.array([e[0] for e in got.entries], np.int64)
     how = f"SCHED_FIFO {realtime} (an option, not the target's judge)" if realtime else "normal scheduling (the target's judge)"
     verdict = ("PASS" if summary.timing_error_p99_ms <= 2.0 else "FAIL") if not realtime else "n/a"
-    print(f"play 1x, JointState at 500 Hz for {seconds:.0f} s ({summary.total} msgs), {how}: timing error p50 "
+    floor_ok = np.percentile(peer, 99) < 0.5
+    print(f"  floor p99 {np.percentile(peer, 99):.3f} ms ({'under' if floor_ok else 'NOT under'} 0.5 ms: the 2 ms target "
+          f"{'applies' if floor_ok else 'is not judged'}); player p99 - floor p99 = "
+          f"{summary.timing_error_p99_ms - np.percentile(peer, 99):.3f} ms")
+    print(f"play 1x, JointState at {hz:.0f} Hz for {seconds:.0f} s ({summary.total} msgs), {how}: timing error p50 "
           f"{summary.timing_error_p50_ms:.3f} ms, p99 {summary.timing_error_p99_ms:.3f} ms, max "
           f"{summary.timing_error_max_ms:.3f} ms (target p99 <= 2 ms: {verdict}); ratio p99 player/peer "
           f"{summary.timing_error_p99_ms / max(np.percentile(peer, 99), 1e-3):.2f}; player thread waited "
@@ -230,7 +234,8 @@ def bench_read(bag: pathlib.Path, label: str) -> None:
     from mcap_ros2.decoder import DecoderFactory
     from rosbags.highlevel import AnyReader
 
-    mcap = next(bag.glob("*.mcap"))
+    mcap = next(bag.glob("*.mcap"))  # single-file bags: the fixture and the recording
+
     results = {}
 
     def run(name, fn):
@@ -310,8 +315,9 @@ def main() -> int:
         if not args.only_record:
             bench_play_fast(tmp, args.fast_messages)
             print(f"  ({load()})")
-            bench_play_timing(tmp, args.timing_seconds)
-            print(f"  ({load()})")
+            for hz in (500.0, 1000.0):
+                bench_play_timing(tmp, args.timing_seconds, hz=hz)
+                print(f"  ({load()})")
             if args.realtime:
                 bench_play_timing(tmp, args.timing_seconds, realtime=args.realtime)
                 print(f"  ({load()})")
