@@ -7,10 +7,19 @@
   <maintainer email="rbot@example.com">rbot maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>rbot_kinematics</exec_depend>
+  <exec_depend>rbot_msgs_py</exec_depend>
+  <exec_depend>rbot_registration</exec_depend>
+  <exec_depend>rbot_bag</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
 
   <!-- the launch files (ros2 launch) -->
   <exec_depend>launch</exec_depend>

@@ -13,7 +13,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
-    install_requires=["setuptools", "numpy", "scipy", "PyYAML", "rbot_kinematics"],
+    install_requires=["setuptools", "numpy", "scipy", "PyYAML", "matplotlib", "rbot_kinematics", "rbot_msgs_py", "rbot_registration", "rbot_bag"],
     zip_safe=True,
     maintainer="rbot maintainers",
     maintainer_email="rbot@example.com",
@@ -22,6 +22,7 @@ setup(
     entry_points={
         "console_scripts": [
             "rbot-handeye = rbot_calibration.cli:main",
+            "handeye_node = rbot_calibration.nodes.handeye_node:main",
         ],
     },
 )

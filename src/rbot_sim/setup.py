@@ -22,6 +22,7 @@ setup(
     entry_points={
         "console_scripts": [
             "rbot-sim = rbot_sim.sim_node:main",
+            "rbot-sim-calibration = rbot_sim.calibration_node:main",
             "cloud_summary_node = rbot_sim.demo_nodes:summary_main",
             "cloud_publisher_node = rbot_sim.demo_nodes:publisher_main",
         ],

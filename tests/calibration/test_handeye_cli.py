@@ -121,3 +121,18 @@ def test_still_sampler_needs_motion_between_samples():
         sampler.add_robot(k * 10_000_000, T if k < 100 else T @ se3.exp(np.r_[0.017, 0, 0, 0.01, 0, 0]))
         sampler.add_sensor(k * 10_000_000 + 1, np.eye(4))
     assert len(sampler.samples) == 1
+
+
+def test_still_sampler_does_not_depend_on_arrival_order():
+    """An executor may deliver a burst of sensor readings before the robot poses of the same 0.3 s."""
+    rng = np.random.default_rng(15)
+    stations, robot, sensor = _dwell_sequence(5, rng)
+    sampler = StillSampler(still_time_s=0.5)
+    window = lambda t: int(t / 0.3)  # noqa: E731
+    events = [(window(t), 0, t, T) for t, T in sensor] + [(window(t), 1, t, T) for t, T in robot]
+    for _w, is_robot, t, T in sorted(events, key=lambda e: (e[0], e[1], e[2])):
+        (sampler.add_robot if is_robot else sampler.add_sensor)(int(t * 1e9), T)
+    A, _ = sampler.arrays()
+    assert len(A) == 5
+    for a, station in zip(A, stations):
+        assert np.allclose(a, station)

@@ -79,8 +79,9 @@ def _transform_doc(T: np.ndarray, parent: str, child: str) -> dict:
             "translation": T[:3, 3].tolist(), "quaternion_wxyz": rotations.quaternion_from_matrix(T[:3, :3]).tolist()}
 
 
-def save_result(path, res: CalibrationResult, frames: dict[str, str] | None = None) -> None:
-    """Write ``res`` as YAML.  ``frames``: names of base, flange, sensor, target (defaults per set-up)."""
+def save_result(path, res: CalibrationResult, frames: dict[str, str] | None = None, stamps_ns=None) -> None:
+    """Write ``res`` as YAML.  ``frames``: names of base, flange, sensor, target (defaults per set-up);
+    ``stamps_ns``: the samples' stamps (ns), written beside their residuals."""
     defaults = {"eye_to_hand": {"base": "base_link", "flange": "tool0", "sensor": "tracker", "target": "marker"},
                 "eye_in_hand": {"base": "base_link", "flange": "tool0", "sensor": "camera", "target": "target"}}
     f = {**defaults[res.setup], **(frames or {})}
@@ -97,6 +98,8 @@ def save_result(path, res: CalibrationResult, frames: dict[str, str] | None = No
         "residual_rot_deg": res.residual_rot_deg.tolist(), "residual_trans_mm": res.residual_trans_mm.tolist(),
         "bad_samples": [{"index": b.index, "reason": b.reason} for b in res.bad_samples],
     }
+    if stamps_ns is not None:
+        doc["sample_stamps_ns"] = [int(s) for s in stamps_ns]
     pathlib.Path(path).write_text(yaml.safe_dump(doc, sort_keys=False))
 
 

@@ -1,0 +1,84 @@
+"""handeye_node over real DDS: the calibration bag replayed through fk_node into handeye_node recovers the
+simulator's truth within the node's own 3-sigma bounds, and sets aside the stations the simulator spoiled.
+
+The bag (tests/fixtures/bags/calibration, recorded from rbot-sim-calibration by rbot-bag record) holds the UR5e's
+joint states and the tracker's marker fiducials; fk_node turns the joints into ``T_base_tool0``, handeye_node
+pairs them with the tracker's readings when the arm is still.
+"""
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from rbot_bag.testing import NodeProcess, bag_cli, running
+from rbot_kinematics import se3
+
+FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags"
+pytestmark = pytest.mark.live
+
+
+def _node(module: str, *ros_args: str) -> list[str]:
+    return [sys.executable, "-m", module, "--ros-args", *ros_args]
+
+
+def _call(service: str, timeout: float = 60.0) -> str:
+    """Call a std_srvs/Trigger service from a context of our own; returns its message (raises on failure)."""
+    import rclpy
+    from std_srvs.srv import Trigger
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node("handeye_test_client", context=ctx)
+        client = node.create_client(Trigger, service)
+        if not client.wait_for_service(timeout_sec=20.0):
+            raise TimeoutError(f"{service} not offered")
+        future = client.call_async(Trigger.Request())
+        executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        executor.spin_until_future_complete(future, timeout_sec=timeout)
+        resp = future.result()
+        if resp is None or not resp.success:
+            raise AssertionError(f"{service} failed: {resp}")
+        return resp.message
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_replayed_calibration_recovers_the_truth(tmp_path):
+    truth = json.loads((FIXTURES / "calibration.truth.json").read_text())
+    result = tmp_path / "calibration.yaml"
+    he = _node("rbot_calibration.nodes.handeye_node", "-p", "sensor_source:=fiducials",
+               "-p", f"result_path:={result}", "-r", "~/robot_pose:=/fk_node/ee_pose",
+               "-r", "~/sensor_fiducials:=/tracker/marker_fiducials", "-r", "~/sensor_model:=/tracker/marker_model")
+    fk = _node("rbot_kinematics.nodes.fk_node", "-p", "model_path:=ur5e")
+    with running(fk, ready=r"\bready\b", ready_timeout=60), running(he, ready="handeye_node ready",
+                                                                     ready_timeout=60) as he_proc:
+        time.sleep(2.0)  # discovery between fk_node and handeye_node, which the player cannot wait for
+        play = NodeProcess(bag_cli("play", FIXTURES / "calibration", "--rate", "2", "--wait-for-subscribers", "1",
+                                   "--wait-timeout", "30", "--topics", "/joint_states", "/tracker/marker_fiducials",
+                                   "/tracker/marker_model")).start()
+        assert play.wait(timeout=90) == 0, play.describe()
+        time.sleep(1.0)
+        message = _call("/handeye_node/compute")
+        _call("/handeye_node/save")
+        log = he_proc.output_text()
+    doc = yaml.safe_load(result.read_text())
+    # Which station each sample was taken at, from the simulator's record of every dwell.
+    station = [next(k for k, (t0, t1) in enumerate(truth["dwells"]) if t0 <= s <= t1) for s in doc["sample_stamps_ns"]]
+    assert station == list(range(len(truth["stations"]))), (station, message, log[-3000:])
+    assert sorted(station[b["index"]] for b in doc["bad_samples"]) == sorted(truth["bad_stations"]), doc["bad_samples"]
+    X = np.array(doc["T_flange_marker"]["matrix"])
+    Y = np.array(doc["T_base_tracker"]["matrix"])
+    e = np.concatenate([se3.log(se3.inverse(X) @ np.array(truth["T_flange_marker"])),
+                        se3.log(se3.inverse(Y) @ np.array(truth["T_base_tracker"]))])
+    std = np.sqrt(np.diag(np.array(doc["covariance"])))
+    assert np.all(np.abs(e) <= 3.0 * std), (e / std).round(2)
+    assert doc["T_base_tracker"]["parent"] == "base_link" and doc["T_base_tracker"]["child"] == "tracker"
