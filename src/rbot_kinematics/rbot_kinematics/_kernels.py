@@ -65,17 +65,20 @@ def tree_fk_loop(q, packed, out):
     return bad
 
 
-def _advance_loop(P, coefs, j, theta):
-    """``P <- P @ e^{[S_j] θ}`` in place, P (3, 4) the top rows of a rigid transform,
-    ``e^{[S_j] θ} = I + sin θ A_j + (1 - cos θ) B_j + θ C_j`` with coefs (n, 3, 3, 4) the top rows of A, B, C."""
+def _advance_loop(P, D, coefs, j, theta):
+    """``P <- P @ e^{[S_j] θ}`` in place, P (3, 4) the top rows of a rigid transform.
+
+    ``e^{[S_j] θ} = I + D`` with ``D = sin θ A_j + (1 - cos θ) B_j + θ C_j`` (coefs (n, 3, 3, 4): the top rows of
+    A, B, C; D's last row is zero), so ``P <- P + P[:, :3] @ D``.  D (3, 4) is scratch.
+    """
     s, c1 = math.sin(theta), 1.0 - math.cos(theta)
+    for r in range(3):
+        for c in range(4):
+            D[r, c] = s * coefs[j, 0, r, c] + c1 * coefs[j, 1, r, c] + theta * coefs[j, 2, r, c]
     for r in range(3):
         p0, p1, p2 = P[r, 0], P[r, 1], P[r, 2]
         for c in range(4):
-            e0 = s * coefs[j, 0, 0, c] + c1 * coefs[j, 1, 0, c] + theta * coefs[j, 2, 0, c]
-            e1 = s * coefs[j, 0, 1, c] + c1 * coefs[j, 1, 1, c] + theta * coefs[j, 2, 1, c]
-            e2 = s * coefs[j, 0, 2, c] + c1 * coefs[j, 1, 2, c] + theta * coefs[j, 2, 2, c]
-            P[r, c] += p0 * e0 + p1 * e1 + p2 * e2  # P @ (E - I) added to P; E's last row is [0 0 0 0] there
+            P[r, c] += p0 * D[0, c] + p1 * D[1, c] + p2 * D[2, c]
 
 
 def _start_loop(P):
@@ -92,7 +95,7 @@ def chain_fk_loop(q, coefs, counts, homes, out):
     non-finite q.
     """
     N, k, n = out.shape[0], out.shape[1], q.shape[1]
-    P = np.empty((3, 4))
+    P, D = np.empty((3, 4)), np.empty((3, 4))
     bad = 0
     for b in range(N):
         _start(P)
@@ -101,7 +104,7 @@ def chain_fk_loop(q, coefs, counts, homes, out):
             while j < counts[f]:
                 if not math.isfinite(q[b, j]):
                     bad += 1
-                _advance(P, coefs, j, q[b, j])
+                _advance(P, D, coefs, j, q[b, j])
                 j += 1
             for r in range(3):
                 for c in range(4):
@@ -121,7 +124,7 @@ def chain_jacobian_loop(q, coefs, S, out):
     out (N, 6, n).  Returns the count of non-finite q.
     """
     N, n = q.shape[0], q.shape[1]
-    P = np.empty((3, 4))
+    P, D = np.empty((3, 4)), np.empty((3, 4))
     bad = 0
     for b in range(N):
         _start(P)
@@ -140,7 +143,7 @@ def chain_jacobian_loop(q, coefs, S, out):
             out[b, 4, i] = v1 + pz * w0 - px * w2
             out[b, 5, i] = v2 + px * w1 - py * w0
             if i + 1 < n:
-                _advance(P, coefs, i, q[b, i])
+                _advance(P, D, coefs, i, q[b, i])
     return bad
 
 

@@ -304,6 +304,10 @@ def jacobian_body(model_or_B, q) -> np.ndarray:
     if isinstance(model_or_B, RobotModel):
         plan = _plan_for(model_or_B)
         M = model_or_B.M
+        if _kernels.chain_jacobian is not None:
+            T = _compiled(_kernels.chain_fk, plan, q, (plan.k, 4, 4), plan.coefs, plan.counts64, plan.frames_home)
+            Js = _compiled(_kernels.chain_jacobian, plan, q, (6, plan.n), plan.coefs, plan.S)
+            return _inverse_adjoint_apply(T[..., -1, :, :], Js)
 
         def run(q):
             P = _cumulative(_exponentials(plan, q))
