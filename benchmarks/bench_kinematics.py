@@ -13,7 +13,8 @@ JacobianSpace).  Pinocchio has no batch API in Python, so its batch figure is a 
 write it).  rbot runs its compiled loops (numba) when numba is installed; the line "compiled" says which.
 Times are the median over ``--repeat`` timeit runs (the best run in brackets); ratio = rbot / peer (< 1: rbot
 is faster).  Peak RSS (ru_maxrss) is measured in two fresh processes, one per side, each importing its library
-(rbot_kinematics with numba, or pinocchio), building the same models and running every case once.  The machine is shared: the load average is printed.
+(rbot_kinematics with numba, or pinocchio), building the same models and running every case once.
+The machine is shared: the load average is printed.
 """
 from __future__ import annotations
 
