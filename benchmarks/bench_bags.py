@@ -14,6 +14,7 @@ under normal scheduling; --realtime PRIO adds a run with the player's SCHED_FIFO
 Uses its own ROS_DOMAIN_ID (default 94), localhost discovery. Timings on a shared machine are noisy: the
 script prints the load average next to the figures.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -79,7 +80,9 @@ def bench_play_fast(tmp: pathlib.Path, n: int) -> None:
     import rclpy
 
     bag = tmp / "small"
-    synthetic_bag(bag, "/small", "std_msgs/msg/String", [serialize_message(String(data=f"m{i}")) for i in range(n)], 1000.0)
+    synthetic_bag(
+        bag, "/small", "std_msgs/msg/String", [serialize_message(String(data=f"m{i}")) for i in range(n)], 1000.0
+    )
     rec_dir = tmp / "small_rec"
     recorder = NodeProcess(bag_cli("record", "-o", rec_dir, "--topics", "/small"), name="recorder").start()
     context, node, contents, player = _in_process_player(bag)
@@ -95,10 +98,12 @@ def bench_play_fast(tmp: pathlib.Path, n: int) -> None:
     with open_bag(rec_dir) as got:
         received = got.message_count
     rate = summary.total / summary.wall_s
-    print(f"play --as-fast-as-possible: {summary.total} std_msgs/String in {summary.wall_s:.3f} s = {rate:,.0f} msg/s "
-          f"(target >= 20,000: {'PASS' if rate >= 20000 else 'FAIL'}); a recorder in another process received "
-          f"{received}/{summary.total} (offered reliable KEEP_LAST 100: publishing faster than the reader "
-          f"acknowledges overwrites samples it has not received; throughput is the player side only)")
+    print(
+        f"play --as-fast-as-possible: {summary.total} std_msgs/String in {summary.wall_s:.3f} s = {rate:,.0f} msg/s "
+        f"(target >= 20,000: {'PASS' if rate >= 20000 else 'FAIL'}); a recorder in another process received "
+        f"{received}/{summary.total} (offered reliable KEEP_LAST 100: publishing faster than the reader "
+        f"acknowledges overwrites samples it has not received; throughput is the player side only)"
+    )
 
 
 def _pacing_peer(period_ns: int, n: int, spin_margin_ns: int = 800_000) -> tuple[np.ndarray, float]:
@@ -130,13 +135,23 @@ def bench_play_timing(tmp: pathlib.Path, seconds: float, realtime: int = 0, hz: 
     import rclpy
 
     n = int(hz * seconds)
-    names = ["wrist_3_joint", "shoulder_pan_joint", "elbow_joint", "wrist_1_joint", "shoulder_lift_joint", "wrist_2_joint"]
+    names = [
+        "wrist_3_joint",
+        "shoulder_pan_joint",
+        "elbow_joint",
+        "wrist_1_joint",
+        "shoulder_lift_joint",
+        "wrist_2_joint",
+    ]
     msgs = [serialize_message(JointState(name=names, position=[0.001 * i] * 6, velocity=[0.0] * 6)) for i in range(n)]
     bag = tmp / f"js{hz:.0f}_{realtime}"
     synthetic_bag(bag, "/joint_states", "sensor_msgs/msg/JointState", msgs, hz)
     peer, peer_wait = _pacing_peer(int(1e9 / hz), n)
-    print(f"  peer (same sleep+spin loop, no ROS) at load {os.getloadavg()[0]:.2f}: p50 {np.percentile(peer, 50):.3f} ms, "
-          f"p99 {np.percentile(peer, 99):.3f} ms, max {peer.max():.3f} ms; waited {peer_wait:.0f} ms for a CPU")
+    print(
+        f"  peer (same sleep+spin loop, no ROS) at load {os.getloadavg()[0]:.2f}: "
+        f"p50 {np.percentile(peer, 50):.3f} ms, "
+        f"p99 {np.percentile(peer, 99):.3f} ms, max {peer.max():.3f} ms; waited {peer_wait:.0f} ms for a CPU"
+    )
     rec_dir = tmp / f"js{hz:.0f}_{realtime}_rec"
     recorder = NodeProcess(bag_cli("record", "-o", rec_dir, "--topics", "/joint_states"), name="recorder").start()
     context, node, contents, player = _in_process_player(bag)
@@ -152,22 +167,32 @@ def bench_play_timing(tmp: pathlib.Path, seconds: float, realtime: int = 0, hz: 
     with open_bag(bag) as sent, open_bag(rec_dir) as got:
         sched = np.array([e[0] for e in sent.entries], np.int64)
         recv = np.array([e[0] for e in got.entries], np.int64)
-    how = f"SCHED_FIFO {realtime} (an option, not the target's judge)" if realtime else "normal scheduling (the target's judge)"
+    how = (
+        f"SCHED_FIFO {realtime} (an option, not the target's judge)"
+        if realtime
+        else "normal scheduling (the target's judge)"
+    )
     verdict = ("PASS" if summary.timing_error_p99_ms <= 2.0 else "FAIL") if not realtime else "n/a"
     floor_ok = np.percentile(peer, 99) < 0.5
-    print(f"  floor p99 {np.percentile(peer, 99):.3f} ms ({'under' if floor_ok else 'NOT under'} 0.5 ms: the 2 ms target "
-          f"{'applies' if floor_ok else 'is not judged'}); player p99 - floor p99 = "
-          f"{summary.timing_error_p99_ms - np.percentile(peer, 99):.3f} ms")
-    print(f"play 1x, JointState at {hz:.0f} Hz for {seconds:.0f} s ({summary.total} msgs), {how}: timing error p50 "
-          f"{summary.timing_error_p50_ms:.3f} ms, p99 {summary.timing_error_p99_ms:.3f} ms, max "
-          f"{summary.timing_error_max_ms:.3f} ms (target p99 <= 2 ms: {verdict}); ratio p99 player/peer "
-          f"{summary.timing_error_p99_ms / max(np.percentile(peer, 99), 1e-3):.2f}; player thread waited "
-          f"{summary.runqueue_wait_ms:.0f} ms for a CPU, {summary.gc_ms:.1f} ms in gc")
+    print(
+        f"  floor p99 {np.percentile(peer, 99):.3f} ms ({'under' if floor_ok else 'NOT under'} 0.5 ms: the 2 ms target "
+        f"{'applies' if floor_ok else 'is not judged'}); player p99 - floor p99 = "
+        f"{summary.timing_error_p99_ms - np.percentile(peer, 99):.3f} ms"
+    )
+    print(
+        f"play 1x, JointState at {hz:.0f} Hz for {seconds:.0f} s ({summary.total} msgs), {how}: timing error p50 "
+        f"{summary.timing_error_p50_ms:.3f} ms, p99 {summary.timing_error_p99_ms:.3f} ms, max "
+        f"{summary.timing_error_max_ms:.3f} ms (target p99 <= 2 ms: {verdict}); ratio p99 player/peer "
+        f"{summary.timing_error_p99_ms / max(np.percentile(peer, 99), 1e-3):.2f}; player thread waited "
+        f"{summary.runqueue_wait_ms:.0f} ms for a CPU, {summary.gc_ms:.1f} ms in gc"
+    )
     if len(recv) == len(sched):
         d = (recv - sched) - np.min(recv - sched)
         d = d / 1e6
-        print(f"  seen from the recorder process (receive time vs schedule, {len(recv)} msgs): jitter p50 "
-              f"{np.percentile(d, 50):.3f} ms, p99 {np.percentile(d, 99):.3f} ms, max {d.max():.3f} ms")
+        print(
+            f"  seen from the recorder process (receive time vs schedule, {len(recv)} msgs): jitter p50 "
+            f"{np.percentile(d, 50):.3f} ms, p99 {np.percentile(d, 99):.3f} ms, max {d.max():.3f} ms"
+        )
     else:
         print(f"  the recorder process received {len(recv)} of {len(sched)}: no receive-side figure")
 
@@ -184,11 +209,29 @@ def bench_record(tmp: pathlib.Path, seconds: float, default_transport: bool = Fa
     bag = tmp / ("big_default" if default_transport else "big")
     truth = bag.with_suffix(".truth.json")
     env = {} if default_transport else {"FASTRTPS_DEFAULT_PROFILES_FILE": str(bagpkg.LARGE_DATA_PROFILE)}
-    recorder = NodeProcess(bag_cli("record", "-o", bag, "--topics", "/joint_states", "/camera/depth/points"),
-                           name="recorder", env=env).start()
-    sim_argv = [sys.executable, "-m", "rbot_sim.sim_node", "--ros-args", "-p", "tracker:=false",
-                "-p", "arm_rate:=1000.0", "-p", "camera_decimation:=1", "-p", "wait_for_subscribers:=1",
-                "-p", f"duration:={seconds}", "-p", f"truth_path:={truth}", "-p", "arm_missing_every:=0"]
+    recorder = NodeProcess(
+        bag_cli("record", "-o", bag, "--topics", "/joint_states", "/camera/depth/points"), name="recorder", env=env
+    ).start()
+    sim_argv = [
+        sys.executable,
+        "-m",
+        "rbot_sim.sim_node",
+        "--ros-args",
+        "-p",
+        "tracker:=false",
+        "-p",
+        "arm_rate:=1000.0",
+        "-p",
+        "camera_decimation:=1",
+        "-p",
+        "wait_for_subscribers:=1",
+        "-p",
+        f"duration:={seconds}",
+        "-p",
+        f"truth_path:={truth}",
+        "-p",
+        "arm_missing_every:=0",
+    ]
     sim = NodeProcess(sim_argv, name="rbot-sim", env=env).start()
     t0 = time.monotonic()
     try:
@@ -200,7 +243,10 @@ def bench_record(tmp: pathlib.Path, seconds: float, default_transport: bool = Fa
         recorder.stop()
     wall = time.monotonic() - t0
     published = json.loads(truth.read_text())
-    sent = {"/joint_states": len(published["arm"]["messages"]), "/camera/depth/points": len(published["camera"]["frames"])}
+    sent = {
+        "/joint_states": len(published["arm"]["messages"]),
+        "/camera/depth/points": len(published["camera"]["frames"]),
+    }
     with open_bag(bag) as got:
         counts = {t: i.count for t, i in got.topics.items()}
         size = got.mcap_path.stat().st_size
@@ -214,16 +260,24 @@ def bench_record(tmp: pathlib.Path, seconds: float, default_transport: bool = Fa
     missing = np.flatnonzero(~np.isin(sent_stamps, np.array(stamps, np.int64)))
     lat_ms = np.array(lat, np.float64) / 1e6
     rates = {t: sent[t] / seconds for t in sent}
-    print(f"record {seconds:.0f} s of JointState (sim sent {sent['/joint_states']}, {rates['/joint_states']:.0f} Hz) + "
-          f"full 640x480 PointCloud2 (sent {sent['/camera/depth/points']}, {rates['/camera/depth/points']:.1f} Hz): "
-          f"recorded {counts}, drops {drops} ({'PASS' if not any(drops.values()) else 'FAIL'}); "
-          f"bag {size / 2**20:.0f} MiB, {size / 2**20 / seconds:.1f} MiB/s; wall {wall:.0f} s; Fast DDS transport: "
-          f"{'default (512 KiB SHM segment)' if default_transport else 'rbot large-data profile in both processes'}")
-    print(f"  drops = published (sim truth: every publish() call) - recorded, per topic; JointStates missing by "
-          f"header stamp: {len(missing)}" + (f" (publish indices {missing[:5].tolist()}..{missing[-1]} of "
-                                             f"{len(sent_stamps)})" if len(missing) else "")
-          + (f"; JointState delivery (DDS receive time - stamp) p50 {np.percentile(lat_ms, 50):.1f} ms, p99 "
-             f"{np.percentile(lat_ms, 99):.1f} ms, max {lat_ms.max():.1f} ms" if len(lat_ms) else ""))
+    print(
+        f"record {seconds:.0f} s of JointState (sim sent {sent['/joint_states']}, {rates['/joint_states']:.0f} Hz) + "
+        f"full 640x480 PointCloud2 (sent {sent['/camera/depth/points']}, {rates['/camera/depth/points']:.1f} Hz): "
+        f"recorded {counts}, drops {drops} ({'PASS' if not any(drops.values()) else 'FAIL'}); "
+        f"bag {size / 2**20:.0f} MiB, {size / 2**20 / seconds:.1f} MiB/s; wall {wall:.0f} s; Fast DDS transport: "
+        f"{'default (512 KiB SHM segment)' if default_transport else 'rbot large-data profile in both processes'}"
+    )
+    print(
+        f"  drops = published (sim truth: every publish() call) - recorded, per topic; JointStates missing by "
+        f"header stamp: {len(missing)}"
+        + (f" (publish indices {missing[:5].tolist()}..{missing[-1]} of {len(sent_stamps)})" if len(missing) else "")
+        + (
+            f"; JointState delivery (DDS receive time - stamp) p50 {np.percentile(lat_ms, 50):.1f} ms, p99 "
+            f"{np.percentile(lat_ms, 99):.1f} ms, max {lat_ms.max():.1f} ms"
+            if len(lat_ms)
+            else ""
+        )
+    )
     if rates["/joint_states"] < 950:
         print(f"  note: the simulator itself only reached {rates['/joint_states']:.0f} Hz on this loaded machine")
     return bag
@@ -267,21 +321,27 @@ def bench_read(bag: pathlib.Path, label: str) -> None:
                 b += len(m.data)
         return n, b
 
-    for name, fn in (("rbot open_bag (raw)", ours), ("rosbags AnyReader (raw)", anyreader),
-                     ("mcap make_reader (raw)", mcap_raw)):
+    for name, fn in (
+        ("rbot open_bag (raw)", ours),
+        ("rosbags AnyReader (raw)", anyreader),
+        ("mcap make_reader (raw)", mcap_raw),
+    ):
         run(name, fn)
     base = results["rbot open_bag (raw)"][0]
     print(f"read {label} ({mcap.stat().st_size / 2**20:.1f} MiB):")
     for name, (secs, n, nbytes) in results.items():
-        print(f"  {name:<28} {n:>7} msgs {secs:7.3f} s  {n / secs:>10,.0f} msg/s  {nbytes / 2**20 / secs:8.0f} MiB/s"
-              f"  time ratio vs rbot {secs / base:5.2f}")
+        print(
+            f"  {name:<28} {n:>7} msgs {secs:7.3f} s  {n / secs:>10,.0f} msg/s  {nbytes / 2**20 / secs:8.0f} MiB/s"
+            f"  time ratio vs rbot {secs / base:5.2f}"
+        )
 
     # decoded: mcap-ros2-support's decoder vs our raw read + rclpy deserialize (JointState only, to keep it short)
     t = time.perf_counter()
     n1 = 0
     with open(mcap, "rb") as fh:
         for _s, ch, _m, _d in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
-                topics=["/joint_states"]):
+            topics=["/joint_states"]
+        ):
             n1 += 1
     mcap_dec = time.perf_counter() - t
     t = time.perf_counter()
@@ -292,9 +352,11 @@ def bench_read(bag: pathlib.Path, label: str) -> None:
             n2 += 1
     ours_dec = time.perf_counter() - t
     if n1:
-        print(f"  decoded /joint_states: mcap-ros2-support {n1} in {mcap_dec:.3f} s ({n1 / mcap_dec:,.0f}/s); "
-              f"rbot open_bag + rclpy deserialize {n2} in {ours_dec:.3f} s ({n2 / ours_dec:,.0f}/s); "
-              f"ratio {mcap_dec / ours_dec:.2f}x")
+        print(
+            f"  decoded /joint_states: mcap-ros2-support {n1} in {mcap_dec:.3f} s ({n1 / mcap_dec:,.0f}/s); "
+            f"rbot open_bag + rclpy deserialize {n2} in {ours_dec:.3f} s ({n2 / ours_dec:,.0f}/s); "
+            f"ratio {mcap_dec / ours_dec:.2f}x"
+        )
 
 
 def main() -> int:
@@ -303,10 +365,18 @@ def main() -> int:
     parser.add_argument("--fast-messages", type=int, default=50_000)
     parser.add_argument("--timing-seconds", type=float, default=10.0)
     parser.add_argument("--skip-record", action="store_true")
-    parser.add_argument("--default-transport", action="store_true",
-                        help="also record once with Fast DDS's default transports (the before figure)")
-    parser.add_argument("--realtime", type=int, default=0, metavar="PRIO",
-                        help="also play once with the player's SCHED_FIFO option (not used to judge the target)")
+    parser.add_argument(
+        "--default-transport",
+        action="store_true",
+        help="also record once with Fast DDS's default transports (the before figure)",
+    )
+    parser.add_argument(
+        "--realtime",
+        type=int,
+        default=0,
+        metavar="PRIO",
+        help="also play once with the player's SCHED_FIFO option (not used to judge the target)",
+    )
     parser.add_argument("--only-record", action="store_true")
     args = parser.parse_args()
     print(f"rbot-bag benchmarks ({load()}, ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']})")

@@ -1,5 +1,6 @@
 """Bags made with each storage feature, by writers we did not write (the mcap library, rosbags), and the
 independent reference reading of a bag (the mcap library per file, rosbags for db3) the tests compare with."""
+
 from __future__ import annotations
 
 import io
@@ -29,13 +30,28 @@ def payloads(n: int, topic: str = "/chatter") -> list[bytes]:
     return [serialize_message(String(data=f"{topic} {i}")) for i in range(n)]
 
 
-def mcap_library_bag(path: pathlib.Path, *, compression: CompressionType = CompressionType.ZSTD,
-                     chunking: bool = True, index: bool = True, attachments: bool = False, n: int = 40) -> None:
+def mcap_library_bag(
+    path: pathlib.Path,
+    *,
+    compression: CompressionType = CompressionType.ZSTD,
+    chunking: bool = True,
+    index: bool = True,
+    attachments: bool = False,
+    n: int = 40,
+) -> None:
     """A ROS 2 mcap file written by the mcap library (two topics, optional attachment and metadata records)."""
     with open(path, "wb") as fh:
-        w = Writer(fh, compression=compression, use_chunking=chunking, chunk_size=600,
-                   index_types=IndexType.ALL if index else IndexType.NONE, use_summary_offsets=index,
-                   use_statistics=index, repeat_channels=index, repeat_schemas=index)
+        w = Writer(
+            fh,
+            compression=compression,
+            use_chunking=chunking,
+            chunk_size=600,
+            index_types=IndexType.ALL if index else IndexType.NONE,
+            use_summary_offsets=index,
+            use_statistics=index,
+            repeat_channels=index,
+            repeat_schemas=index,
+        )
         w.start(profile="ros2", library="test")
         s1 = w.register_schema("std_msgs/msg/String", "ros2msg", STRING_DEF.encode())
         s2 = w.register_schema("sensor_msgs/msg/JointState", "ros2msg", JS_DEF.encode())
@@ -58,8 +74,9 @@ def _s(text: bytes) -> bytes:
     return struct.pack("<I", len(text)) + text
 
 
-def handmade_bag(path: pathlib.Path, *, padding: bytes = b"", summary_only_channel: bool = True,
-                 binary_schema: bool = False) -> list[bytes]:
+def handmade_bag(
+    path: pathlib.Path, *, padding: bytes = b"", summary_only_channel: bool = True, binary_schema: bool = False
+) -> list[bytes]:
     """An mcap built record by record: records carry ``padding`` after their fields (the spec allows it),
     and a channel ("/silent") appears only in the summary section, as the C++ writer does for a topic with no
     messages. With ``binary_schema`` the schema is a protobuf-like binary blob. Returns the payloads."""
@@ -69,8 +86,15 @@ def handmade_bag(path: pathlib.Path, *, padding: bytes = b"", summary_only_chann
 
     def channel(cid: int, topic: bytes) -> bytes:
         meta = _s(b"offered_qos_profiles") + _s(b"")
-        return _rec(0x04, struct.pack("<HH", cid, 1) + _s(topic) + _s(b"protobuf" if binary_schema else b"cdr")
-                    + struct.pack("<I", len(meta)) + meta + padding)
+        return _rec(
+            0x04,
+            struct.pack("<HH", cid, 1)
+            + _s(topic)
+            + _s(b"protobuf" if binary_schema else b"cdr")
+            + struct.pack("<I", len(meta))
+            + meta
+            + padding,
+        )
 
     data = payloads(5)
     body = b"\x89MCAP0\r\n" + _rec(0x01, _s(b"ros2") + _s(b"hand") + padding) + schema + channel(1, b"/chatter")
@@ -84,16 +108,19 @@ def handmade_bag(path: pathlib.Path, *, padding: bytes = b"", summary_only_chann
     return data
 
 
-def rosbags_bag(path: pathlib.Path, storage: StoragePlugin, mode: CompressionMode | None = None,
-                n: int = 30) -> dict[str, list[bytes]]:
+def rosbags_bag(
+    path: pathlib.Path, storage: StoragePlugin, mode: CompressionMode | None = None, n: int = 30
+) -> dict[str, list[bytes]]:
     """A rosbag2 directory written by rosbags (db3 or mcap, optionally compressed); returns the payloads."""
     writer = RosbagsWriter(path, version=9, storage_plugin=storage)
     if mode is not None:
         writer.set_compression(mode, CompressionFormat.ZSTD)
     want = {"/chatter": payloads(n), "/joints": payloads(n, "/joints")}
     with writer:
-        conns = {t: writer.add_connection(t, m, typestore=TYPESTORE)
-                 for t, m in (("/chatter", "std_msgs/msg/String"), ("/joints", "sensor_msgs/msg/JointState"))}
+        conns = {
+            t: writer.add_connection(t, m, typestore=TYPESTORE)
+            for t, m in (("/chatter", "std_msgs/msg/String"), ("/joints", "sensor_msgs/msg/JointState"))
+        }
         writer.add_connection("/empty", "std_msgs/msg/String", typestore=TYPESTORE)
         for i in range(n):
             for topic in want:
@@ -114,8 +141,9 @@ def library_messages(bag: pathlib.Path) -> list[tuple]:
         if raw.endswith(b"\x89MCAP0\r\n") and len(raw) > 16:
             reader = make_reader(io.BytesIO(raw))
             for _schema, channel, message in reader.iter_messages(log_time_order=False):
-                out.append((channel.topic, message.log_time, message.publish_time, message.sequence,
-                            bytes(message.data)))
+                out.append(
+                    (channel.topic, message.log_time, message.publish_time, message.sequence, bytes(message.data))
+                )
         else:
             out += _stream_messages(raw)
     out.sort(key=lambda m: m[1])
@@ -138,11 +166,25 @@ def _stream_messages(raw: bytes) -> list[tuple]:
                     if isinstance(inner, Channel):
                         channels[inner.id] = inner.topic
                     elif isinstance(inner, Message):
-                        out.append((channels[inner.channel_id], inner.log_time, inner.publish_time,
-                                    inner.sequence, bytes(inner.data)))
+                        out.append(
+                            (
+                                channels[inner.channel_id],
+                                inner.log_time,
+                                inner.publish_time,
+                                inner.sequence,
+                                bytes(inner.data),
+                            )
+                        )
             elif isinstance(record, Message):
-                out.append((channels[record.channel_id], record.log_time, record.publish_time, record.sequence,
-                            bytes(record.data)))
+                out.append(
+                    (
+                        channels[record.channel_id],
+                        record.log_time,
+                        record.publish_time,
+                        record.sequence,
+                        bytes(record.data),
+                    )
+                )
     except Exception:  # noqa: BLE001 - whatever the library raises where the file is cut
         pass
     return out

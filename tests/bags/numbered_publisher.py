@@ -6,6 +6,7 @@ Also publishes a latched /latched String, and with --unknown a shape_msgs/Mesh o
 the recorder under test is made unable to import). COUNT 0 means forever. Prints "publishing" when its
 first subscriber on /numbers matched, "done" at the end.
 """
+
 from __future__ import annotations
 
 import sys
@@ -21,7 +22,9 @@ def main() -> int:
     rclpy.init()
     node = rclpy.create_node("numbered_publisher")
     pub = node.create_publisher(String, "/numbers", QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-    latched = node.create_publisher(String, "/latched", QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    latched = node.create_publisher(
+        String, "/latched", QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    )
     latched.publish(String(data="latched hello"))
     if "--unknown" in sys.argv:
         from shape_msgs.msg import Mesh

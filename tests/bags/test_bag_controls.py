@@ -1,5 +1,6 @@
 """rbot-bag play over real DDS, player and subscriber in different processes: lossless as-fast-as-possible replay,
 the rosbag2_interfaces services, the keyboard through a pseudo terminal, and the option errors."""
+
 from __future__ import annotations
 
 import os
@@ -29,8 +30,9 @@ T0 = 1_700_000_000_000_000_000
 def _cloud(i: int) -> bytes:
     pts = np.random.default_rng(i).random((120 * 160, 4), dtype=np.float32)
     fields = [PointField(name=n, offset=4 * k, datatype=PointField.FLOAT32, count=1) for k, n in enumerate("xyzw")]
-    msg = PointCloud2(height=120, width=160, fields=fields, point_step=16, row_step=16 * 160, is_dense=True,
-                      data=pts.tobytes())
+    msg = PointCloud2(
+        height=120, width=160, fields=fields, point_step=16, row_step=16 * 160, is_dense=True, data=pts.tobytes()
+    )
     msg.header.frame_id = f"cam{i}"
     return serialize_message(msg)
 
@@ -75,19 +77,28 @@ class RawCollector:
 
 @pytest.mark.slow
 def test_as_fast_as_possible_is_lossless_across_processes(tmp_path) -> None:
-    joints = [serialize_message(JointState(name=["a", "b", "c"], position=[i * 1e-3, -i * 1e-3, float(i)]))
-              for i in range(10_000)]
+    joints = [
+        serialize_message(JointState(name=["a", "b", "c"], position=[i * 1e-3, -i * 1e-3, float(i)]))
+        for i in range(10_000)
+    ]
     clouds = [_cloud(i) for i in range(40)]
     bag = tmp_path / "fixture"
-    write_bag(bag, {"/joint_states": ("sensor_msgs/msg/JointState", joints, 1000.0),
-                    "/cloud": ("sensor_msgs/msg/PointCloud2", clouds, 4.0)})
+    write_bag(
+        bag,
+        {
+            "/joint_states": ("sensor_msgs/msg/JointState", joints, 1000.0),
+            "/cloud": ("sensor_msgs/msg/PointCloud2", clouds, 4.0),
+        },
+    )
     collector = RawCollector({"/joint_states": JointState, "/cloud": PointCloud2})
     player = NodeProcess(bag_cli("play", bag, "--as-fast-as-possible", "--wait-for-subscribers", "1"), name="player")
     try:
         player.start()
         collector.spin_until(lambda: player.poll() is not None, timeout=240)
-        collector.spin_until(lambda: len(collector.got["/joint_states"]) >= len(joints)
-                             and len(collector.got["/cloud"]) >= len(clouds), timeout=20)
+        collector.spin_until(
+            lambda: len(collector.got["/joint_states"]) >= len(joints) and len(collector.got["/cloud"]) >= len(clouds),
+            timeout=20,
+        )
     finally:
         player.stop()
         collector.close()
@@ -155,12 +166,18 @@ def test_keyboard_through_a_pseudo_terminal(tmp_path) -> None:
     master, slave = os.openpty()
     out = tmp_path / "player.out"
     with open(out, "wb") as fh:
-        proc = subprocess.Popen(bag_cli("play", bag, "--start-paused", "--wait-for-subscribers", "1"),
-                                stdin=slave, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(
+            bag_cli("play", bag, "--start-paused", "--wait-for-subscribers", "1"),
+            stdin=slave,
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
     os.close(slave)
     try:
-        collector.spin_until(lambda: b"keyboard controls" in out.read_bytes() and
-                             collector.node.count_publishers("/numbers") > 0, 30)
+        collector.spin_until(
+            lambda: b"keyboard controls" in out.read_bytes() and collector.node.count_publishers("/numbers") > 0, 30
+        )
         time.sleep(1.0)  # the player waits for our subscription, then its settle time
         collector.spin_until(lambda: False, 0.5)
         assert collector.got["/numbers"] == []
@@ -186,16 +203,20 @@ def test_keyboard_through_a_pseudo_terminal(tmp_path) -> None:
     assert [deserialize_message(d, String).data for d in collector.got["/numbers"]] == texts
 
 
-@pytest.mark.parametrize("args,message", [
-    (["--topics", "/nope"], "the bag has no topic /nope"),
-    (["--start-offset", "1000"], "nothing to play"),
-    (["--exclude-regex", ".*"], "is selected"),
-])
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["--topics", "/nope"], "the bag has no topic /nope"),
+        (["--start-offset", "1000"], "nothing to play"),
+        (["--exclude-regex", ".*"], "is selected"),
+    ],
+)
 def test_unknown_topic_or_empty_selection_is_an_error(args, message) -> None:
     import subprocess
     import sys
 
     fixture = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags" / "tracker"
-    proc = subprocess.run([sys.executable, "-m", "rbot_bag.cli", "play", str(fixture), *args], capture_output=True,
-                          text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "rbot_bag.cli", "play", str(fixture), *args], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr

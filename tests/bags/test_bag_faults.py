@@ -2,6 +2,7 @@
 by ``info`` and ``play`` under a timeout (0 hangs, 0 tracebacks, every chunk before the damage recovered);
 a full disk under the recorder; record -> split -> kill -9 -> reindex -> play; a publisher killed under the
 recorder."""
+
 from __future__ import annotations
 
 import os
@@ -29,7 +30,7 @@ def _chunk_ends(mcap: bytes) -> list[int]:
     """End offsets of the top-level chunk records of a closed rbot-bag file."""
     ends, pos = [], 8
     while pos + 9 <= len(mcap):
-        op, length = mcap[pos], int.from_bytes(mcap[pos + 1:pos + 9], "little")
+        op, length = mcap[pos], int.from_bytes(mcap[pos + 1 : pos + 9], "little")
         pos += 9 + length
         if op == 0x06:
             ends.append(pos)
@@ -49,7 +50,7 @@ def _corrupt(rng: np.random.Generator, data: bytes, k: int) -> tuple[bytes, int,
     if kind == "truncate":
         return data[:at], at, f"truncate at {at}"
     n = int(rng.integers(1, 4096))
-    return data[:at] + b"\0" * min(n, len(data) - at) + data[at + n:], at, f"zero {n} at {at}"
+    return data[:at] + b"\0" * min(n, len(data) - at) + data[at + n :], at, f"zero {n} at {at}"
 
 
 def _special(case: int, bag: pathlib.Path, mcap_name: str) -> str:
@@ -58,7 +59,9 @@ def _special(case: int, bag: pathlib.Path, mcap_name: str) -> str:
         meta.write_text("rosbag2_bagfile_information: [unclosed")
         return "bad yaml"
     if case == 1:
-        meta.write_text(meta.read_text().replace("offered_qos_profiles:", "offered_qos_profiles: {x: [1, 2]}\n  old:", 1))
+        meta.write_text(
+            meta.read_text().replace("offered_qos_profiles:", "offered_qos_profiles: {x: [1, 2]}\n  old:", 1)
+        )
         return "bad qos"
     if case == 2:
         (bag / mcap_name).unlink()
@@ -85,8 +88,9 @@ def _special(case: int, bag: pathlib.Path, mcap_name: str) -> str:
 
 def _run(*args: object, timeout: float) -> subprocess.CompletedProcess | None:
     try:
-        return subprocess.run([sys.executable, "-m", "rbot_bag.cli", *map(str, args)], capture_output=True,
-                              text=True, timeout=timeout)
+        return subprocess.run(
+            [sys.executable, "-m", "rbot_bag.cli", *map(str, args)], capture_output=True, text=True, timeout=timeout
+        )
     except subprocess.TimeoutExpired:
         return None
 
@@ -127,8 +131,10 @@ def test_hundreds_of_corruptions_no_hang_no_traceback_and_the_intact_prefix_reco
                 elif "Traceback" in proc.stderr or proc.returncode not in (0, 2):
                     tracebacks.append((what, argv[0], proc.returncode, proc.stderr[-600:]))
         shutil.rmtree(bag, ignore_errors=True)
-    print(f"corruptions: {N_CORRUPTIONS} + 8 special files; hangs {len(hangs)}, tracebacks {len(tracebacks)}, "
-          f"cases that lost an intact message {len(lost)}")
+    print(
+        f"corruptions: {N_CORRUPTIONS} + 8 special files; hangs {len(hangs)}, tracebacks {len(tracebacks)}, "
+        f"cases that lost an intact message {len(lost)}"
+    )
     assert hangs == [] and tracebacks == [] and lost == []
 
 
@@ -136,8 +142,12 @@ def _tmpfs(path: pathlib.Path, size: str) -> bool:
     if os.geteuid() != 0 or not shutil.which("mount"):
         return False
     path.mkdir()
-    return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
-                          capture_output=True).returncode == 0
+    return (
+        subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True
+        ).returncode
+        == 0
+    )
 
 
 @pytest.mark.live
@@ -148,8 +158,9 @@ def test_disk_full_stops_the_recorder_with_a_clear_error_and_the_bag_reads(tmp_p
     try:
         out = disk / "bag"
         with running([sys.executable, str(PUBLISHER), "0", "1000"]):
-            rec = NodeProcess(bag_cli("record", "-o", out, "--topics", "/numbers", "--chunk-bytes", "8192"),
-                              name="recorder").start()
+            rec = NodeProcess(
+                bag_cli("record", "-o", out, "--topics", "/numbers", "--chunk-bytes", "8192"), name="recorder"
+            ).start()
             try:
                 code = rec.wait(timeout=120)
             finally:
@@ -167,8 +178,10 @@ def test_disk_full_stops_the_recorder_with_a_clear_error_and_the_bag_reads(tmp_p
             assert bag.recovery.clean
         numbers = [int(t.split()[1]) for t in after]
         assert after == before and len(after) > 1000 and numbers == sorted(set(numbers)) and numbers[0] == 0
-        print(f"disk full: recorder exit {code}, {len(after)} messages readable after reindex; "
-              f"stderr: {err.strip().splitlines()[-1]}")
+        print(
+            f"disk full: recorder exit {code}, {len(after)} messages readable after reindex; "
+            f"stderr: {err.strip().splitlines()[-1]}"
+        )
     finally:
         subprocess.run(["umount", "-l", str(disk)], capture_output=True)
 
@@ -176,8 +189,22 @@ def test_disk_full_stops_the_recorder_with_a_clear_error_and_the_bag_reads(tmp_p
 @pytest.mark.live
 def test_record_split_kill9_reindex_play_round_trip(tmp_path) -> None:
     out = tmp_path / "split"
-    rec = NodeProcess(bag_cli("record", "-o", out, "--topics", "/numbers", "/latched", "-b", "20000",
-                              "--chunk-bytes", "2048", "--progress"), name="recorder").start()
+    rec = NodeProcess(
+        bag_cli(
+            "record",
+            "-o",
+            out,
+            "--topics",
+            "/numbers",
+            "/latched",
+            "-b",
+            "20000",
+            "--chunk-bytes",
+            "2048",
+            "--progress",
+        ),
+        name="recorder",
+    ).start()
     try:
         with running([sys.executable, str(PUBLISHER), "0", "500"]):
             deadline = time.monotonic() + 60
@@ -196,8 +223,7 @@ def test_record_split_kill9_reindex_play_round_trip(tmp_path) -> None:
         texts = [deserialize_message(m.data, String).data for m in bag.messages(["/numbers"])]
     assert len(texts) + 1 >= flushed and texts == [f"n {i}" for i in range(len(texts))]
     reindex(out)
-    got = play_and_collect(out, {"/numbers": String, "/latched": String}, rate=5.0, timeout=90,
-                           wait_for_publishers=0.5)
+    got = play_and_collect(out, {"/numbers": String, "/latched": String}, rate=5.0, timeout=90, wait_for_publishers=0.5)
     assert [m.data for _, m in got["/numbers"]] == texts, got.player_output
     assert "not closed" not in got.player_output
 

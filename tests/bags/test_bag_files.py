@@ -1,5 +1,6 @@
 """Bag files on disk (no DDS): the recorded fixtures read the same with rosbags' AnyReader and the mcap
 library as with our reader; info counts; recovery of truncated and killed bags; the fixtures' ground truth."""
+
 from __future__ import annotations
 
 import json
@@ -157,7 +158,7 @@ def test_killed_fixture_is_a_contiguous_run_of_the_ground_truth() -> None:
     published = [m["stamp_ns"] for m in truth["arm"]["messages"]]
     assert len(stamps) > 500 and len(stamps) < len(published)  # killed mid-run
     first = published.index(stamps[0])
-    assert stamps == published[first:first + len(stamps)]  # nothing lost before the kill, nothing corrupted
+    assert stamps == published[first : first + len(stamps)]  # nothing lost before the kill, nothing corrupted
 
 
 def test_reindex_makes_a_killed_bag_readable_by_anyreader(tmp_path: pathlib.Path) -> None:

@@ -1,6 +1,7 @@
 """Every bag layout and MCAP feature the reader must take, each made by a writer we did not write (the mcap
 library, rosbags) or by our writer and then read back with the mcap library / rosbags: messages, times,
 sequence numbers and bytes must be the library's. Also: splitting, compression, convert and reindex."""
+
 from __future__ import annotations
 
 import os
@@ -93,11 +94,17 @@ def test_summary_only_channel_without_padding_matches_library(tmp_path) -> None:
 
 
 # (db3 with file compression and STORAGE mode are not combinations rosbag2 writes: left out.)
-@pytest.mark.parametrize("storage,mode", [
-    (StoragePlugin.SQLITE3, None), (StoragePlugin.SQLITE3, CompressionMode.MESSAGE),
-    (StoragePlugin.MCAP, None), (StoragePlugin.MCAP, CompressionMode.FILE), (StoragePlugin.MCAP, CompressionMode.MESSAGE),
-    (StoragePlugin.MCAP, CompressionMode.STORAGE),
-])
+@pytest.mark.parametrize(
+    "storage,mode",
+    [
+        (StoragePlugin.SQLITE3, None),
+        (StoragePlugin.SQLITE3, CompressionMode.MESSAGE),
+        (StoragePlugin.MCAP, None),
+        (StoragePlugin.MCAP, CompressionMode.FILE),
+        (StoragePlugin.MCAP, CompressionMode.MESSAGE),
+        (StoragePlugin.MCAP, CompressionMode.STORAGE),
+    ],
+)
 def test_rosbags_bags_db3_and_mcap_with_each_compression(tmp_path, storage, mode) -> None:
     bag = tmp_path / "bag"
     want = rosbags_bag(bag, storage, mode)
@@ -109,8 +116,9 @@ def test_rosbags_bags_db3_and_mcap_with_each_compression(tmp_path, storage, mode
         assert ours(bag) == library_messages(bag)
 
 
-@pytest.mark.parametrize("mode,chunks", [("none", ""), ("file", ""), ("message", ""), ("none", "zstd"),
-                                         ("none", "lz4")])
+@pytest.mark.parametrize(
+    "mode,chunks", [("none", ""), ("file", ""), ("message", ""), ("none", "zstd"), ("none", "lz4")]
+)
 def test_split_by_size_and_compressed_reads_like_rosbags_and_the_library(tmp_path, mode, chunks) -> None:
     bag = tmp_path / "split"
     writer = StreamingWriter(bag, chunk_bytes=2048, max_bag_size=8000, compression_mode=mode, chunk_compression=chunks)
@@ -153,12 +161,24 @@ def test_convert_db3_split_recompress_and_filter(tmp_path, monkeypatch) -> None:
     db3 = tmp_path / "old"
     want = rosbags_bag(db3, StoragePlugin.SQLITE3, n=200)
     options = tmp_path / "out.yaml"
-    options.write_text(yaml.safe_dump({"output_bags": [
-        {"uri": str(tmp_path / "single"), "storage_id": "mcap", "all_topics": True},
-        {"uri": str(tmp_path / "small"), "max_bagfile_size": 4000, "compression_mode": "file",
-         "compression_format": "zstd", "topics": ["/joints"], "storage_preset_profile": "zstd_fast"},
-        {"uri": str(tmp_path / "noj"), "all_topics": True, "exclude_regex": "/jo.*"},
-    ]}))
+    options.write_text(
+        yaml.safe_dump(
+            {
+                "output_bags": [
+                    {"uri": str(tmp_path / "single"), "storage_id": "mcap", "all_topics": True},
+                    {
+                        "uri": str(tmp_path / "small"),
+                        "max_bagfile_size": 4000,
+                        "compression_mode": "file",
+                        "compression_format": "zstd",
+                        "topics": ["/joints"],
+                        "storage_preset_profile": "zstd_fast",
+                    },
+                    {"uri": str(tmp_path / "noj"), "all_topics": True, "exclude_regex": "/jo.*"},
+                ]
+            }
+        )
+    )
     outputs = load_output_options(options)
     written = convert([db3], outputs)
     assert written == {tmp_path / "single": 400, tmp_path / "small": 200, tmp_path / "noj": 200}
@@ -169,8 +189,12 @@ def test_convert_db3_split_recompress_and_filter(tmp_path, monkeypatch) -> None:
     # split -> single, through the command line
     out = tmp_path / "joined.yaml"
     out.write_text(yaml.safe_dump({"output_bags": [{"uri": str(tmp_path / "joined")}]}))
-    proc = subprocess.run([sys.executable, "-m", "rbot_bag.cli", "convert", "-i", str(tmp_path / "small"),
-                           "-o", str(out)], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "rbot_bag.cli", "convert", "-i", str(tmp_path / "small"), "-o", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 0, proc.stderr
     assert len(list((tmp_path / "joined").glob("*.mcap"))) == 1
     assert by_topic(ours(tmp_path / "joined")) == {"/joints": want["/joints"]}
@@ -189,7 +213,7 @@ def test_reindex_split_killed_bag_keeps_every_file(tmp_path) -> None:
     with open_bag(bag) as contents:
         got = [m.data for m in contents.messages()]
         assert contents.recovery.truncated and len(contents.files) > 2
-    assert len(got) >= flushed and got == sent[:len(got)]
+    assert len(got) >= flushed and got == sent[: len(got)]
     reindex(bag)
     assert anyreader(bag) == {"/joints": got}
     assert by_topic(ours(bag)) == {"/joints": got} and bag_info(bag).recovery_note == ""
@@ -197,8 +221,9 @@ def test_reindex_split_killed_bag_keeps_every_file(tmp_path) -> None:
 
 # ------------------------------------------------------------------------------ hostile layouts (issue 13)
 def run_cli(*args, timeout: float = 20) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "rbot_bag.cli", *map(str, args)], capture_output=True,
-                          text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "rbot_bag.cli", *map(str, args)], capture_output=True, text=True, timeout=timeout
+    )
 
 
 def test_bad_qos_in_metadata_directory_named_mcap_and_fifo_metadata(tmp_path) -> None:

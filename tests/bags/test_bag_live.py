@@ -3,6 +3,7 @@
 Every child process runs under ``running``/``NodeProcess`` (SIGINT then SIGKILL on exit, stderr in failures);
 every wait is bounded.
 """
+
 from __future__ import annotations
 
 import os
@@ -62,7 +63,9 @@ def test_record_play_record_keeps_every_byte(name: str, tmp_path: pathlib.Path) 
 def test_sigterm_closes_the_bag_cleanly(tmp_path: pathlib.Path) -> None:
     out = tmp_path / "bag"
     with running([sys.executable, str(PUBLISHER), "200", "500"]) as pub:
-        recorder = NodeProcess(bag_cli("record", "-o", out, "--topics", "/numbers", "/latched"), name="recorder").start()
+        recorder = NodeProcess(
+            bag_cli("record", "-o", out, "--topics", "/numbers", "/latched"), name="recorder"
+        ).start()
         try:
             pub.wait_for_output("done", timeout=60)
             time.sleep(0.5)
@@ -78,8 +81,9 @@ def test_sigterm_closes_the_bag_cleanly(tmp_path: pathlib.Path) -> None:
 
 def test_kill_9_keeps_every_flushed_message_and_it_plays(tmp_path: pathlib.Path) -> None:
     out = tmp_path / "killed"
-    recorder = NodeProcess(bag_cli("record", "-o", out, "--topics", "/numbers", "/latched", "--progress"),
-                           name="recorder").start()
+    recorder = NodeProcess(
+        bag_cli("record", "-o", out, "--topics", "/numbers", "/latched", "--progress"), name="recorder"
+    ).start()
     try:
         with running([sys.executable, str(PUBLISHER), "0", "500"]):
             deadline = time.monotonic() + 60
@@ -106,8 +110,7 @@ def test_kill_9_keeps_every_flushed_message_and_it_plays(tmp_path: pathlib.Path)
     assert len(texts) >= flushed - 1  # the "/latched" message is in the flushed count too
     assert texts == [f"n {i}" for i in range(len(texts))]
 
-    got = play_and_collect(out, {"/numbers": String, "/latched": String}, rate=4.0, timeout=60,
-                           wait_for_publishers=0.5)
+    got = play_and_collect(out, {"/numbers": String, "/latched": String}, rate=4.0, timeout=60, wait_for_publishers=0.5)
     assert [m.data for _, m in got["/numbers"]] == texts, got.player_output
     assert [m.data for _, m in got["/latched"]] == ["latched hello"]
     assert "not closed" in got.player_output
@@ -117,9 +120,18 @@ def test_killed_fixture_plays_everything_it_holds() -> None:
     bag = FIXTURES / "killed"
     with open_bag(bag) as contents:
         want = {t: i.count for t, i in contents.topics.items()}
-    got = play_and_collect(bag, {"/joint_states": JointState, "/tracker/fiducials": PoseArray,
-                                 "/tracker/model_fiducials": PoseArray, "/robot_description": String},
-                           rate=2.0, timeout=90, wait_for_publishers=0.5)
+    got = play_and_collect(
+        bag,
+        {
+            "/joint_states": JointState,
+            "/tracker/fiducials": PoseArray,
+            "/tracker/model_fiducials": PoseArray,
+            "/robot_description": String,
+        },
+        rate=2.0,
+        timeout=90,
+        wait_for_publishers=0.5,
+    )
     assert {t: len(v) for t, v in got.items()} == want, got.player_output
 
 
@@ -130,8 +142,9 @@ def test_unimportable_type_is_skipped_with_one_warning(tmp_path: pathlib.Path) -
     env = {"PYTHONPATH": os.pathsep.join([str(shadow.parent), os.environ.get("PYTHONPATH", "")])}
     out = tmp_path / "bag"
     with running([sys.executable, str(PUBLISHER), "300", "200", "--unknown"]) as pub:
-        recorder = NodeProcess(bag_cli("record", "-o", out, "--all", "--stop-after", "4"), env=env,
-                               name="recorder").start()
+        recorder = NodeProcess(
+            bag_cli("record", "-o", out, "--all", "--stop-after", "4"), env=env, name="recorder"
+        ).start()
         try:
             assert recorder.wait(timeout=60) == 0, recorder.describe()
         finally:
@@ -166,9 +179,15 @@ def test_remap_topics_clock_and_latched_model(tmp_path: pathlib.Path) -> None:
     bag = FIXTURES / "tracker"
     with open_bag(bag) as contents:
         n, start, end = contents.topics["/tracker/fiducials"].count, contents.start_ns, contents.end_ns
-    got = play_and_collect(bag, {"/remapped": PoseArray, "/clock": Clock, "/tracker/model_fiducials": PoseArray},
-                           remap={"/tracker/fiducials": "/remapped"}, clock_hz=50.0, rate=2.0, timeout=60,
-                           wait_for_publishers=0.5)
+    got = play_and_collect(
+        bag,
+        {"/remapped": PoseArray, "/clock": Clock, "/tracker/model_fiducials": PoseArray},
+        remap={"/tracker/fiducials": "/remapped"},
+        clock_hz=50.0,
+        rate=2.0,
+        timeout=60,
+        wait_for_publishers=0.5,
+    )
     assert len(got["/remapped"]) == n, got.player_output
     assert len(got["/tracker/model_fiducials"]) == 1
     clocks = [c.clock.sec * 10**9 + c.clock.nanosec for _, c in got["/clock"]]
@@ -176,8 +195,13 @@ def test_remap_topics_clock_and_latched_model(tmp_path: pathlib.Path) -> None:
     assert all(start <= c <= end + 200_000_000 for c in clocks)
     assert clocks == sorted(clocks)
 
-    only = play_and_collect(bag, {"/tracker/fiducials": PoseArray, "/tracker/model_fiducials": PoseArray},
-                            topics=["/tracker/model_fiducials"], timeout=60, wait_for_publishers=0.5)
+    only = play_and_collect(
+        bag,
+        {"/tracker/fiducials": PoseArray, "/tracker/model_fiducials": PoseArray},
+        topics=["/tracker/model_fiducials"],
+        timeout=60,
+        wait_for_publishers=0.5,
+    )
     assert len(only["/tracker/fiducials"]) == 0 and len(only["/tracker/model_fiducials"]) == 1
 
 
@@ -195,7 +219,9 @@ def test_latched_topic_reaches_a_late_subscriber() -> None:
         try:
             node = rclpy.create_node("late_joiner", context=context)
             got = []
-            qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            qos = QoSProfile(
+                depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+            )
             node.create_subscription(PoseArray, "/tracker/model_fiducials", got.append, qos)
             executor = rclpy.executors.SingleThreadedExecutor(context=context)
             executor.add_node(node)

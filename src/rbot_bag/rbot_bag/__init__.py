@@ -1,4 +1,6 @@
-"""rbot_bag: rbot-bag record, play, info and reindex for rosbag2 (v9, mcap) bags, and helpers to replay them into nodes."""
+"""rbot_bag: rbot-bag record, play, info, reindex and convert for rosbag2 bags (mcap, db3), and helpers to replay
+them into nodes."""
+
 import pathlib
 
 #: Fast DDS profile (large shared-memory segment) for pipelines with full depth clouds; see the file's comment.

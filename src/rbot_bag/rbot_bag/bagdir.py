@@ -10,6 +10,7 @@ Nothing here blocks or follows a hostile path: only regular files are opened (a 
 or ``bag_0.mcap`` is reported, never opened), metadata larger than :data:`MAX_METADATA_BYTES` is refused, and
 file names that leave the bag directory are ignored with a note.
 """
+
 from __future__ import annotations
 
 import dataclasses

@@ -12,6 +12,7 @@ Examples::
     rbot-bag reindex killed_bag      # rewrite a bag whose recorder was killed, for other tools
     rbot-bag convert -i old_db3_bag -o out.yaml   # out.yaml as for ros2 bag convert
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,22 +33,54 @@ def _record_parser(sub: argparse._SubParsersAction) -> None:
     rec.add_argument("-o", "--output", required=True, help="bag directory to create (must not exist)")
     rec.add_argument("--topics", nargs="+", default=[], metavar="TOPIC", help="topics to record")
     rec.add_argument("topics_positional", nargs="*", default=[], metavar="TOPIC", help=argparse.SUPPRESS)
-    rec.add_argument("-a", "--all", action="store_true", help="record every discovered topic (not /rosout, /parameter_events)")
+    rec.add_argument(
+        "-a", "--all", action="store_true", help="record every discovered topic (not /rosout, /parameter_events)"
+    )
     _selection_args(rec)
-    rec.add_argument("-b", "--max-bag-size", type=int, default=0, metavar="BYTES",
-                     help="split: start a new file before one would exceed this size (0 = never)")
-    rec.add_argument("-d", "--max-bag-duration", type=float, default=0.0, metavar="S",
-                     help="split: start a new file after this many seconds of bag time (0 = never)")
+    rec.add_argument(
+        "-b",
+        "--max-bag-size",
+        type=int,
+        default=0,
+        metavar="BYTES",
+        help="split: start a new file before one would exceed this size (0 = never)",
+    )
+    rec.add_argument(
+        "-d",
+        "--max-bag-duration",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="split: start a new file after this many seconds of bag time (0 = never)",
+    )
     rec.add_argument("--compression-mode", choices=["none", "file", "message"], default="none")
     rec.add_argument("--compression-format", choices=["zstd"], default="zstd")
-    rec.add_argument("--storage-preset-profile", choices=["none", "zstd_fast", "zstd_small"], default="none",
-                     help="zstd_fast / zstd_small: zstd-compressed mcap chunks")
-    rec.add_argument("--qos-profile-overrides-path", default=None, metavar="YAML",
-                     help="QoS to subscribe with, per topic (ros2 bag's format)")
-    rec.add_argument("--stop-after", type=float, default=None, metavar="S",
-                     help="stop recording after S seconds (rbot-bag only; was -d/--max-duration)")
-    rec.add_argument("--flush-interval", type=float, default=0.05, metavar="S",
-                     help="longest time a message waits in memory before it reaches the file (default 0.05)")
+    rec.add_argument(
+        "--storage-preset-profile",
+        choices=["none", "zstd_fast", "zstd_small"],
+        default="none",
+        help="zstd_fast / zstd_small: zstd-compressed mcap chunks",
+    )
+    rec.add_argument(
+        "--qos-profile-overrides-path",
+        default=None,
+        metavar="YAML",
+        help="QoS to subscribe with, per topic (ros2 bag's format)",
+    )
+    rec.add_argument(
+        "--stop-after",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop recording after S seconds (rbot-bag only; was -d/--max-duration)",
+    )
+    rec.add_argument(
+        "--flush-interval",
+        type=float,
+        default=0.05,
+        metavar="S",
+        help="longest time a message waits in memory before it reaches the file (default 0.05)",
+    )
     rec.add_argument("--chunk-bytes", type=int, default=256 * 1024, help="close an mcap chunk at this size")
     rec.add_argument("--progress", action="store_true", help="print the flushed message count to stderr twice a second")
 
@@ -60,30 +93,65 @@ def _play_parser(sub: argparse._SubParsersAction) -> None:
     play.add_argument("--topics", nargs="+", default=None, metavar="TOPIC")
     _selection_args(play)
     play.add_argument("--start-offset", type=float, default=0.0, metavar="S")
-    play.add_argument("--playback-duration", type=float, default=0.0, metavar="S",
-                      help="play only this many seconds of bag time (0 = to the end)")
+    play.add_argument(
+        "--playback-duration",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="play only this many seconds of bag time (0 = to the end)",
+    )
     play.add_argument("-p", "--start-paused", action="store_true")
     play.add_argument("-d", "--delay", type=float, default=0.0, metavar="S")
-    play.add_argument("--read-ahead-queue-size", type=int, default=1000, metavar="N",
-                      help="payloads copied out of the bag ahead of the one being published")
+    play.add_argument(
+        "--read-ahead-queue-size",
+        type=int,
+        default=1000,
+        metavar="N",
+        help="payloads copied out of the bag ahead of the one being published",
+    )
     play.add_argument("--disable-keyboard-controls", action="store_true")
-    play.add_argument("--clock", nargs="?", type=float, const=40.0, default=None, metavar="HZ",
-                      help="publish /clock (rosgraph_msgs/Clock) at HZ (default 40) in bag time")
+    play.add_argument(
+        "--clock",
+        nargs="?",
+        type=float,
+        const=40.0,
+        default=None,
+        metavar="HZ",
+        help="publish /clock (rosgraph_msgs/Clock) at HZ (default 40) in bag time",
+    )
     play.add_argument("--qos-profile-overrides-path", default=None, metavar="YAML")
     play.add_argument("--remap", "-m", nargs="+", default=[], metavar="OLD:=NEW")
-    play.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
-                      help="before the first message, wait until every topic has N subscribers")
+    play.add_argument(
+        "--wait-for-subscribers",
+        type=int,
+        default=0,
+        metavar="N",
+        help="before the first message, wait until every topic has N subscribers",
+    )
     play.add_argument("--wait-timeout", type=float, default=30.0, metavar="S")
-    play.add_argument("--as-fast-as-possible", action="store_true",
-                      help="ignore the recorded timing (still lossless into reliable subscribers)")
-    play.add_argument("--lossy", action="store_true",
-                      help="KEEP_LAST 100 publishers instead of KEEP_ALL: faster, may drop into slow readers")
-    play.add_argument("--realtime", type=int, default=0, metavar="PRIO",
-                      help="publish from a SCHED_FIFO thread of this priority (1-99, needs CAP_SYS_NICE; off by default)")
+    play.add_argument(
+        "--as-fast-as-possible",
+        action="store_true",
+        help="ignore the recorded timing (still lossless into reliable subscribers)",
+    )
+    play.add_argument(
+        "--lossy",
+        action="store_true",
+        help="KEEP_LAST 100 publishers instead of KEEP_ALL: faster, may drop into slow readers",
+    )
+    play.add_argument(
+        "--realtime",
+        type=int,
+        default=0,
+        metavar="PRIO",
+        help="publish from a SCHED_FIFO thread of this priority (1-99, needs CAP_SYS_NICE; off by default)",
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rbot-bag", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="rbot-bag", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     _record_parser(sub)
     _play_parser(sub)
@@ -101,13 +169,22 @@ def _record(args: argparse.Namespace) -> None:
     from rbot_bag.recorder import load_record_qos, record
     from rbot_bag.selection import TopicFilter
 
-    select = TopicFilter.build(list(args.topics) + list(args.topics_positional), args.regex, args.exclude_topics,
-                               args.exclude_regex, args.all)
-    summary = record(args.output, select=select, stop_after=args.stop_after, flush_interval=args.flush_interval,
-                     chunk_bytes=args.chunk_bytes, progress=args.progress, max_bag_size=args.max_bag_size,
-                     max_bag_duration=args.max_bag_duration, compression_mode=args.compression_mode,
-                     chunk_compression="" if args.storage_preset_profile == "none" else "zstd",
-                     qos_overrides=load_record_qos(args.qos_profile_overrides_path))
+    select = TopicFilter.build(
+        list(args.topics) + list(args.topics_positional), args.regex, args.exclude_topics, args.exclude_regex, args.all
+    )
+    summary = record(
+        args.output,
+        select=select,
+        stop_after=args.stop_after,
+        flush_interval=args.flush_interval,
+        chunk_bytes=args.chunk_bytes,
+        progress=args.progress,
+        max_bag_size=args.max_bag_size,
+        max_bag_duration=args.max_bag_duration,
+        compression_mode=args.compression_mode,
+        chunk_compression="" if args.storage_preset_profile == "none" else "zstd",
+        qos_overrides=load_record_qos(args.qos_profile_overrides_path),
+    )
     print(summary.report(), flush=True)
 
 
@@ -123,15 +200,35 @@ def _play(args: argparse.Namespace) -> None:
         signal.signal(s, lambda *_: stop.set())
     select = None
     if args.regex or args.exclude_regex or args.exclude_topics:
-        select = TopicFilter.build(args.topics or [], args.regex, args.exclude_topics, args.exclude_regex,
-                                   all_topics=not (args.topics or args.regex))
-    summary = play(args.bag, rate=args.rate, loop=args.loop, topics=args.topics, start_offset=args.start_offset,
-                   delay=args.delay, clock_hz=args.clock, qos_overrides=load_qos_overrides(args.qos_profile_overrides_path),
-                   remap=parse_remaps(args.remap), wait_for_subscribers=args.wait_for_subscribers,
-                   wait_timeout=args.wait_timeout, as_fast_as_possible=args.as_fast_as_possible, stop=stop,
-                   realtime_priority=args.realtime, select=select, lossy=args.lossy, start_paused=args.start_paused,
-                   playback_duration=args.playback_duration, read_ahead=args.read_ahead_queue_size,
-                   keyboard=not args.disable_keyboard_controls and sys.stdin.isatty())
+        select = TopicFilter.build(
+            args.topics or [],
+            args.regex,
+            args.exclude_topics,
+            args.exclude_regex,
+            all_topics=not (args.topics or args.regex),
+        )
+    summary = play(
+        args.bag,
+        rate=args.rate,
+        loop=args.loop,
+        topics=args.topics,
+        start_offset=args.start_offset,
+        delay=args.delay,
+        clock_hz=args.clock,
+        qos_overrides=load_qos_overrides(args.qos_profile_overrides_path),
+        remap=parse_remaps(args.remap),
+        wait_for_subscribers=args.wait_for_subscribers,
+        wait_timeout=args.wait_timeout,
+        as_fast_as_possible=args.as_fast_as_possible,
+        stop=stop,
+        realtime_priority=args.realtime,
+        select=select,
+        lossy=args.lossy,
+        start_paused=args.start_paused,
+        playback_duration=args.playback_duration,
+        read_ahead=args.read_ahead_queue_size,
+        keyboard=not args.disable_keyboard_controls and sys.stdin.isatty(),
+    )
     print(summary.report(), flush=True)
 
 

@@ -7,6 +7,7 @@
   ``~/burst`` and ``~/seek``. Requests that move the playback (play next, burst, seek) are carried out by the
   publishing loop; the service reply waits for it (up to :data:`REPLY_TIMEOUT` s).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -101,7 +102,7 @@ class Keyboard:
             while pending:
                 for key, action in KEYS.items():
                     if pending.startswith(key):
-                        pending = pending[len(key):]
+                        pending = pending[len(key) :]
                         self._act(action)
                         break
                 else:
@@ -180,7 +181,15 @@ def create_services(node: Any, control: PlaybackControl) -> list[Any]:
         resp.success = bool(control.submit("seek", req.time.sec * 10**9 + req.time.nanosec))
         return resp
 
-    table = [(Pause, "pause", pause), (Resume, "resume", resume), (TogglePaused, "toggle_paused", toggle),
-             (IsPaused, "is_paused", is_paused), (GetRate, "get_rate", get_rate), (SetRate, "set_rate", set_rate),
-             (PlayNext, "play_next", play_next), (Burst, "burst", burst), (Seek, "seek", seek)]
+    table = [
+        (Pause, "pause", pause),
+        (Resume, "resume", resume),
+        (TogglePaused, "toggle_paused", toggle),
+        (IsPaused, "is_paused", is_paused),
+        (GetRate, "get_rate", get_rate),
+        (SetRate, "set_rate", set_rate),
+        (PlayNext, "play_next", play_next),
+        (Burst, "burst", burst),
+        (Seek, "seek", seek),
+    ]
     return [node.create_service(srv, f"~/{name}", fn) for srv, name, fn in table]

@@ -18,6 +18,7 @@ format::
 ``reindex`` rewrites a killed or damaged bag in place: one closed file per input file, ``metadata.yaml``
 listing them; the originals are kept as ``*.orig``.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -35,9 +36,22 @@ from rbot_bag.bagdir import BagError, read_text_safely
 from rbot_bag.selection import TopicFilter
 from rbot_bag.writer import StreamingWriter
 
-SUPPORTED_KEYS = {"uri", "storage_id", "max_bagfile_size", "max_bagfile_duration", "compression_mode",
-                  "compression_format", "storage_preset_profile", "topics", "all_topics", "all", "regex",
-                  "exclude_topics", "exclude_regex", "exclude"}
+SUPPORTED_KEYS = {
+    "uri",
+    "storage_id",
+    "max_bagfile_size",
+    "max_bagfile_duration",
+    "compression_mode",
+    "compression_format",
+    "storage_preset_profile",
+    "topics",
+    "all_topics",
+    "all",
+    "regex",
+    "exclude_topics",
+    "exclude_regex",
+    "exclude",
+}
 PRESETS = {"": "", "none": "", "zstd_fast": "zstd", "zstd_small": "zstd", "fastwrite": ""}
 UNKNOWN_HASH = "RIHS01_" + "0" * 64
 
@@ -69,15 +83,25 @@ def _output_bag(entry: Any, base: pathlib.Path) -> OutputBag:
     if mode != "none" and fmt != "zstd":
         raise BagError(f"compression_format {fmt!r}: only zstd is supported")
     exclude_regex = entry.get("exclude_regex") or entry.get("exclude") or ""
-    select = TopicFilter.build(entry.get("topics") or [], str(entry.get("regex") or ""),
-                               entry.get("exclude_topics") or [], str(exclude_regex),
-                               bool(entry.get("all_topics", entry.get("all", False))))
+    select = TopicFilter.build(
+        entry.get("topics") or [],
+        str(entry.get("regex") or ""),
+        entry.get("exclude_topics") or [],
+        str(exclude_regex),
+        bool(entry.get("all_topics", entry.get("all", False))),
+    )
     if select.empty:
         select = dataclasses.replace(select, all_topics=True)  # ros2 bag convert takes every topic by default
     uri = pathlib.Path(str(entry["uri"]))
-    return OutputBag(uri if uri.is_absolute() else base / uri, int(entry.get("max_bagfile_size") or 0),
-                     float(entry.get("max_bagfile_duration") or 0), mode, PRESETS[preset],
-                     select, tuple(sorted(set(entry) - SUPPORTED_KEYS)))
+    return OutputBag(
+        uri if uri.is_absolute() else base / uri,
+        int(entry.get("max_bagfile_size") or 0),
+        float(entry.get("max_bagfile_duration") or 0),
+        mode,
+        PRESETS[preset],
+        select,
+        tuple(sorted(set(entry) - SUPPORTED_KEYS)),
+    )
 
 
 def load_output_options(path: pathlib.Path | str) -> list[OutputBag]:
@@ -95,8 +119,12 @@ def load_output_options(path: pathlib.Path | str) -> list[OutputBag]:
 
 def _writer(out: OutputBag | pathlib.Path, **kw: Any) -> StreamingWriter:
     if isinstance(out, OutputBag):
-        kw = dict(max_bag_size=out.max_bag_size, max_bag_duration=out.max_bag_duration,
-                  compression_mode=out.compression_mode, chunk_compression=out.chunk_compression)
+        kw = dict(
+            max_bag_size=out.max_bag_size,
+            max_bag_duration=out.max_bag_duration,
+            compression_mode=out.compression_mode,
+            chunk_compression=out.chunk_compression,
+        )
         out = out.uri
     writer = StreamingWriter(out, chunk_bytes=1 << 20, flush_interval=3600.0, **kw)
     writer.open()
@@ -110,8 +138,12 @@ def _connections(writer: StreamingWriter, bags: Sequence[Any], select: Any = Non
             if topic in conns or (select is not None and not select(topic)):
                 continue
             conns[topic] = writer.add_connection(
-                topic, info.msgtype, msgdef=info.msgdef, rihs01=info.type_hash or UNKNOWN_HASH,
-                offered_qos_profiles=parse_qos(list(info.qos)))
+                topic,
+                info.msgtype,
+                msgdef=info.msgdef,
+                rihs01=info.type_hash or UNKNOWN_HASH,
+                offered_qos_profiles=parse_qos(list(info.qos)),
+            )
     return conns
 
 
@@ -129,8 +161,10 @@ def convert(inputs: Sequence[pathlib.Path | str], outputs: Sequence[OutputBag]) 
             writer = _writer(out)
             try:
                 conns = _connections(writer, bags, out.select)
-                streams = [((e[0], k, e) for e in bag.entries if bag.channel_topics[e[1]] in conns)
-                           for k, bag in enumerate(bags)]
+                streams = [
+                    ((e[0], k, e) for e in bag.entries if bag.channel_topics[e[1]] in conns)
+                    for k, bag in enumerate(bags)
+                ]
                 n = 0
                 for log_time, k, entry in heapq.merge(*streams, key=lambda item: (item[0], item[1])):
                     bag = bags[k]
@@ -170,9 +204,9 @@ def reindex_bag(bag: Any) -> pathlib.Path:
         raise
     names = []
     for k, old in enumerate(bag.files):
-        name = old.name[:-len(".zstd")] if old.name.endswith(".zstd") else old.name
+        name = old.name[: -len(".zstd")] if old.name.endswith(".zstd") else old.name
         if name.endswith(".db3"):
-            name = name[:-len(".db3")] + ".mcap"
+            name = name[: -len(".db3")] + ".mcap"
         os.replace(old, old.with_name(old.name + ".orig"))
         os.replace(tmp / writer.files[k]["path"], bag.path / name)
         writer.files[k]["path"] = name

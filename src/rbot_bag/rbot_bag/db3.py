@@ -6,6 +6,7 @@ rbot-bag sees the same ``(log_time, channel_key, publish_time, source, offset, l
 as for mcap. sqlite3 bags have no publish time or sequence number: the publish time is the log time and
 the sequence is the message's position on its topic (1, 2, ...).
 """
+
 from __future__ import annotations
 
 import pathlib

@@ -1,4 +1,5 @@
 """``rbot-bag info``: topics, types, counts, duration and time range of a bag (closed or killed)."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -44,7 +45,9 @@ def bag_info(path: pathlib.Path | str) -> BagInfo:
     with open_bag(path) as bag:
         topics = tuple(
             TopicSummary(
-                t.topic, t.msgtype, t.count,
+                t.topic,
+                t.msgtype,
+                t.count,
                 bool(t.qos) and all(q["durability"] == "transient_local" for q in t.qos),
                 bool(t.qos) and all(q["reliability"] == "reliable" for q in t.qos),
             )
@@ -55,8 +58,18 @@ def bag_info(path: pathlib.Path | str) -> BagInfo:
         meta = bag.layout.metadata or {}
         mode = str(meta.get("compression_mode") or "")
         compression = f"{meta.get('compression_format') or 'zstd'} ({mode})" if mode else ""
-        return BagInfo(bag.path, topics, bag.message_count, bag.start_ns, bag.end_ns, bag.size_bytes,
-                       bag.recovery.report(), names, storage, compression)
+        return BagInfo(
+            bag.path,
+            topics,
+            bag.message_count,
+            bag.start_ns,
+            bag.end_ns,
+            bag.size_bytes,
+            bag.recovery.report(),
+            names,
+            storage,
+            compression,
+        )
 
 
 def _stamp(ns: int) -> str:

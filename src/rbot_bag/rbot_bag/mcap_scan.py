@@ -17,6 +17,7 @@ An index entry is ``(log_time, channel_key, publish_time, source, offset, length
 an index into the shared list of buffers (memory maps or decompressed chunks); ``channel_key`` is
 ``file_key | channel_id``, so that channels of several files of one bag never collide.
 """
+
 from __future__ import annotations
 
 import struct
@@ -67,7 +68,7 @@ def _string(buf: Any, pos: int, end: int) -> tuple[bytes, int]:
     (n,) = struct.unpack_from("<I", buf, pos)
     if pos + 4 + n > end:
         raise ScanDamage(f"a string of {n} bytes at byte {pos} runs past its record")
-    return bytes(buf[pos + 4:pos + 4 + n]), pos + 4 + n
+    return bytes(buf[pos + 4 : pos + 4 + n]), pos + 4 + n
 
 
 def schema_text(encoding: str, data: bytes) -> str:
@@ -164,7 +165,7 @@ class Scan:
         if p + 8 + clen > end:
             raise ScanDamage(f"chunk data of {clen} bytes runs past its record")
         if comp:
-            self.sources.append(decompress(comp.decode(errors="replace"), bytes(buf[p + 8:p + 8 + clen]), size))
+            self.sources.append(decompress(comp.decode(errors="replace"), bytes(buf[p + 8 : p + 8 + clen]), size))
             inner, pos, stop = len(self.sources) - 1, 0, len(self.sources[-1])
         else:
             inner, pos, stop = src, p + 8, p + 8 + clen
@@ -197,14 +198,27 @@ def library_scan(path: str, sources: list, file_key: int) -> Scan:
             for record in StreamReader(fh, skip_magic=False, emit_chunks=False).records:
                 if isinstance(record, Message):
                     scan.counts[record.channel_id] = scan.counts.get(record.channel_id, 0) + 1
-                    scan.entries.append((record.log_time, file_key | record.channel_id, record.publish_time, src,
-                                         len(payload), len(record.data), record.sequence))
+                    scan.entries.append(
+                        (
+                            record.log_time,
+                            file_key | record.channel_id,
+                            record.publish_time,
+                            src,
+                            len(payload),
+                            len(record.data),
+                            record.sequence,
+                        )
+                    )
                     payload += record.data
                 elif isinstance(record, Schema) and record.id:
                     scan.schemas[record.id] = (record.name, record.encoding, bytes(record.data))
                 elif isinstance(record, Channel):
-                    scan.channels[record.id] = (record.topic, record.schema_id, record.message_encoding,
-                                                dict(record.metadata))
+                    scan.channels[record.id] = (
+                        record.topic,
+                        record.schema_id,
+                        record.message_encoding,
+                        dict(record.metadata),
+                    )
                 elif isinstance(record, Footer):
                     scan.footer = True
                     break

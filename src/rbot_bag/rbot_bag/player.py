@@ -24,6 +24,7 @@ keeps the old KEEP_LAST 100 history (faster, may drop); ``qos_overrides`` replac
 Controls (:mod:`rbot_bag.controls`): pause/resume, play next, rate, burst and seek act on a
 :class:`PlaybackControl` shared by the publishing loop, the keyboard thread and the ``~/...`` services.
 """
+
 from __future__ import annotations
 
 import bisect
@@ -66,7 +67,9 @@ class PlaySummary:
     runqueue_wait_ms: float = float("nan")
     gc_ms: float = 0.0
     realtime_priority: int = 0
-    timing_errors_ns: np.ndarray = dataclasses.field(repr=False, compare=False, default_factory=lambda: np.zeros(0, np.int64))
+    timing_errors_ns: np.ndarray = dataclasses.field(
+        repr=False, compare=False, default_factory=lambda: np.zeros(0, np.int64)
+    )
 
     @property
     def total(self) -> int:
@@ -93,16 +96,24 @@ class PlaySummary:
 
 _POLICIES = {
     "history": (HistoryPolicy, {"keep_last": HistoryPolicy.KEEP_LAST, "keep_all": HistoryPolicy.KEEP_ALL}),
-    "reliability": (ReliabilityPolicy, {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}),
-    "durability": (DurabilityPolicy, {"volatile": DurabilityPolicy.VOLATILE,
-                                      "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}),
-    "liveliness": (LivelinessPolicy, {"automatic": LivelinessPolicy.AUTOMATIC,
-                                      "manual_by_topic": LivelinessPolicy.MANUAL_BY_TOPIC}),
+    "reliability": (
+        ReliabilityPolicy,
+        {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT},
+    ),
+    "durability": (
+        DurabilityPolicy,
+        {"volatile": DurabilityPolicy.VOLATILE, "transient_local": DurabilityPolicy.TRANSIENT_LOCAL},
+    ),
+    "liveliness": (
+        LivelinessPolicy,
+        {"automatic": LivelinessPolicy.AUTOMATIC, "manual_by_topic": LivelinessPolicy.MANUAL_BY_TOPIC},
+    ),
 }
 
 
-def publisher_qos(offered: Sequence[Mapping[str, Any]], override: Mapping[str, Any] | None = None,
-                  lossy: bool = False) -> QoSProfile:
+def publisher_qos(
+    offered: Sequence[Mapping[str, Any]], override: Mapping[str, Any] | None = None, lossy: bool = False
+) -> QoSProfile:
     """The profile to offer for recorded profiles ``offered`` (rosbag2 v9 dicts), with an optional override.
 
     Reliable volatile topics get KEEP_ALL (lossless, see the module doc) unless ``lossy``."""
@@ -112,7 +123,8 @@ def publisher_qos(offered: Sequence[Mapping[str, Any]], override: Mapping[str, A
     if not latched:
         depth = max(depth, 100)
     profile = QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
@@ -140,7 +152,9 @@ def apply_qos_override(profile: QoSProfile, override: Mapping[str, Any] | None) 
             ns = int(value.get("sec", 0)) * 10**9 + int(value.get("nsec", 0))
             setattr(profile, key, rclpy.duration.Duration(nanoseconds=ns))
         else:
-            raise PlayOptionError(f"unsupported QoS override key {key!r} (history, depth, reliability, durability, liveliness)")
+            raise PlayOptionError(
+                f"unsupported QoS override key {key!r} (history, depth, reliability, durability, liveliness)"
+            )
     return profile
 
 
@@ -226,9 +240,18 @@ class Player:
     exclude options). A named topic the bag does not have is a :class:`PlayOptionError`.
     """
 
-    def __init__(self, node: Node, bag: BagContents, *, topics: Sequence[str] | None = None,
-                 remap: Mapping[str, str] | None = None, qos_overrides: Mapping[str, Mapping[str, Any]] | None = None,
-                 clock_hz: float | None = None, select: Any = None, lossy: bool = False) -> None:
+    def __init__(
+        self,
+        node: Node,
+        bag: BagContents,
+        *,
+        topics: Sequence[str] | None = None,
+        remap: Mapping[str, str] | None = None,
+        qos_overrides: Mapping[str, Mapping[str, Any]] | None = None,
+        clock_hz: float | None = None,
+        select: Any = None,
+        lossy: bool = False,
+    ) -> None:
         self.node = node
         self.bag = bag
         self.remap = dict(remap or {})
@@ -271,7 +294,9 @@ class Player:
             return
         deadline = time.monotonic() + timeout
         while True:
-            missing = {t: p.get_subscription_count() for t, p in self.publishers.items() if p.get_subscription_count() < count}
+            missing = {
+                t: p.get_subscription_count() for t, p in self.publishers.items() if p.get_subscription_count() < count
+            }
             if not missing:
                 break
             if time.monotonic() > deadline:
@@ -288,21 +313,37 @@ class Player:
         last = first + int(playback_duration * 1e9) if playback_duration > 0 else 2**63
         out = [e for e in self.bag.entries if e[1] in cids and first <= e[0] <= last]
         if not out:
-            raise PlayOptionError(f"nothing to play: the selected topics have no message between {start_offset} s "
-                                  f"and {'the end' if last == 2**63 else f'{start_offset + playback_duration} s'} "
-                                  f"(the bag lasts {self.bag.duration_ns / 1e9:.3f} s)")
+            raise PlayOptionError(
+                f"nothing to play: the selected topics have no message between {start_offset} s "
+                f"and {'the end' if last == 2**63 else f'{start_offset + playback_duration} s'} "
+                f"(the bag lasts {self.bag.duration_ns / 1e9:.3f} s)"
+            )
         return out
 
-    def play(self, *, rate: float = 1.0, loop: bool = False, start_offset: float = 0.0, delay: float = 0.0,
-             as_fast_as_possible: bool = False, spin_margin: float = 0.0008,
-             stop: threading.Event | None = None, realtime_priority: int = 0, start_paused: bool = False,
-             playback_duration: float = 0.0, read_ahead: int = 1000, ack_timeout: float = 60.0) -> PlaySummary:
+    def play(
+        self,
+        *,
+        rate: float = 1.0,
+        loop: bool = False,
+        start_offset: float = 0.0,
+        delay: float = 0.0,
+        as_fast_as_possible: bool = False,
+        spin_margin: float = 0.0008,
+        stop: threading.Event | None = None,
+        realtime_priority: int = 0,
+        start_paused: bool = False,
+        playback_duration: float = 0.0,
+        read_ahead: int = 1000,
+        ack_timeout: float = 60.0,
+    ) -> PlaySummary:
         """Publish the bag once (or until ``stop`` with ``loop``) and return the summary."""
         if rate <= 0:
             raise PlayOptionError(f"rate must be > 0, got {rate}")
         if start_offset < 0 or delay < 0 or playback_duration < 0:
-            raise PlayOptionError(f"start_offset, delay and playback_duration must be >= 0, got "
-                                  f"{start_offset}, {delay}, {playback_duration}")
+            raise PlayOptionError(
+                f"start_offset, delay and playback_duration must be >= 0, got "
+                f"{start_offset}, {delay}, {playback_duration}"
+            )
         if read_ahead < 1:
             raise PlayOptionError(f"read-ahead queue size must be >= 1, got {read_ahead}")
         stop = stop or threading.Event()
@@ -341,12 +382,23 @@ class Player:
         for pub in self.publishers.values():
             if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
                 pub.wait_for_all_acked(rclpy.duration.Duration(seconds=ack_timeout))
-        err_ms = run.errors[:run.n_err] / 1e6
-        p50, p99, pmax = (np.percentile(err_ms, [50, 99, 100]) if run.n_err else (np.nan, np.nan, np.nan))
+        err_ms = run.errors[: run.n_err] / 1e6
+        p50, p99, pmax = np.percentile(err_ms, [50, 99, 100]) if run.n_err else (np.nan, np.nan, np.nan)
         waited = (wait1 - wait0) / 1e6 if wait0 is not None and wait1 is not None else float("nan")
-        return PlaySummary(run.counts, dict(self.skipped), float(p50), float(p99), float(pmax), wall, loops,
-                           self.bag.recovery.report(), waited, gc_timer.total_ns / 1e6, realtime_priority,
-                           run.errors[:run.n_err].copy())
+        return PlaySummary(
+            run.counts,
+            dict(self.skipped),
+            float(p50),
+            float(p99),
+            float(pmax),
+            wall,
+            loops,
+            self.bag.recovery.report(),
+            waited,
+            gc_timer.total_ns / 1e6,
+            realtime_priority,
+            run.errors[: run.n_err].copy(),
+        )
 
     def _clock_loop(self, run: _Run, stop: threading.Event) -> None:
         from rosgraph_msgs.msg import Clock
@@ -370,9 +422,11 @@ def _publish_when_acked(pub: Any, data: bytes, stop: threading.Event, timeout: f
             return
         except RCLError:
             if stop.is_set() or time.monotonic() > deadline:
-                raise PlayOptionError(f"{pub.topic_name}: the subscribers acknowledged nothing for {timeout} s "
-                                      "(use --lossy, or a best_effort QoS override, for readers that cannot "
-                                      "keep up)") from None
+                raise PlayOptionError(
+                    f"{pub.topic_name}: the subscribers acknowledged nothing for {timeout} s "
+                    "(use --lossy, or a best_effort QoS override, for readers that cannot "
+                    "keep up)"
+                ) from None
 
 
 class _Run:
@@ -382,8 +436,9 @@ class _Run:
     (pause, rate, seek, play next) re-anchors ``(wall0, bag0)`` at the current bag time.
     """
 
-    def __init__(self, player: Player, schedule: list[tuple], fast: bool, margin_ns: int, read_ahead: int,
-                 stop: threading.Event) -> None:
+    def __init__(
+        self, player: Player, schedule: list[tuple], fast: bool, margin_ns: int, read_ahead: int, stop: threading.Event
+    ) -> None:
         self.player, self.schedule, self.fast, self.margin, self.stop = player, schedule, fast, margin_ns, stop
         self.control = player.control
         self.names = player.bag.channel_topics
@@ -411,7 +466,9 @@ class _Run:
         data = self.ahead.pop(i, None)
         if data is None:  # refill the read-ahead queue: copy the next payloads out of the bag now
             data_of = self.player.bag.data
-            self.ahead = {j: data_of(self.schedule[j]) for j in range(i + 1, min(i + self.read_ahead, len(self.schedule)))}
+            self.ahead = {
+                j: data_of(self.schedule[j]) for j in range(i + 1, min(i + self.read_ahead, len(self.schedule)))
+            }
             data = data_of(self.schedule[i])
         return data
 
@@ -499,13 +556,31 @@ class _Run:
         return control.version == version
 
 
-def play(bag_path: pathlib.Path | str, *, rate: float = 1.0, loop: bool = False, topics: Sequence[str] | None = None,
-         start_offset: float = 0.0, delay: float = 0.0, clock_hz: float | None = None,
-         qos_overrides: Mapping[str, Mapping[str, Any]] | None = None, remap: Mapping[str, str] | None = None,
-         wait_for_subscribers: int = 0, wait_timeout: float = 30.0, as_fast_as_possible: bool = False,
-         stop: threading.Event | None = None, args: list[str] | None = None, realtime_priority: int = 0,
-         select: Any = None, lossy: bool = False, start_paused: bool = False, playback_duration: float = 0.0,
-         read_ahead: int = 1000, keyboard: bool = False, services: bool = True) -> PlaySummary:
+def play(
+    bag_path: pathlib.Path | str,
+    *,
+    rate: float = 1.0,
+    loop: bool = False,
+    topics: Sequence[str] | None = None,
+    start_offset: float = 0.0,
+    delay: float = 0.0,
+    clock_hz: float | None = None,
+    qos_overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    remap: Mapping[str, str] | None = None,
+    wait_for_subscribers: int = 0,
+    wait_timeout: float = 30.0,
+    as_fast_as_possible: bool = False,
+    stop: threading.Event | None = None,
+    args: list[str] | None = None,
+    realtime_priority: int = 0,
+    select: Any = None,
+    lossy: bool = False,
+    start_paused: bool = False,
+    playback_duration: float = 0.0,
+    read_ahead: int = 1000,
+    keyboard: bool = False,
+    services: bool = True,
+) -> PlaySummary:
     """Play a bag in this process (initializes and shuts down its own rclpy context).
 
     ``services`` offers the ``~/pause`` ... ``~/seek`` services; ``keyboard`` reads keys from a terminal stdin.
@@ -520,8 +595,16 @@ def play(bag_path: pathlib.Path | str, *, rate: float = 1.0, loop: bool = False,
     try:
         with open_bag(bag_path) as bag:
             node = Node("rbot_bag_player", context=context)
-            player = Player(node, bag, topics=topics, remap=remap, qos_overrides=qos_overrides, clock_hz=clock_hz,
-                            select=select, lossy=lossy)
+            player = Player(
+                node,
+                bag,
+                topics=topics,
+                remap=remap,
+                qos_overrides=qos_overrides,
+                clock_hz=clock_hz,
+                select=select,
+                lossy=lossy,
+            )
             player.schedule(start_offset, playback_duration)  # an empty selection fails before any waiting
             player.control.set_paused(start_paused)  # so ~/is_paused says so while we wait for subscribers
             if services:
@@ -538,10 +621,18 @@ def play(bag_path: pathlib.Path | str, *, rate: float = 1.0, loop: bool = False,
 
                 keys = Keyboard(player.control)
             player.wait_for_subscribers(wait_for_subscribers, wait_timeout)
-            return player.play(rate=rate, loop=loop, start_offset=start_offset, delay=delay,
-                               as_fast_as_possible=as_fast_as_possible, stop=stop,
-                               realtime_priority=realtime_priority, start_paused=start_paused,
-                               playback_duration=playback_duration, read_ahead=read_ahead)
+            return player.play(
+                rate=rate,
+                loop=loop,
+                start_offset=start_offset,
+                delay=delay,
+                as_fast_as_possible=as_fast_as_possible,
+                stop=stop,
+                realtime_priority=realtime_priority,
+                start_paused=start_paused,
+                playback_duration=playback_duration,
+                read_ahead=read_ahead,
+            )
     finally:
         if keys is not None:
             keys.close()

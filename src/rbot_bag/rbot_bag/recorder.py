@@ -19,6 +19,7 @@ the lost fragments and small messages are resent by the reliable protocol hundre
 receive stamps show it: the delay is before the recorder's callback, not in it), and a delay longer than the
 publisher's history (1000 messages = 1 s at 1 kHz) is a drop. See the profile's comment for the figures.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -83,14 +84,26 @@ def subscription_qos(offered: Sequence[QoSProfile], min_depth: int = 1000) -> Qo
 class Recorder(Node):
     """Subscribes to discovered topics and hands their raw messages to a writer thread."""
 
-    def __init__(self, writer: StreamingWriter, *, select: TopicFilter, discovery_period: float = 0.1,
-                 progress: bool = False, qos_overrides: dict[str, dict[str, Any]] | None = None) -> None:
+    def __init__(
+        self,
+        writer: StreamingWriter,
+        *,
+        select: TopicFilter,
+        discovery_period: float = 0.1,
+        progress: bool = False,
+        qos_overrides: dict[str, dict[str, Any]] | None = None,
+    ) -> None:
         super().__init__("rbot_bag_recorder")
         if select.empty:
             raise ValueError("give topics to record (--topics, --regex), or --all")
         self.writer = writer
-        self.select = TopicFilter.build({self.resolve_topic_name(t) for t in select.topics}, select.regex,
-                                        select.exclude_topics, select.exclude_regex, select.all_topics)
+        self.select = TopicFilter.build(
+            {self.resolve_topic_name(t) for t in select.topics},
+            select.regex,
+            select.exclude_topics,
+            select.exclude_regex,
+            select.all_topics,
+        )
         self.qos_overrides = dict(qos_overrides or {})
         self.progress = progress
         self.counts: dict[str, int] = {}
@@ -131,7 +144,10 @@ class Recorder(Node):
                 continue  # the publisher went away between the two graph queries: try again next period
             with self._lock:
                 conn = self.writer.add_connection(
-                    topic, msgtype, msgdef=msgdef, rihs01=rihs01,
+                    topic,
+                    msgtype,
+                    msgdef=msgdef,
+                    rihs01=rihs01,
                     offered_qos_profiles=[qos_to_rosbags(p) for p in offered],
                 )
             self.counts[topic] = 0
@@ -179,11 +195,23 @@ class Recorder(Node):
         self._thread.join()
 
 
-def record(output: pathlib.Path | str, *, select: TopicFilter | None = None, topics: Sequence[str] = (),
-           all_topics: bool = False, stop_after: float | None = None, flush_interval: float = 0.05,
-           chunk_bytes: int = 256 * 1024, progress: bool = False, args: list[str] | None = None,
-           max_bag_size: int = 0, max_bag_duration: float = 0.0, compression_mode: str = "none",
-           chunk_compression: str = "", qos_overrides: dict[str, dict[str, Any]] | None = None) -> RecordSummary:
+def record(
+    output: pathlib.Path | str,
+    *,
+    select: TopicFilter | None = None,
+    topics: Sequence[str] = (),
+    all_topics: bool = False,
+    stop_after: float | None = None,
+    flush_interval: float = 0.05,
+    chunk_bytes: int = 256 * 1024,
+    progress: bool = False,
+    args: list[str] | None = None,
+    max_bag_size: int = 0,
+    max_bag_duration: float = 0.0,
+    compression_mode: str = "none",
+    chunk_compression: str = "",
+    qos_overrides: dict[str, dict[str, Any]] | None = None,
+) -> RecordSummary:
     """Record until SIGINT/SIGTERM or ``stop_after`` seconds; closes the bag cleanly and returns a summary.
 
     ``select`` (or ``topics`` / ``all_topics``) says what to record. Initializes and shuts down rclpy itself
@@ -193,9 +221,15 @@ def record(output: pathlib.Path | str, *, select: TopicFilter | None = None, top
     select = select or TopicFilter.build(topics, all_topics=all_topics)
     if select.empty:
         raise ValueError("give topics to record (--topics, --regex), or --all")
-    writer = StreamingWriter(output, chunk_bytes=chunk_bytes, flush_interval=flush_interval, max_bag_size=max_bag_size,
-                             max_bag_duration=max_bag_duration, compression_mode=compression_mode,
-                             chunk_compression=chunk_compression)
+    writer = StreamingWriter(
+        output,
+        chunk_bytes=chunk_bytes,
+        flush_interval=flush_interval,
+        max_bag_size=max_bag_size,
+        max_bag_duration=max_bag_duration,
+        compression_mode=compression_mode,
+        chunk_compression=chunk_compression,
+    )
     writer.open()
     stop = threading.Event()
 
@@ -236,7 +270,9 @@ def record(output: pathlib.Path | str, *, select: TopicFilter | None = None, top
             signal.signal(s, h)
     if error is not None:
         reason = error.strerror if isinstance(error, OSError) and error.strerror else repr(error)
-        raise RecordError(f"writing {output} failed ({reason}); stopped after {sum(counts.values())} messages. "
-                          f"What reached the files reads as a killed bag: `rbot-bag reindex {output}` "
-                          f"(on a disk with space) closes it") from error
+        raise RecordError(
+            f"writing {output} failed ({reason}); stopped after {sum(counts.values())} messages. "
+            f"What reached the files reads as a killed bag: `rbot-bag reindex {output}` "
+            f"(on a disk with space) closes it"
+        ) from error
     return RecordSummary(output, counts, skipped, time.monotonic() - start)

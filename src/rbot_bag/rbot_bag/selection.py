@@ -4,6 +4,7 @@ A topic is taken when it is named (``topics``), matches ``regex``, or ``all_topi
 if it is in ``exclude_topics`` or matches ``exclude_regex``. As in rosbag2, the regexes match the whole name
 (``re.fullmatch``, std::regex_match), and ``--all`` leaves out /rosout and /parameter_events unless named.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -27,8 +28,14 @@ class TopicFilter:
     all_topics: bool = False
 
     @classmethod
-    def build(cls, topics: Iterable[str] = (), regex: str = "", exclude_topics: Iterable[str] = (),
-              exclude_regex: str = "", all_topics: bool = False) -> TopicFilter:
+    def build(
+        cls,
+        topics: Iterable[str] = (),
+        regex: str = "",
+        exclude_topics: Iterable[str] = (),
+        exclude_regex: str = "",
+        all_topics: bool = False,
+    ) -> TopicFilter:
         for name, pattern in (("regex", regex), ("exclude-regex", exclude_regex)):
             try:
                 re.compile(pattern)

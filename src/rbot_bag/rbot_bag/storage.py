@@ -9,6 +9,7 @@ decompressed when asked for.
 
 Writing lives in :mod:`rbot_bag.writer` (re-exported here: ``StreamingWriter``, ``qos_to_rosbags``).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -24,8 +25,17 @@ from rbot_bag.bagdir import BagError, BagLayout, resolve
 from rbot_bag.mcap_scan import MCAP_MAGIC, Scan, UnknownCompression, library_scan, schema_text
 from rbot_bag.writer import StreamingWriter, qos_to_rosbags
 
-__all__ = ["BagContents", "BagError", "Message", "Recovery", "StreamingWriter", "TopicInfo", "open_bag",
-           "qos_to_rosbags", "reindex"]
+__all__ = [
+    "BagContents",
+    "BagError",
+    "Message",
+    "Recovery",
+    "StreamingWriter",
+    "TopicInfo",
+    "open_bag",
+    "qos_to_rosbags",
+    "reindex",
+]
 
 FILE_KEY_SHIFT = 16  # channel keys are (file index << 16) | mcap channel id (a u16)
 
@@ -73,7 +83,9 @@ class Recovery:
         if self.metadata_problem:
             lines.append(f"metadata.yaml: {self.metadata_problem}; topics, types and QoS were taken from the files.")
         if self.metadata_counts_differ:
-            lines.append("metadata.yaml counts differ from the files (files used): " + ", ".join(self.metadata_counts_differ))
+            lines.append(
+                "metadata.yaml counts differ from the files (files used): " + ", ".join(self.metadata_counts_differ)
+            )
         return "\n".join(lines)
 
 
@@ -97,8 +109,16 @@ class BagContents:
     :meth:`messages` turns them into :class:`Message`.
     """
 
-    def __init__(self, layout: BagLayout, topics: dict[str, TopicInfo], channel_topics: dict[int, str],
-                 entries: list, sources: list, recovery: Recovery, file_sizes: Sequence[int]) -> None:
+    def __init__(
+        self,
+        layout: BagLayout,
+        topics: dict[str, TopicInfo],
+        channel_topics: dict[int, str],
+        entries: list,
+        sources: list,
+        recovery: Recovery,
+        file_sizes: Sequence[int],
+    ) -> None:
         self.layout = layout
         self.path = layout.path
         self.files = layout.files
@@ -126,7 +146,7 @@ class BagContents:
     def data(self, entry: tuple) -> bytes:
         """The payload of one index entry, as a new ``bytes`` object (decompressed if the bag compresses messages)."""
         src, off, length = entry[3], entry[4], entry[5]
-        raw = bytes(self._sources[src][off:off + length])
+        raw = bytes(self._sources[src][off : off + length])
         return self._codec(raw) if self._codec is not None else raw
 
     def messages(self, topics: Sequence[str] | None = None) -> Iterator[Message]:
@@ -208,8 +228,13 @@ def _scan_mcap(path: pathlib.Path, sources: list, key: int) -> _FileResult:
     if size < len(MCAP_MAGIC) or buf[:8] != MCAP_MAGIC:
         if isinstance(buf, mmap.mmap):
             buf.close()
-        what = "is empty" if size == 0 else f"is {size} bytes, not even an mcap header" if size < 8 else \
-            "does not start with the mcap magic"
+        what = (
+            "is empty"
+            if size == 0
+            else f"is {size} bytes, not even an mcap header"
+            if size < 8
+            else "does not start with the mcap magic"
+        )
         return _FileResult(Scan(sources, key), size, False, f"{path.name} {what}; nothing read from it")
     sources.append(buf)
     scan = Scan(sources, key)
@@ -217,7 +242,7 @@ def _scan_mcap(path: pathlib.Path, sources: list, key: int) -> _FileResult:
         scan.run(len(sources) - 1, len(MCAP_MAGIC), size)
     except UnknownCompression:
         scan = library_scan(_opener(path, buf), sources, key)
-    closed = scan.footer and not scan.stop_reason and bytes(buf[size - 8:size]) == MCAP_MAGIC
+    closed = scan.footer and not scan.stop_reason and bytes(buf[size - 8 : size]) == MCAP_MAGIC
     return _FileResult(scan, size, closed, note)
 
 
@@ -251,11 +276,13 @@ def _topic_infos(layout: BagLayout, scans: list[Scan]) -> tuple[dict[str, TopicI
             msgtype = name or str(md.get("type", "") or "")
             if topic in infos:  # one topic on several channels or files: merge
                 old = infos[topic]
-                infos[topic] = dataclasses.replace(old, count=old.count + count, channel_ids=old.channel_ids + (key,),
-                                                   qos=old.qos or qos)
+                infos[topic] = dataclasses.replace(
+                    old, count=old.count + count, channel_ids=old.channel_ids + (key,), qos=old.qos or qos
+                )
             else:
-                infos[topic] = TopicInfo(topic, msgtype, count, qos, schema_text(encoding, data), type_hash, (key,),
-                                         encoding)
+                infos[topic] = TopicInfo(
+                    topic, msgtype, count, qos, schema_text(encoding, data), type_hash, (key,), encoding
+                )
     return infos, channel_topics, problems
 
 
@@ -297,8 +324,9 @@ def open_bag(path: pathlib.Path | str, *, topics: Sequence[str] | None = None) -
     scans = [r.scan for r in results]
     infos, channel_topics, qos_problems = _topic_infos(layout, scans)
     keep = set(topics) if topics else None
-    entries = [e for s in scans for e in s.entries
-               if e[1] in channel_topics and (keep is None or channel_topics[e[1]] in keep)]
+    entries = [
+        e for s in scans for e in s.entries if e[1] in channel_topics and (keep is None or channel_topics[e[1]] in keep)
+    ]
     entries.sort(key=lambda e: e[0])
     differ = []
     meta_topics = layout.topics_metadata
@@ -311,12 +339,21 @@ def open_bag(path: pathlib.Path | str, *, topics: Sequence[str] | None = None) -
     open_files = [(f, r) for f, r in zip(layout.files, results) if not r.closed]
     notes = list(layout.notes) + [r.note for r in results if r.note]
     for f, r in open_files[:-1] if len(layout.files) > 1 else []:
-        notes.append(f"{f.name} was not closed: read {r.scan.used} of {r.size} bytes ({r.scan.stop_reason or 'no footer'})")
+        notes.append(
+            f"{f.name} was not closed: read {r.scan.used} of {r.size} bytes ({r.scan.stop_reason or 'no footer'})"
+        )
     last = open_files[-1][1] if open_files else None
-    meta_problem = layout.metadata_problem or (f"unreadable or partial ({'; '.join(qos_problems)})" if qos_problems else "")
+    meta_problem = layout.metadata_problem or (
+        f"unreadable or partial ({'; '.join(qos_problems)})" if qos_problems else ""
+    )
     recovery = Recovery(
-        bool(open_files), sum(r.size for r in results), sum(r.scan.used if not r.closed else r.size for r in results),
-        (last.scan.stop_reason if last is not None else ""), meta_problem, tuple(differ), tuple(notes),
+        bool(open_files),
+        sum(r.size for r in results),
+        sum(r.scan.used if not r.closed else r.size for r in results),
+        (last.scan.stop_reason if last is not None else ""),
+        meta_problem,
+        tuple(differ),
+        tuple(notes),
     )
     return BagContents(layout, infos, channel_topics, entries, sources, recovery, [r.size for r in results])
 

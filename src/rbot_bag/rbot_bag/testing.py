@@ -22,6 +22,7 @@ fails, and a failing child's stderr is put in the exception.
 Every function here uses its own rclpy ``Context``, so it works whether or not the test called
 ``rclpy.init()``. The test session's ``ROS_DOMAIN_ID`` (see tests/conftest.py) is inherited by the children.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -52,8 +53,14 @@ class NodeProcess:
     then SIGKILLs it. Prefer the :func:`running` context manager, which always stops it.
     """
 
-    def __init__(self, argv: Sequence[str], *, env: Mapping[str, str] | None = None,
-                 cwd: pathlib.Path | str | None = None, name: str | None = None) -> None:
+    def __init__(
+        self,
+        argv: Sequence[str],
+        *,
+        env: Mapping[str, str] | None = None,
+        cwd: pathlib.Path | str | None = None,
+        name: str | None = None,
+    ) -> None:
         self.argv = [str(a) for a in argv]
         self.name = name or pathlib.Path(self.argv[0]).name
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
@@ -63,8 +70,9 @@ class NodeProcess:
         self.popen: subprocess.Popen | None = None
 
     def start(self) -> NodeProcess:
-        self.popen = subprocess.Popen(self.argv, stdout=self._out, stderr=self._err, env=self.env, cwd=self.cwd,
-                                      start_new_session=True)
+        self.popen = subprocess.Popen(
+            self.argv, stdout=self._out, stderr=self._err, env=self.env, cwd=self.cwd, start_new_session=True
+        )
         return self
 
     @property
@@ -96,8 +104,10 @@ class NodeProcess:
 
     def describe(self, tail: int = 4000) -> str:
         """Command, exit code and the tail of stdout/stderr, for assertion messages."""
-        return (f"{' '.join(self.argv)} (pid {self.popen.pid if self.popen else '-'}, exit {self.poll()})\n"
-                f"--- stdout (tail) ---\n{self.stdout_text()[-tail:]}\n--- stderr (tail) ---\n{self.stderr_text()[-tail:]}")
+        return (
+            f"{' '.join(self.argv)} (pid {self.popen.pid if self.popen else '-'}, exit {self.poll()})\n"
+            f"--- stdout (tail) ---\n{self.stdout_text()[-tail:]}\n--- stderr (tail) ---\n{self.stderr_text()[-tail:]}"
+        )
 
     def wait_for_output(self, pattern: str, timeout: float) -> re.Match:
         """Wait until stdout+stderr matches the regex ``pattern``; NodeProcessError if it exits or times out."""
@@ -147,9 +157,16 @@ class NodeProcess:
 
 
 @contextlib.contextmanager
-def running(argv: Sequence[str], *, ready: str | None = None, ready_timeout: float = 30.0,
-            stop_timeout: float = 10.0, env: Mapping[str, str] | None = None,
-            cwd: pathlib.Path | str | None = None, check: bool = True) -> Iterator[NodeProcess]:
+def running(
+    argv: Sequence[str],
+    *,
+    ready: str | None = None,
+    ready_timeout: float = 30.0,
+    stop_timeout: float = 10.0,
+    env: Mapping[str, str] | None = None,
+    cwd: pathlib.Path | str | None = None,
+    check: bool = True,
+) -> Iterator[NodeProcess]:
     """Run ``argv`` as a child for the ``with`` block; stop it (SIGINT, then SIGKILL) afterwards.
 
     ``ready``: a regex to wait for in its output before the block starts (e.g. a node's startup log line).
@@ -177,13 +194,32 @@ def bag_cli(*args: Any) -> list[str]:
     return [sys.executable, "-m", "rbot_bag.cli", *[str(a) for a in args]]
 
 
-def play_args(bag: pathlib.Path | str, *, rate: float = 1.0, wait_for_subscribers: int = 1,
-              wait_timeout: float = 30.0, remap: Mapping[str, str] | None = None, topics: Sequence[str] | None = None,
-              start_offset: float = 0.0, clock_hz: float | None = None, as_fast_as_possible: bool = False,
-              loop: bool = False) -> list[str]:
+def play_args(
+    bag: pathlib.Path | str,
+    *,
+    rate: float = 1.0,
+    wait_for_subscribers: int = 1,
+    wait_timeout: float = 30.0,
+    remap: Mapping[str, str] | None = None,
+    topics: Sequence[str] | None = None,
+    start_offset: float = 0.0,
+    clock_hz: float | None = None,
+    as_fast_as_possible: bool = False,
+    loop: bool = False,
+) -> list[str]:
     """The ``rbot-bag play`` argv for these options (see :func:`play_and_collect`)."""
-    argv = bag_cli("play", bag, "--rate", rate, "--wait-for-subscribers", wait_for_subscribers,
-                   "--wait-timeout", wait_timeout, "--start-offset", start_offset)
+    argv = bag_cli(
+        "play",
+        bag,
+        "--rate",
+        rate,
+        "--wait-for-subscribers",
+        wait_for_subscribers,
+        "--wait-timeout",
+        wait_timeout,
+        "--start-offset",
+        start_offset,
+    )
     if remap:
         argv += ["--remap", *[f"{old}:={new}" for old, new in remap.items()]]
     if topics:
@@ -203,12 +239,23 @@ class Collected(dict):
     player_output: str = ""
 
 
-def play_and_collect(bag: pathlib.Path | str, collect: Mapping[str, type], *, rate: float = 1.0,
-                     wait_for_subscribers: int = 1, timeout: float = 60.0, remap: Mapping[str, str] | None = None,
-                     topics: Sequence[str] | None = None, start_offset: float = 0.0, settle: float = 1.0,
-                     wait_for_publishers: float = 10.0, clock_hz: float | None = None,
-                     as_fast_as_possible: bool = False, qos: Any = None,
-                     env: Mapping[str, str] | None = None) -> Collected:
+def play_and_collect(
+    bag: pathlib.Path | str,
+    collect: Mapping[str, type],
+    *,
+    rate: float = 1.0,
+    wait_for_subscribers: int = 1,
+    timeout: float = 60.0,
+    remap: Mapping[str, str] | None = None,
+    topics: Sequence[str] | None = None,
+    start_offset: float = 0.0,
+    settle: float = 1.0,
+    wait_for_publishers: float = 10.0,
+    clock_hz: float | None = None,
+    as_fast_as_possible: bool = False,
+    qos: Any = None,
+    env: Mapping[str, str] | None = None,
+) -> Collected:
     """Play ``bag`` into the live system and collect what is published on the ``collect`` topics.
 
     Args:
@@ -282,9 +329,17 @@ def play_and_collect(bag: pathlib.Path | str, collect: Mapping[str, type], *, ra
         grace_end = min(wait_end, time.monotonic() + 0.3)
         while time.monotonic() < grace_end:
             executor.spin_once(timeout_sec=0.05)
-        argv = play_args(bag, rate=rate, wait_for_subscribers=wait_for_subscribers,
-                         wait_timeout=max(1.0, deadline - time.monotonic()), remap=remap, topics=topics,
-                         start_offset=start_offset, clock_hz=clock_hz, as_fast_as_possible=as_fast_as_possible)
+        argv = play_args(
+            bag,
+            rate=rate,
+            wait_for_subscribers=wait_for_subscribers,
+            wait_timeout=max(1.0, deadline - time.monotonic()),
+            remap=remap,
+            topics=topics,
+            start_offset=start_offset,
+            clock_hz=clock_hz,
+            as_fast_as_possible=as_fast_as_possible,
+        )
         player = NodeProcess(argv, env=env, name="rbot-bag play").start()
         try:
             while player.poll() is None:

@@ -5,6 +5,7 @@ for raw bytes: rclpy takes its type support from the class. The bag needs the ty
 RIHS01 hash; those come from rosbags' Jazzy typestore, extended from the ``.msg`` files in
 ``<prefix>/share/<pkg>/msg`` for types it does not ship (custom packages).
 """
+
 from __future__ import annotations
 
 import functools

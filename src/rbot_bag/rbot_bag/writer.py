@@ -14,6 +14,7 @@ ones rosbags produces, which ``ros2 bag`` on a real Jazzy host reads) with these
   mcap chunks themselves (what rosbag2's ``zstd_fast`` storage preset does).
 - Real publish times and per-channel sequence numbers in the message records.
 """
+
 from __future__ import annotations
 
 import pathlib
@@ -88,8 +89,13 @@ class _StreamingMcapStorage(McapWriter):
         for key, value in (("offered_qos_profiles", offered_qos_profiles), ("topic_type_hash", connection.digest)):
             write_string(metadata, key)
             write_string(metadata, value)
-        channel = Channel(connection.id, connection.msgtype, connection.topic,
-                          connection.ext.serialization_format, metadata.getvalue())  # type: ignore[union-attr]
+        channel = Channel(
+            connection.id,
+            connection.msgtype,
+            connection.topic,
+            connection.ext.serialization_format,
+            metadata.getvalue(),
+        )  # type: ignore[union-attr]
         self.channels.append(channel)
         self.channel_stats[connection.id] = 0
         self.sequences.setdefault(connection.id, 0)
@@ -150,8 +156,16 @@ class _StreamingMcapStorage(McapWriter):
             self.bio.write(REC.pack(OP_MESSAGE_INDEX, len(index)))
             self.bio.write(index)
         rec = BytesIO()
-        rec.write(struct.pack("<QQQQI", chunk.message_start_time, chunk.message_end_time, chunk_start,
-                              chunk_end - chunk_start, len(offsets) * 10))
+        rec.write(
+            struct.pack(
+                "<QQQQI",
+                chunk.message_start_time,
+                chunk.message_end_time,
+                chunk_start,
+                chunk_end - chunk_start,
+                len(offsets) * 10,
+            )
+        )
         for cid, offset in offsets:
             rec.write(struct.pack("<HQ", cid, offset))
         rec.write(struct.pack("<Q", self.bio.tell() - chunk_end))
@@ -182,9 +196,18 @@ class StreamingWriter(Writer):
     time (0 = no limit) start a new file before the message that would exceed them; :meth:`split` does it now.
     """
 
-    def __init__(self, path: pathlib.Path | str, *, chunk_bytes: int = 256 * 1024, flush_interval: float = 0.05,
-                 max_bag_size: int = 0, max_bag_duration: float = 0.0, compression_mode: str = "none",
-                 compression_format: str = "zstd", chunk_compression: str = "") -> None:
+    def __init__(
+        self,
+        path: pathlib.Path | str,
+        *,
+        chunk_bytes: int = 256 * 1024,
+        flush_interval: float = 0.05,
+        max_bag_size: int = 0,
+        max_bag_duration: float = 0.0,
+        compression_mode: str = "none",
+        compression_format: str = "zstd",
+        chunk_compression: str = "",
+    ) -> None:
         if compression_mode not in COMPRESSION_MODES:
             raise BagError(f"compression mode {compression_mode!r} is not one of {COMPRESSION_MODES}")
         if compression_mode != "none" and compression_format != "zstd":
@@ -243,12 +266,14 @@ class StreamingWriter(Writer):
             path.unlink()
             path = dst
         start = self._file_start if store.message_count else 0
-        self.files.append({
-            "path": path.name,
-            "starting_time": {"nanoseconds_since_epoch": start},
-            "duration": {"nanoseconds": max(0, self._file_end - start) if store.message_count else 0},
-            "message_count": store.message_count,
-        })
+        self.files.append(
+            {
+                "path": path.name,
+                "starting_time": {"nanoseconds_since_epoch": start},
+                "duration": {"nanoseconds": max(0, self._file_end - start) if store.message_count else 0},
+                "message_count": store.message_count,
+            }
+        )
         self._closed_flushed += store.message_count
         self.storage = None
         self._sequences = sequences
@@ -322,11 +347,16 @@ class StreamingWriter(Writer):
             "starting_time": {"nanoseconds_since_epoch": start},
             "message_count": count,
             "topics_with_message_count": [
-                {"topic_metadata": {"name": c.topic, "type": c.msgtype,
-                                    "serialization_format": c.ext.serialization_format,  # type: ignore[union-attr]
-                                    "offered_qos_profiles": dump_qos_v9(c.ext.offered_qos_profiles),  # type: ignore
-                                    "type_description_hash": c.digest},
-                 "message_count": self.counts[c.id]}
+                {
+                    "topic_metadata": {
+                        "name": c.topic,
+                        "type": c.msgtype,
+                        "serialization_format": c.ext.serialization_format,  # type: ignore[union-attr]
+                        "offered_qos_profiles": dump_qos_v9(c.ext.offered_qos_profiles),  # type: ignore
+                        "type_description_hash": c.digest,
+                    },
+                    "message_count": self.counts[c.id],
+                }
                 for c in self.connections
             ],
             "compression_format": "zstd" if self.mode != "none" else "",
@@ -362,8 +392,13 @@ def qos_to_rosbags(profile: Any) -> Qos:
         return QosTime(sec, nsec)
 
     return Qos(
-        QosHistory(int(profile.history)), int(profile.depth), QosReliability(int(profile.reliability)),
-        QosDurability(int(profile.durability)), _time(profile.deadline), _time(profile.lifespan),
-        QosLiveliness(int(profile.liveliness)), _time(profile.liveliness_lease_duration),
+        QosHistory(int(profile.history)),
+        int(profile.depth),
+        QosReliability(int(profile.reliability)),
+        QosDurability(int(profile.durability)),
+        _time(profile.deadline),
+        _time(profile.lifespan),
+        QosLiveliness(int(profile.liveliness)),
+        _time(profile.liveliness_lease_duration),
         bool(profile.avoid_ros_namespace_conventions),
     )
