@@ -49,6 +49,7 @@ __all__ = [
     "TF_QOS",
     "TF_STATIC_QOS",
     "run_node",
+    "answer_help",
 ]
 
 OK = DiagnosticStatus.OK
@@ -279,8 +280,7 @@ def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | N
     is one line on stderr and exit code 1. Ctrl-C, SIGTERM and an external shutdown are a clean exit (0).
     ``-h``/``--help`` before any ``--ros-args`` prints the node's usage and docstring and starts nothing.
     """
-    if _wants_help(args):
-        _print_help(factory)
+    if answer_help(factory, args):
         return 0
     rclpy.init(args=args)
     nodes: list[Node] = []
@@ -305,6 +305,15 @@ def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | N
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def answer_help(factory: Callable[..., Any], args: list[str] | None = None) -> bool:
+    """If ``-h``/``--help`` comes before any ``--ros-args`` (``args``, else ``sys.argv``), print the usage and the
+    node module's docstring and return True: the caller's ``main()`` then returns 0 without touching rclpy."""
+    if not _wants_help(args):
+        return False
+    _print_help(factory)
+    return True
 
 
 def _wants_help(args: list[str] | None) -> bool:

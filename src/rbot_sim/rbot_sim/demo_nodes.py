@@ -34,6 +34,7 @@ from sensor_msgs.msg import PointCloud2
 
 from rbot_msgs_py.data import DataFileNotFoundError, data_file
 from rbot_msgs_py.files import PointFileError, read_points
+from rbot_msgs_py.node_utils import answer_help
 from rbot_msgs_py.pointcloud2 import PointCloudError, array_to_cloud, cloud_to_xyz
 from rbot_msgs_py.time import time_to_ns
 
@@ -164,6 +165,8 @@ class CloudSummary(Node):
 
 
 def _run(make_node) -> int:
+    if answer_help(make_node):
+        return 0
     rclpy.init()
     node: Optional[Node] = None
     try:
