@@ -1,35 +1,44 @@
-"""Registration speed against peers run in the same process with the same settings.
+"""Registration speed against Open3D and small_gicp, run in the same process, at equal accuracy.
 
-    .venv/bin/python benchmarks/bench_registration.py [--repeats 3] [--skip-full]
+    .venv/bin/python benchmarks/bench_registration.py [--repeats 3] [--threads N] [--skip-full] [--skip-memory]
 
-1. ICP on the Kinect pair kinect_seq_0 -> kinect_seq_1 (both NaN-free: ~271k finite points each), against
-   Open3D's ``registration_icp``: point-to-plane and point-to-point, at full resolution and at 1 cm voxels.
-   - Same settings for both: max correspondence distance 5 cm, same iteration cap, same start (identity).
-   - Same normals for both: estimated once by ``rbot_registration.normals.estimate_normals`` (k = 30 PCA,
-     oriented to the sensor origin) and handed to Open3D; normal estimation is timed separately (ours vs
-     Open3D's ``estimate_normals(KDTreeSearchParamKNN(30))``) and is not in the ICP times.
-   - Timed stage, for both: from numpy arrays to the transform. Ours: ``prepare_target`` (copy, kd-tree)
-     + ``icp``. Open3D: building the two ``PointCloud``s from numpy (+ normals) + ``registration_icp`` (which
-     builds its kd-tree inside). At 1 cm the voxel downsampling of both clouds is in the stage too (ours
-     ``voxel_downsample``, Open3D ``voxel_down_sample``; they give the same voxels, see the tests).
-     Checked both ways: Open3D's stage does no work that ours skips (it finds the correspondences, fitness
-     and RMSE, as ours does); ours does more than Open3D's — it normalises the given normals, and at the
-     solution it forms the 6x6 Gauss–Newton Hessian, the covariance and the degeneracy report (~10 ms at
-     full resolution; Open3D would need a separate ``get_information_matrix_from_point_clouds``, which
-     searches the correspondences again, so it is not added to its stage). The ratios are therefore, if
-     anything, slightly against us.
-   - Two regimes: "fixed" (stopping off for both, exactly N iterations: the per-iteration cost), and
-     "converged" (each with its own stopping rule: ours ``tolerance`` 5e-9 m² / ``transform_epsilon`` 1e-6,
-     Open3D's relative fitness / RMSE 1e-6 — a 1e-6 m change of an RMSE of ~2.4 mm is a change of
-     2 * 2.4e-3 * 1e-6 ≈ 5e-9 m² in the mean-square error, so the two rules are alike), where the answer's distance from a tightly converged reference is printed
-     next to the time, so the time ratio is at equal accuracy.
-   - Best of ``--repeats`` runs, ours and Open3D interleaved so that both see the same machine load.
-   - Warm-up, stated: with numba installed, ours runs a few per-point loops compiled by numba (cached on
-     disk, ``cache=True``). Before anything is timed, :func:`_warm_up` runs both ICP methods once, untimed, on
-     the 1 cm clouds, which loads (or, the first time on a machine, compiles) them: ~0.2 s once per process
-     (several seconds for a first-ever compile), a one-off like importing a library, not a per-call cost;
-     Open3D's code is compiled ahead of time. Without numba, ours uses the same numpy code as before.
-2. Paired registration: 100,000 six-point problems, batched ``kabsch_batched`` / ``horn_batched`` against a
+1. ICP on the Kinect pair kinect_seq_0 -> kinect_seq_1 (~271k finite points each; NaN rows dropped first),
+   ours against Open3D's ``registration_icp`` and small_gicp's ``align`` (``ICP`` / ``PLANE_ICP``),
+   point-to-plane and point-to-point, at full resolution and at 1 cm voxels. Start: identity; correspondences
+   gated at 5 cm; the same thread count for all three (``--threads``, default: every core; numba's and
+   Open3D's OpenMP pools and small_gicp's ``num_threads``), idle OpenMP workers sleeping
+   (``OMP_WAIT_POLICY=PASSIVE``: three pools and the machine's other jobs share the cores).
+   - **The same inputs.** All three get the same points: at 1 cm, the voxel centroids of
+     ``rbot_registration.preprocess.voxel_downsample`` (the downsampling is timed in its own row, ours
+     against Open3D's ``voxel_down_sample`` and small_gicp's ``voxelgrid_sampling``). Ours and Open3D get the
+     same target normals (ours, k = 30 PCA); small_gicp cannot take given normals (``PointCloud.normals()``
+     is a copy), so it estimates its own (``estimate_normals``, k = 30: the same PCA, the normals agree to
+     |cos| > 0.99999). Normal estimation is timed in its own row and is in no ICP time.
+   - **What each ICP time includes.** Ours: ``prepare_target`` (copy, normalise the normals, kd-tree) +
+     ``icp`` (which also forms the Hessian, covariance and degeneracy report at the solution). Open3D: the two
+     ``PointCloud``s from numpy (+ normals) + ``registration_icp`` (its kd-tree is built inside). small_gicp:
+     the source ``PointCloud`` from numpy (point-to-point: the target's too) + its ``KdTree`` + ``align``
+     (Levenberg–Marquardt, as its Python ``align`` runs it).
+   - **Two regimes.** "fixed": exactly N iterations for all (stopping off), the per-iteration cost.
+     "converged": each library run to tight convergence with its own stopping rule (ours: update twist norm
+     below 1e-7 rad / m; small_gicp: rotation and translation update below 1e-7; Open3D: relative fitness and
+     RMSE change below 1e-9), at most 200 iterations. The time is each one's time to get there, and the row
+     says whether the answers are at equal accuracy: within 0.01 deg and 0.1 mm of a tightly converged
+     Open3D reference (1e-14, up to 500 iterations) and of each other.
+   - **small_gicp's point-to-plane is a different cost.** Its ``PointToPlaneICPFactor`` minimises
+     ``Σ |n ∘ (q - T p)|²`` with an element-wise product (``plane_icp_factor.hpp``: ``err = normal.array() *
+     residual.array()``), not ``Σ (n · (T p - q))²``; so it lands at another minimum (about 0.1 deg and 2 mm
+     from ours and Open3D's on this pair), and equal accuracy cannot be reached. The row says so and gives
+     its time to its own converged answer.
+   - Best of ``--repeats`` runs, the three interleaved so that all see the same machine load.
+   - Warm-up, stated: with numba installed, ours runs per-point loops compiled by numba and cached on disk
+     (``python -m rbot_registration.warmup`` fills that cache at setup). Before anything is timed,
+     :func:`_warm_up` runs both methods once, untimed, which loads them (a one-off per process, like
+     importing a library); Open3D's and small_gicp's code is compiled ahead of time.
+2. Peak memory (``ru_maxrss``, read as ``VmHWM``): each library's full-resolution point-to-plane ICP (downsampling and normals
+   excluded, as above) in a fresh process of its own that imports only that library; printed as the peak of
+   that process and its growth over the peak after loading the data.
+3. Paired registration: 100,000 six-point problems, batched ``kabsch_batched`` / ``horn_batched`` against a
    per-problem loop of ``scipy.spatial.transform.Rotation.align_vectors`` on centred points.
 
 Ratios are ours / peer time: < 1 means we are faster.
@@ -37,32 +46,53 @@ Ratios are ours / peer time: < 1 means we are faster.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
+import resource
+import subprocess
 import sys
 import time
 
-# Open3D bundles a TBB older than numba accepts: numba would try it first, warn, and fall back to OpenMP.
+
+def _threads_from_argv(argv) -> int:
+    for i, a in enumerate(argv):
+        if a == "--threads" and i + 1 < len(argv):
+            return int(argv[i + 1])
+        if a.startswith("--threads="):
+            return int(a.split("=", 1)[1])
+    return os.cpu_count() or 1
+
+
+# Thread pools are sized when the libraries load: set them before any import. Open3D bundles a TBB older than
+# numba accepts, so numba would try it first, warn, and fall back to OpenMP.
+THREADS = _threads_from_argv(sys.argv)
+os.environ["OMP_NUM_THREADS"] = os.environ["NUMBA_NUM_THREADS"] = str(THREADS)
+# Idle OpenMP workers sleep instead of spinning: three libraries' pools share the cores (and, on a shared
+# machine, other people's jobs), and a spinning pool steals them from the next library's parallel loop.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp tbb workqueue")
 
-import open3d as o3d  # imported first, so its OpenMP runtime starts with its own defaults
-import numpy as np
-from scipy.spatial.transform import Rotation
+import numpy as np  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
 
-from rbot_msgs_py.data import data_file
-from rbot_msgs_py.files import read_points, structured_to_xyz
-from rbot_registration import kdtree
-from rbot_registration.icp import IcpSettings, icp, prepare_target
-from rbot_registration.normals import estimate_normals
-from rbot_registration.preprocess import voxel_downsample
+from rbot_msgs_py.data import data_file  # noqa: E402
+from rbot_msgs_py.files import read_points, structured_to_xyz  # noqa: E402
 
-reg = o3d.pipelines.registration
 MAX_DIST = 0.05
+N_FIXED = 30
+EQUAL_DEG, EQUAL_MM = 0.01, 0.1
+SG_TYPE = {"point_to_plane": "PLANE_ICP", "point_to_point": "ICP"}
 
 
 def _diff(A, B):
+    """(degrees, millimetres) between two transforms."""
     D = np.linalg.inv(A) @ B
     return math.degrees(Rotation.from_matrix(D[:3, :3]).magnitude()), 1000 * float(np.linalg.norm(A[:3, 3] - B[:3, 3]))
+
+
+def _equal(d) -> bool:
+    return d[0] <= EQUAL_DEG and d[1] <= EQUAL_MM
 
 
 def _best(fn, repeats):
@@ -78,78 +108,169 @@ def _load(name):
     return structured_to_xyz(read_points(data_file(f"{name}.pcd")))[0]
 
 
-def _ours(source, target, normals, settings, voxel):
+def _peak_mb() -> float:
+    """This process's peak RSS in MB: ``VmHWM`` (the ``ru_maxrss`` of its own address space; ``getrusage`` in a
+    child of a big process also counts the pages it shared with the parent at ``fork``), else ``ru_maxrss``."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+# --------------------------------------------------------------------------------------------------- the three
+def _ours(source, target, normals, method, regime):
+    from rbot_registration.icp import IcpSettings, icp, prepare_target
+
+    if regime == "fixed":
+        settings = IcpSettings(method=method, max_correspondence_distance=MAX_DIST, max_iterations=N_FIXED,
+                               tolerance=0.0, transform_epsilon=0.0)
+    else:
+        settings = IcpSettings(method=method, max_correspondence_distance=MAX_DIST, max_iterations=200,
+                               tolerance=0.0, transform_epsilon=1e-7)
+
     def run():
-        s, t, n = source, target, normals
-        if voxel:
-            s, t = voxel_downsample(s, voxel), voxel_downsample(t, voxel)
-        return icp(s, prepare_target(t, n, settings), settings)
+        res = icp(source, prepare_target(target, normals, settings), settings)
+        return res.T_target_source, f"{res.iterations} it ({res.stop_reason})"
     return run
 
 
-def _open3d(source, target, normals, settings, voxel, criteria):
-    est = reg.TransformationEstimationPointToPlane() if settings.method == "point_to_plane" \
+def _open3d(source, target, normals, method, regime):
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    est = reg.TransformationEstimationPointToPlane() if method == "point_to_plane" \
         else reg.TransformationEstimationPointToPoint()
+    criteria = {"fixed": reg.ICPConvergenceCriteria(0.0, 0.0, N_FIXED),
+                "converged": reg.ICPConvergenceCriteria(1e-9, 1e-9, 200),
+                "reference": reg.ICPConvergenceCriteria(1e-14, 1e-14, 500)}[regime]
 
     def run():
         src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(source))
         tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target))
-        if voxel:
-            src, tgt = src.voxel_down_sample(voxel), tgt.voxel_down_sample(voxel)
         if normals is not None:
             tgt.normals = o3d.utility.Vector3dVector(normals)
-        return reg.registration_icp(src, tgt, settings.max_correspondence_distance, np.eye(4), est, criteria)
+        res = reg.registration_icp(src, tgt, MAX_DIST, np.eye(4), est, criteria)
+        return np.asarray(res.transformation), "its own stopping rule"
     return run
 
 
-def bench_icp(source, target, voxel, repeats, rows):
-    tgt_for_normals = voxel_downsample(target, voxel) if voxel else target
-    normals = estimate_normals(tgt_for_normals, k=30)
-    normals_o3d = normals
-    if voxel:  # Open3D's voxels are the same set in another order: give it the same normals, in its order
-        from scipy.spatial import cKDTree
+def _small_gicp(source, target_cloud, method, regime):
+    """``target_cloud``: the target as a small_gicp.PointCloud (with its normals for point-to-plane) or, for
+    point-to-point, the (M, 3) array (then its PointCloud is made in the timed stage)."""
+    import small_gicp as sg
 
-        theirs = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target)).voxel_down_sample(voxel).points)
-        dist, idx = cKDTree(tgt_for_normals).query(theirs)
-        assert dist.max() < 1e-12 and len(theirs) == len(tgt_for_normals)
-        normals_o3d = normals[idx]
-    label = f"{'1 cm voxels' if voxel else 'full resolution'}"
+    eps = 0.0 if regime == "fixed" else 1e-7
+    iterations = N_FIXED if regime == "fixed" else 200
+
+    def run():
+        tgt = target_cloud if isinstance(target_cloud, sg.PointCloud) else sg.PointCloud(target_cloud)
+        tree = sg.KdTree(tgt, num_threads=THREADS)
+        res = sg.align(tgt, sg.PointCloud(source), tree, registration_type=SG_TYPE[method],
+                       max_correspondence_distance=MAX_DIST, num_threads=THREADS, max_iterations=iterations,
+                       rotation_epsilon=eps, translation_epsilon=eps)
+        return np.asarray(res.T_target_source), f"{res.iterations} it (converged={res.converged})"
+    return run
+
+
+def _sg_target_with_normals(target):
+    import small_gicp as sg
+
+    cloud = sg.PointCloud(target)
+    sg.estimate_normals(cloud, sg.KdTree(cloud, num_threads=THREADS), num_neighbors=30, num_threads=THREADS)
+    return cloud
+
+
+# --------------------------------------------------------------------------------------------------- ICP rows
+def bench_icp(source, target, voxel, repeats, rows):
+    from rbot_registration.normals import estimate_normals
+    from rbot_registration.preprocess import voxel_downsample
+
+    if voxel:
+        source, target = voxel_downsample(source, voxel), voxel_downsample(target, voxel)
+    normals = estimate_normals(target, k=30)
+    label = "1 cm voxels" if voxel else "full resolution"
     for method in ("point_to_plane", "point_to_point"):
-        nrm = normals if method == "point_to_plane" else None
-        nrm_o3d = normals_o3d if method == "point_to_plane" else None
-        # Reference: tightly converged (Open3D, 300 iterations, stopping at 1e-12).
-        ref = _open3d(source, target, nrm_o3d, IcpSettings(method=method, max_correspondence_distance=MAX_DIST), voxel,
-                      reg.ICPConvergenceCriteria(1e-12, 1e-12, 300 if voxel else 150))().transformation
-        n_fixed = 30
-        regimes = [
-            ("fixed %d it" % n_fixed,
-             IcpSettings(method=method, max_correspondence_distance=MAX_DIST, max_iterations=n_fixed,
-                         tolerance=0.0, transform_epsilon=0.0),
-             reg.ICPConvergenceCriteria(0.0, 0.0, n_fixed)),
-            ("converged",
-             IcpSettings(method=method, max_correspondence_distance=MAX_DIST, max_iterations=100,
-                         tolerance=5e-9, transform_epsilon=1e-6),
-             reg.ICPConvergenceCriteria(1e-6, 1e-6, 100)),
-        ]
-        for regime, settings, criteria in regimes:
-            ours_fn = _ours(source, target, nrm, settings, voxel)
-            theirs_fn = _open3d(source, target, nrm_o3d, settings, voxel, criteria)
-            t_ours, t_theirs = math.inf, math.inf
+        plane = method == "point_to_plane"
+        nrm = normals if plane else None
+        sg_target = _sg_target_with_normals(target) if plane else target
+        ref, _ = _open3d(source, target, nrm, method, "reference")()
+        for regime in ("fixed", "converged"):
+            fns = {"ours": _ours(source, target, nrm, method, regime),
+                   "Open3D": _open3d(source, target, nrm, method, regime),
+                   "small_gicp": _small_gicp(source, sg_target, method, regime)}
+            times, outs = {k: math.inf for k in fns}, {}
             for _ in range(repeats):  # interleaved
-                a, res = _best(ours_fn, 1)
-                b, peer = _best(theirs_fn, 1)
-                t_ours, t_theirs = min(t_ours, a), min(t_theirs, b)
-            deg, mm = _diff(res.T_target_source, peer.transformation)
-            e_ours, e_peer = _diff(res.T_target_source, ref), _diff(peer.transformation, ref)
-            rows.append((f"ICP {method} {label} {regime}", t_ours, t_theirs,
-                         f"ours-vs-Open3D {deg:.4f} deg {mm:.3f} mm; vs reference ours {e_ours[0]:.4f} deg "
-                         f"{e_ours[1]:.3f} mm, Open3D {e_peer[0]:.4f} deg {e_peer[1]:.3f} mm; ours "
-                         f"{res.iterations} it ({res.stop_reason}), {res.num_source_points} pts"))
+                for name, fn in fns.items():
+                    t, outs[name] = _best(fn, 1)
+                    times[name] = min(times[name], t)
+            name = f"ICP {method} {label} {regime if regime == 'converged' else f'fixed {N_FIXED} it'}"
+            _icp_rows(name, times, outs, ref, regime, plane, source.shape[0], rows)
+
+
+def _icp_rows(name, times, outs, ref, regime, plane, n_points, rows):
+    T = {k: v[0] for k, v in outs.items()}
+    to_ref = {k: _diff(T[k], ref) for k in T}
+    acc = "; ".join(f"{k} {d[0]:.4f} deg {d[1]:.3f} mm" for k, d in to_ref.items())
+    info = "; ".join(f"{k} {v[1]}" for k, v in outs.items())
+    for peer in ("Open3D", "small_gicp"):
+        pair = _diff(T["ours"], T[peer])
+        if regime == "fixed":
+            verdict = "per-iteration cost (same iteration count)"
+        elif _equal(pair) and _equal(to_ref["ours"]) and _equal(to_ref[peer]):
+            verdict = "EQUAL ACCURACY"
+        elif peer == "small_gicp" and plane:
+            verdict = "NOT equal accuracy: small_gicp minimises another point-to-plane cost (module docstring)"
+        else:
+            verdict = "NOT equal accuracy"
+        rows.append((f"{name} vs {peer}", times["ours"], times[peer],
+                     f"{verdict}; ours-vs-{peer} {pair[0]:.4f} deg {pair[1]:.3f} mm; to reference: {acc}; "
+                     f"{info}; {n_points} pts"))
+        _print_row(rows[-1])
+
+
+def bench_preprocessing(target, repeats, rows):
+    """Voxel downsampling (1 cm) and normals (k = 30) of the full-resolution target: each library's own."""
+    import open3d as o3d
+    import small_gicp as sg
+
+    from rbot_registration.normals import estimate_normals
+    from rbot_registration.preprocess import voxel_downsample
+
+    def o3d_cloud():
+        return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target))
+
+    def o3d_normals():
+        pcd = o3d_cloud()
+        pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(30))
+        return pcd
+
+    def sg_normals():
+        cloud = sg.PointCloud(target)
+        sg.estimate_normals(cloud, sg.KdTree(cloud, num_threads=THREADS), num_neighbors=30, num_threads=THREADS)
+        return cloud
+
+    jobs = [("voxel downsampling 1 cm, full-resolution target", lambda: voxel_downsample(target, 0.01),
+             {"Open3D": lambda: o3d_cloud().voxel_down_sample(0.01),
+              "small_gicp": lambda: sg.voxelgrid_sampling(sg.PointCloud(target), 0.01, num_threads=THREADS)}),
+            ("normals k=30 (kd-tree included), full-resolution target", lambda: estimate_normals(target, k=30),
+             {"Open3D": o3d_normals, "small_gicp": sg_normals})]
+    for name, ours, peers in jobs:
+        t_ours, _ = _best(ours, repeats)
+        for peer, fn in peers.items():
+            t_peer, _ = _best(fn, repeats)
+            rows.append((f"{name} vs {peer}", t_ours, t_peer, f"{target.shape[0]} pts; not in the ICP times"))
             _print_row(rows[-1])
 
 
 def _warm_up(source, target):
     """Load ours' numba-compiled loops (see the module docstring): one untimed run of each method."""
+    from rbot_registration.icp import IcpSettings, icp, prepare_target
+    from rbot_registration.preprocess import voxel_downsample
+
     s, t = voxel_downsample(source, 0.01), voxel_downsample(target, 0.01)
     for method in ("point_to_plane", "point_to_point"):
         settings = IcpSettings(method=method, max_correspondence_distance=MAX_DIST, max_iterations=30,
@@ -157,18 +278,43 @@ def _warm_up(source, target):
         icp(s, prepare_target(t, None, settings), settings)
 
 
-def bench_normals(target, repeats, rows):
-    t_ours, _ = _best(lambda: estimate_normals(target, k=30), repeats)
-
-    def theirs():
+# --------------------------------------------------------------------------------------------------- memory
+def _child(lib: str) -> int:
+    """One full-resolution point-to-plane ICP by ``lib`` in this fresh process; prints its peak RSS (JSON)."""
+    source, target = _load("kinect_seq_0"), _load("kinect_seq_1")
+    if lib == "ours":
+        from rbot_registration.normals import estimate_normals
+        normals = estimate_normals(target, k=30)
+        _warm_up(source[:20000], target[:20000])
+        before = _peak_mb()
+        _ours(source, target, normals, "point_to_plane", "converged")()
+    elif lib == "Open3D":
+        import open3d as o3d
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target))
         pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(30))
-        return pcd
-    t_theirs, _ = _best(theirs, repeats)
-    rows.append(("normals k=30 full resolution (not in ICP times)", t_ours, t_theirs, f"{target.shape[0]} pts"))
-    _print_row(rows[-1])
+        normals = np.asarray(pcd.normals).copy()
+        del pcd
+        before = _peak_mb()
+        _open3d(source, target, normals, "point_to_plane", "converged")()
+    else:
+        cloud = _sg_target_with_normals(target)
+        before = _peak_mb()
+        _small_gicp(source, cloud, "point_to_plane", "converged")()
+    print(json.dumps({"before": before, "peak": _peak_mb()}))
+    return 0
 
 
+def bench_memory(rows_mem):
+    for lib in ("ours", "Open3D", "small_gicp"):
+        out = subprocess.run([sys.executable, __file__, "--child", lib, "--threads", str(THREADS)],
+                             capture_output=True, text=True, timeout=300, check=True)
+        m = json.loads(out.stdout.strip().splitlines()[-1])
+        rows_mem.append((lib, m["peak"], m["peak"] - m["before"]))
+        print(f"peak RSS, point-to-plane ICP full resolution, {lib:<10}: {m['peak']:7.1f} MB "
+              f"(+{m['peak'] - m['before']:6.1f} MB over the peak after loading the data and the library)", flush=True)
+
+
+# --------------------------------------------------------------------------------------------------- paired
 def bench_paired(repeats, rows, n_problems=100_000, n_points=6, n_loop=5000):
     from rbot_registration import paired
 
@@ -188,47 +334,59 @@ def bench_paired(repeats, rows, n_problems=100_000, n_points=6, n_loop=5000):
     t_loop, R_loop = _best(scipy_loop, 1)
     rate_peer = n_loop / t_loop
     for name in ("kabsch_batched", "horn_batched"):
-        fn = getattr(paired, name, None)
-        if fn is None:
-            print(f"  (rbot_registration.paired.{name} not present: skipped)")
-            continue
+        fn = getattr(paired, name)
         t_b, res = _best(lambda: fn(model, measured), repeats)
         rate = n_problems / t_b
         R_b = np.asarray(res.R)[:n_loop]
         agree = max(math.degrees(Rotation.from_matrix(np.swapaxes(R_b, 1, 2) @ R_loop).magnitude().max()), 0.0)
-        rows.append((f"paired {name} {n_problems} x {n_points}-point problems", t_b, n_problems / rate_peer,
-                     f"{rate:,.0f} problems/s (scipy loop {rate_peer:,.0f}/s); max rotation diff vs scipy "
-                     f"{agree:.2e} deg"))
+        rows.append((f"paired {name} {n_problems} x {n_points}-point problems vs scipy loop", t_b,
+                     n_problems / rate_peer, f"{rate:,.0f} problems/s (scipy loop {rate_peer:,.0f}/s); max rotation "
+                     f"diff vs scipy {agree:.2e} deg"))
         _print_row(rows[-1])
 
 
 def _print_row(row):
     name, a, b, note = row
-    print(f"{name:<62} ours {a:8.3f} s  peer {b:8.3f} s  ratio {a / b:5.2f}x   {note}", flush=True)
+    print(f"{name:<72} ours {a:8.3f} s  peer {b:8.3f} s  ratio {a / b:5.2f}x   {note}", flush=True)
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, default=THREADS, help="threads for every library (default: all cores)")
     p.add_argument("--skip-full", action="store_true", help="skip the full-resolution ICP runs")
+    p.add_argument("--skip-memory", action="store_true", help="skip the peak-memory processes")
+    p.add_argument("--child", choices=("ours", "Open3D", "small_gicp"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
-    print(f"load average at start: {os.getloadavg()}; cores: {os.cpu_count()}; kd-tree: {kdtree.BACKEND}; "
-          f"open3d {o3d.__version__}, numpy {np.__version__}")
+    if args.child:
+        return _child(args.child)
+    import open3d as o3d  # imported before numba loads, so its OpenMP runtime starts with its own defaults
+    import small_gicp  # noqa: F401
+
+    from rbot_registration import kdtree
+
+    print(f"load average at start: {os.getloadavg()}; cores: {os.cpu_count()}; threads: {THREADS}; kd-tree: "
+          f"{kdtree.BACKEND}; open3d {o3d.__version__}, small_gicp (pip 1.0.1), numpy {np.__version__}")
     source, target = _load("kinect_seq_0"), _load("kinect_seq_1")
     print(f"Kinect pair: {source.shape[0]} and {target.shape[0]} finite points")
     t0 = time.perf_counter()
     _warm_up(source, target)
     print(f"warm-up (untimed; loads ours' numba-compiled loops): {time.perf_counter() - t0:.2f} s")
     rows: list = []
+    rows_mem: list = []
+    bench_icp(source, target, 0.01, args.repeats, rows)
     if not args.skip_full:
         bench_icp(source, target, 0.0, args.repeats, rows)
-    bench_icp(source, target, 0.01, args.repeats, rows)
-    bench_normals(target, args.repeats, rows)
+    bench_preprocessing(target, args.repeats, rows)
     bench_paired(args.repeats, rows)
-    print(f"load average at end: {os.getloadavg()}")
+    if not args.skip_memory:
+        bench_memory(rows_mem)
+    print(f"load average at end: {os.getloadavg()}; peak RSS of this process {_peak_mb():.0f} MB")
     print("\nsummary (ratio = ours / peer time; < 1 is faster):")
     for row in rows:
         _print_row(row)
+    for lib, peak, growth in rows_mem:
+        print(f"peak RSS (full-resolution point-to-plane ICP, own process) {lib:<10} {peak:7.1f} MB, +{growth:.1f} MB")
     return 0
 
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 __all__ = ["BallIndex"]
 
@@ -44,6 +43,8 @@ class BallIndex:
         self.n = centres.shape[0]
         self.centres = np.asarray(centres, dtype=np.float64)
         self.radii = np.asarray(radii, dtype=np.float64)
+        from scipy.spatial import cKDTree  # here, not at import: a point-cloud ICP never builds a ball index
+
         rmin = max(float(radii[radii > 0].min()) if (radii > 0).any() else 1.0, 1e-300)
         level = np.floor(np.log(np.maximum(radii, rmin) / rmin) / np.log(ratio)).astype(np.int64)
         self.buckets = []  # (tree, element ids (n_b,), max radius)

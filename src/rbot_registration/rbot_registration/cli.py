@@ -13,23 +13,26 @@ the measured points onto the model (``T_model_measured``); ``icp`` maps the sour
 (``T_target_source``). ``--json`` prints every field of the result, 4x4 matrices as nested lists; non-finite
 numbers are written as ``null`` (NaN) or the strings ``"inf"`` / ``"-inf"``.
 
+Imports are paid by the subcommand that needs them (numpy, the ICP core, the file readers), so ``--help``
+starts no more than argparse.
+
 Bad input prints one line, ``rbot-register: error: ...``, to stderr and exits with status 1 (status 2 for
 bad command-line usage, as argparse does). ICP shows a progress bar when stderr is a terminal.
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import os
 import pathlib
 import sys
-from typing import Any, Sequence
-
-import numpy as np
+from typing import TYPE_CHECKING, Any, Sequence
 
 from .errors import RegistrationError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 PROG = "rbot-register"
 
@@ -41,6 +44,10 @@ class CliInputError(ValueError):
 # --------------------------------------------------------------------------------------------------- JSON
 def to_jsonable(obj: Any) -> Any:
     """Dataclasses, named tuples, numpy arrays and scalars -> plain JSON values (recursively)."""
+    import dataclasses
+
+    import numpy as np
+
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
     if isinstance(obj, tuple) and hasattr(obj, "_asdict"):
@@ -97,6 +104,8 @@ def _read_xyz(path: str, what: str, keep_nonfinite: bool) -> np.ndarray:
 
 def _read_weights(path: str) -> np.ndarray:
     """One weight per row: a single-column CSV, optionally with a header row (e.g. ``weight``)."""
+    import numpy as np
+
     p = pathlib.Path(path)
     if not p.is_file():
         raise CliInputError(f"weights file {path} does not exist")
@@ -125,6 +134,8 @@ def _read_weights(path: str) -> np.ndarray:
 
 def _read_init(path: str) -> np.ndarray:
     """A 4x4 transform from JSON: a nested list, or an object with key ``T_target_source`` or ``T``."""
+    import numpy as np
+
     p = pathlib.Path(path)
     with open(p, encoding="utf-8") as fp:
         data = json.load(fp)
@@ -148,6 +159,8 @@ def _read_init(path: str) -> np.ndarray:
 
 # --------------------------------------------------------------------------------------------------- paired
 def _cmd_paired(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from .paired import register_paired
 
     model = _read_xyz(args.model, "model", keep_nonfinite=True)
@@ -204,6 +217,8 @@ class _Progress:
 
 
 def _cmd_icp(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from .icp import IcpSettings, icp
     from .models import load_target
 
@@ -225,7 +240,8 @@ def _cmd_icp(args: argparse.Namespace) -> int:
     print("T_target_source =")
     print(np.array2string(np.asarray(res.T_target_source), precision=9, suppress_small=True))
     print(f"fitness = {res.fitness:.4f} ({res.num_inliers}/{res.num_source_points}); "
-          f"inlier RMSE = {res.inlier_rmse:.6g}")
+          f"inlier RMSE = {res.inlier_rmse:.6g}; max correspondence distance = {res.max_correspondence_distance:.6g}"
+          f"{' (derived)' if args.max_correspondence_distance is None else ''}")
     report = res.degeneracy
     free = f"; unconstrained: {', '.join(report.unconstrained)}" if report.unconstrained else ""
     print(f"Hessian: {report.classification} (condition {report.condition_number:.3g}){free}")
@@ -267,8 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--source", required=True, help="source points (PCD / PLY / CSV)")
     i.add_argument("--target", required=True, help="target points (PCD / PLY / CSV) or mesh (STL / OBJ / PLY)")
     i.add_argument("--method", choices=("point_to_point", "point_to_plane"), default="point_to_point")
-    i.add_argument("--max-correspondence-distance", type=_positive_float, default=math.inf, metavar="D",
-                   help="ignore matches farther than D (default: no limit)")
+    i.add_argument("--max-correspondence-distance", type=_positive_float, default=None, metavar="D",
+                   help="ignore matches farther than D ('inf': no limit; default: derived from the data, 10 median "
+                        "point spacings of the target, rbot_registration.spacing)")
     i.add_argument("--max-iterations", type=int, default=50, metavar="N")
     i.add_argument("--tolerance", type=_nonneg_float, default=1e-12, metavar="TAU",
                    help="stop when the mean-square error changes by less than TAU (RBOT101's tau)")

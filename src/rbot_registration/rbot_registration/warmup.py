@@ -1,0 +1,83 @@
+"""Fill numba's on-disk cache with every compiled loop of rbot_registration, at setup, so no user run pays it.
+
+    python -m rbot_registration.warmup        # tools/setup.sh runs this after installing the packages
+
+The loops of :mod:`rbot_registration._kernels` and :mod:`rbot_registration._kdtree_numba` are compiled with
+``cache=True``: the first process on a machine that calls one compiles it and writes the machine code next to
+the source (``__pycache__``, or ``$NUMBA_CACHE_DIR``); later processes load it. numba compiles one version per
+argument type, so this runs the public functions the CLI, the nodes and the benchmarks call (ICP both ways,
+normals with and without a radius, voxel downsampling, the kd-tree and its tracker) on a small synthetic scan,
+with the same array types as real data. A second run only loads the cache and is cheap. Without numba it
+does nothing and says so.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from . import _kernels
+from .icp import IcpSettings, icp, prepare_target
+from .kdtree import KdTree, TrackedNearest
+from .normals import estimate_normals
+from .preprocess import voxel_downsample
+
+__all__ = ["warm_up", "compiled_loops"]
+
+
+def _scan(n: int = 4000, seed: int = 0) -> np.ndarray:
+    """A wavy sheet with a bump: enough structure for both ICP methods to converge."""
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(-0.2, 0.2, size=(n, 2))
+    z = 0.02 * np.sin(12 * xy[:, 0]) * np.cos(9 * xy[:, 1]) + 0.05 * np.exp(-40 * (xy ** 2).sum(axis=1))
+    return np.column_stack([xy, 1.0 + z])
+
+
+def compiled_loops() -> dict[str, int]:
+    """Each compiled loop and how many type signatures it has compiled or loaded in this process."""
+    from . import _kdtree_numba
+
+    loops = {name: getattr(_kernels, name) for name in _kernels.__all__ if name != "numba"}
+    loops.update({f"_kdtree_numba.{n}": getattr(_kdtree_numba, n) for n in ("build", "query1", "query_k")})
+    return {name: len(fn.signatures) for name, fn in loops.items()}
+
+
+def warm_up() -> dict[str, int]:
+    """Run every compiled path once (see the module docstring); return :func:`compiled_loops`."""
+    if _kernels.numba is None:
+        return {}
+    target = _scan()
+    angle = 0.02
+    R = np.array([[np.cos(angle), -np.sin(angle), 0.0], [np.sin(angle), np.cos(angle), 0.0], [0.0, 0.0, 1.0]])
+    source = (target[::2] - [0.004, -0.003, 0.002]) @ R.T
+    for method in ("point_to_plane", "point_to_point"):
+        for voxel in (0.0, 0.01):
+            settings = IcpSettings(method=method, max_correspondence_distance=0.05, max_iterations=30,
+                                   voxel_size=voxel)
+            icp(source, prepare_target(target, settings=settings), settings)
+    estimate_normals(target, k=10, radius=0.02)
+    voxel_downsample(target, 0.01, return_inverse=True)
+    tree = KdTree(target)
+    tree.query(source, k=1)
+    tree.query(source, k=2, max_distance=0.05)
+    tracked = TrackedNearest(tree, 0.05)
+    for step in range(4):  # small motions: the certificate is switched on and used
+        tracked.query(source + 1e-6 * step)
+    return compiled_loops()
+
+
+def main() -> int:
+    t0 = time.perf_counter()
+    loops = warm_up()
+    if not loops:
+        print("rbot_registration.warmup: numba is not installed; the numpy paths need no compiling")
+        return 0
+    missing = [name for name, n in loops.items() if n == 0]
+    print(f"rbot_registration.warmup: {len(loops) - len(missing)} of {len(loops)} compiled loops in numba's cache "
+          f"({time.perf_counter() - t0:.1f} s)" + (f"; not reached: {', '.join(missing)}" if missing else ""))
+    return 1 if missing else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
