@@ -110,6 +110,7 @@ runtime_wheels
 VENV="$VENV" bash tools/build_interfaces.sh   # tf2_msgs, rosbag2_interfaces into the venv (system ROS: skipped)
 packages
 workspace
+"$PY" -m rbot_registration.warmup || log "WARNING: numba cache warm-up failed; the first ICP run compiles instead"
 [ "$MODE" = runtime ] && { log "ready (runtime)"; exit 0; }
 
 # --- test: what `make test` adds ---------------------------------------------------------------------------------
