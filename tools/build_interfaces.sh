@@ -7,7 +7,7 @@
 # Run by tools/setup.sh (`make setup`); safe to run alone. Re-runs are skipped while interfaces/, this script and
 # requirements-build.txt are unchanged and every package is installed.
 # On a host with /opt/ros/jazzy the system packages are used and nothing is built or overlaid.
-# Notes: /work/shared/notes/interface-packages.md (why the pins, why the include-directory fix).
+# Why the pins and the include-directory fix: interfaces/README.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}

@@ -520,7 +520,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=pathlib.Path, help="also write the reports here")
     args = ap.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    data_dir = (_HERE.parents[2] / "shared" / "data" / "pcl").resolve()
+    from rbot_msgs_py.data import data_dir as find_data_dir
+
+    data_dir = find_data_dir()
     per_node = max(10, (args.messages - 400) // 3)
     plan = FuzzPlan(per_node=per_node, urdfs=200, tfs=200, seed=args.seed)
     import rclpy  # noqa: F401  (fail early without ROS)
