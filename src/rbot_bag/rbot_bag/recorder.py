@@ -69,12 +69,16 @@ class RecordSummary:
 
 
 def subscription_qos(offered: Sequence[QoSProfile], min_depth: int = 1000) -> QoSProfile:
-    """The QoS that receives every offered profile: reliable/transient local only if all publishers are."""
+    """The QoS that receives every offered profile: reliable/transient local only if all publishers are.
+
+    A reliable volatile topic is subscribed KEEP_ALL: a reader that has not taken a sample yet does not
+    acknowledge it, so a fast publisher (a replay as fast as possible) waits instead of losing samples in the
+    reader's history. Others are KEEP_LAST with at least ``min_depth``."""
     reliable = bool(offered) and all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
     latched = bool(offered) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
     depth = max([int(p.depth) for p in offered] + [min_depth])
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
+        history=HistoryPolicy.KEEP_ALL if reliable and not latched else HistoryPolicy.KEEP_LAST,
         depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
@@ -159,7 +163,8 @@ class Recorder(Node):
 
             qos = apply_qos_override(subscription_qos(offered), self.qos_overrides.get(topic))
             self._subs[topic] = self.create_subscription(cls, topic, callback, qos, raw=True)
-            self.get_logger().info(f"recording {topic} [{msgtype}] from {len(offered)} publisher(s)")
+            how = f"{qos.reliability.name.lower()}, {qos.durability.name.lower()}, {qos.history.name.lower()}"
+            self.get_logger().info(f"recording {topic} [{msgtype}] from {len(offered)} publisher(s), subscribed {how}")
 
     # -- writing (writer thread)
     def _write_loop(self) -> None:
