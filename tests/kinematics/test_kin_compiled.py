@@ -60,3 +60,15 @@ def test_bad_joint_values_raise_on_both_paths(compiled, monkeypatch):
             fn(model, [0, 0, np.nan, 0, 0, 0])
         with pytest.raises(JointError, match="NaN or inf"):
             fn(model, np.r_[np.zeros((4, 6)), [[0, 0, 0, 0, 0, np.inf]]])
+
+
+def test_importing_the_package_does_not_import_numba():
+    """numba is imported at the first compiled call, so rbot_msgs_py.geometry and --help do not pay for it."""
+    import subprocess
+    import sys
+
+    code = ("import sys, rbot_kinematics, rbot_kinematics.tree, rbot_msgs_py.geometry; "
+            "assert 'numba' not in sys.modules, 'numba imported'; "
+            "rbot_kinematics.fk_all(rbot_kinematics.load_model('ur5e'), [0.0] * 6); "
+            "assert 'numba' in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

@@ -58,7 +58,7 @@ def test_so3_log_exp_round_trip(w):
     np.testing.assert_allclose(so3.exp(w2), R, atol=1e-12)
 
 
-@settings(max_examples=50)
+@settings(max_examples=50, deadline=None)
 @given(st.integers(0, 2**31 - 1))
 def test_so3_exp_log_round_trip_random_rotations(seed):
     R = Rotation.random(random_state=seed).as_matrix()

@@ -18,7 +18,7 @@ def scipy_wxyz(R: np.ndarray) -> np.ndarray:
     return q if q[0] >= 0 else -q
 
 
-@settings(max_examples=200)
+@settings(max_examples=200, deadline=None)
 @given(seeds)
 def test_quaternion_to_matrix_matches_scipy(seed):
     q = Rotation.random(random_state=seed).as_quat(scalar_first=True)  # (w, x, y, z)
@@ -42,7 +42,7 @@ def test_seed_eq_3_1_18_is_wrong_and_ours_is_not():
     assert wrong.sum() == 2
 
 
-@settings(max_examples=200)
+@settings(max_examples=200, deadline=None)
 @given(seeds)
 def test_matrix_to_quaternion_matches_scipy_with_canonical_sign(seed):
     R = Rotation.random(random_state=seed).as_matrix()
@@ -71,7 +71,7 @@ def test_quaternion_batch_and_zero():
         rot.matrix_from_quaternion([0, 0, 0, 0])
 
 
-@settings(max_examples=200)
+@settings(max_examples=200, deadline=None)
 @given(seeds)
 def test_axis_angle_matches_scipy_rotvec(seed):
     r = Rotation.random(random_state=seed)

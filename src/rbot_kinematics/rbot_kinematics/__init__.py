@@ -10,6 +10,7 @@ from .errors import JointError, KinematicsError, ModelError, ShapeError, UrdfErr
 from .loader import load_model
 from .model import RobotModel
 from .poe import ee_twists, fk_all, fk_body, fk_space, jacobian_body, jacobian_space, manipulability
+from .tree import TreeModel, fk_tree, local_transforms, tree_from_urdf
 
 __all__ = [
     "RobotModel",
@@ -21,6 +22,10 @@ __all__ = [
     "jacobian_body",
     "ee_twists",
     "manipulability",
+    "TreeModel",
+    "tree_from_urdf",
+    "local_transforms",
+    "fk_tree",
     "KinematicsError",
     "ShapeError",
     "ModelError",

@@ -4,7 +4,8 @@ Each ``<name>_loop`` below is plain Python over arrays; with numba installed it 
 (``cache=True``) and published as ``<name>``, else ``<name>`` is None and the caller runs its numpy twin
 (``tests/kinematics/test_kin_compiled.py`` switches these off and holds the twins to the compiled answers).
 Callers look the compiled name up on this module at call time (``_kernels.tree_fk``), so a test can switch
-one off with ``monkeypatch.setattr``.
+one off with ``monkeypatch.setattr``.  numba itself is imported at that first look-up, not when the package is
+imported: ``import rbot_kinematics`` (and rbot_msgs_py.geometry, which uses its rotations) must not pay for it.
 
 The loops return the count of non-finite joint values they met, so that the caller raises JointError
 without a separate pass over q.
@@ -15,12 +16,9 @@ import math
 
 import numpy as np
 
-try:  # pragma: no cover - which branch runs depends on the environment
-    import numba
-except ImportError:  # pragma: no cover
-    numba = None
-
-__all__ = ["numba", "tree_fk", "chain_fk", "chain_jacobian"]
+# Published by _load() at the first look-up of one of these (module __getattr__): numba and the compiled loops.
+_COMPILED = ("_start", "_advance", "tree_fk", "chain_fk", "chain_jacobian")
+_start = _advance = None  # the loops' helpers, compiled before any loop that calls them
 
 
 #: Columns of a tree plan row (rbot_kinematics.tree._TreePlan.packed): parent, variable, multiplier, offset,
@@ -147,12 +145,21 @@ def chain_jacobian_loop(q, coefs, S, out):
     return bad
 
 
-def _compile(fn):
-    return numba.njit(cache=True, nogil=True)(fn) if numba is not None else None
+def _load() -> None:
+    """Import numba (once) and publish the compiled loops, or None for each when numba is not installed."""
+    try:  # pragma: no cover - which branch runs depends on the environment
+        import numba
+    except ImportError:  # pragma: no cover
+        numba = None
+    g = globals()
+    g["numba"] = numba
+    for name in _COMPILED:
+        loop = g[name + "_loop"]
+        g[name] = numba.njit(cache=True, nogil=True)(loop) if numba is not None else None
 
 
-_advance = _compile(_advance_loop)
-_start = _compile(_start_loop)
-tree_fk = _compile(tree_fk_loop)
-chain_fk = _compile(chain_fk_loop)
-chain_jacobian = _compile(chain_jacobian_loop)
+def __getattr__(name: str):
+    if name == "numba" or name in _COMPILED[2:]:
+        _load()
+        return globals()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
