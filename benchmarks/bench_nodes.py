@@ -1,15 +1,18 @@
 """Live node figures over real DDS (localhost, own ROS_DOMAIN_ID), each next to a peer measured in the same run.
 
-    .venv/bin/python benchmarks/bench_nodes.py [--fk-seconds 10] [--fk-rate 1000] [--icp-seconds 10] [--skip-fk] [--skip-icp]
+    .venv/bin/python benchmarks/bench_nodes.py [--fk-seconds 10] [--fk-rate 1000] [--fk-rounds 1]
+                                               [--icp-seconds 10] [--skip-fk] [--skip-icp]
 
-fk      fk_node (UR5e from model_path) fed JointState at 1 kHz for 10 s by a paced thread here; latency = the
-        ee_pose's DDS receive time here minus the JointState's header stamp (both this host's system clock).
-        Reports p50/p99/max and lost messages (the run fails if any JointState goes unanswered).
+fk      fk_node (the shipped UR5e URDF as model_path, ignore_timestamp: every JointState goes to /tf) fed
+        JointState at 1 kHz for 10 s by a paced thread here, with /tf on (this process subscribes to /tf and to
+        ~/ee_pose, so the node computes and sends both); latency = the output's DDS receive time here minus the
+        JointState's header stamp (both this host's system clock), for ~/ee_pose and for /tf. Reports p50/p99/max
+        and lost messages (the run fails if any JointState goes unanswered on either).
         Peers: a bare rclpy relay node (JointState in, PoseStamped with the same header out, no maths), the floor
-        that DDS + rclpy put under any Python node (ratio = fk_node / relay); and, with no ROS at all, a loop
-        in a process of its own that wakes on the same 1 kHz schedule, whose lateness is the floor this
-        machine puts under any latency figure.
-        Target (issue 6): p99 <= 1 ms, no loss.
+        that DDS + rclpy put under any Python node (ratio = fk_node / relay, relay and fk_node alternate
+        --fk-rounds times); and, with no ROS at all, a loop in a process of its own that wakes on the same 1 kHz
+        schedule, whose lateness is the floor this machine puts under any latency figure.
+        Targets (issue 11): p99 <= 1.3x the relay's, p50 <= 1.25x the relay's, no loss.
 icp     icp_node (point-to-plane, model = the real scan kinect_seq_0.pcd, 271k points) fed the Kinect frames the
         depth bag holds (160x120 decimated, moved by rbot-sim's camera trajectory, all three captures in turn) at
         10 Hz for 10 s; per frame end to end = ~/transform receive time minus the scan's stamp. Reports p50/p99,
@@ -45,13 +48,15 @@ from geometry_msgs.msg import PoseStamped, TransformStamped  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState, PointCloud2  # noqa: E402
+from tf2_msgs.msg import TFMessage  # noqa: E402
 
 from rbot_bag.testing import NodeProcess  # noqa: E402
+from rbot_kinematics.model import data_path  # noqa: E402
 from rbot_msgs_py.data import data_dir  # noqa: E402
 from rbot_msgs_py.files import read_pcd, structured_to_xyz  # noqa: E402
 from rbot_msgs_py.pointcloud2 import create_cloud_xyz  # noqa: E402
-from rbot_sim import ground_truth as gt  # noqa: E402
 from rbot_msgs_py.time import ns_to_time  # noqa: E402
+from rbot_sim import ground_truth as gt  # noqa: E402
 
 RELAY = """
 import rclpy
@@ -101,10 +106,14 @@ class Receiver:
             self.executor.spin_once(timeout_sec=0.01)
 
     def listen(self, cls, topic: str) -> list[tuple[int, int]]:
+        """Record every message of ``topic`` (a TFMessage by its first transform's stamp); one subscription."""
+        if topic in self.records:
+            return self.records[topic]
         rec = self.records.setdefault(topic, [])
 
         def cb(msg, info) -> None:
-            rec.append((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec,
+            header = msg.transforms[0].header if cls is TFMessage else msg.header
+            rec.append((header.stamp.sec * 10**9 + header.stamp.nanosec,
                         info.get("received_timestamp") or time.time_ns()))
 
         self.node.create_subscription(cls, topic, cb, QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE))
@@ -146,7 +155,37 @@ def paced_publish(pub, make, rate: float, seconds: float) -> int:
     return n
 
 
-def bench_fk(rx: Receiver, seconds: float, rate: float) -> bool:
+def fk_run(rx: Receiver, pub, make, label: str, argv: list[str], topics: dict, seconds: float,
+           rate: float) -> dict[str, tuple[float, float, float, int]]:
+    """Start one node, feed it ``rate`` Hz for ``seconds``; per output topic (p50, p99, max ms, lost)."""
+    recs = {t: rx.listen(cls, t) for t, cls in topics.items()}
+    proc = NodeProcess(argv, name=label).start()
+    try:
+        proc.wait_for_output(r"ready", 30)
+        wait(lambda: pub.get_subscription_count() >= 1 and all(rx.node.count_publishers(t) >= 1 for t in topics),
+             20, label)
+        time.sleep(1.0)  # discovery both ways
+        paced_publish(pub, make, 50, 0.5)  # warm-up (not counted)
+        time.sleep(0.5)
+        for rec in recs.values():
+            rec.clear()
+        t0 = time.time_ns()
+        sent = paced_publish(pub, make, rate, seconds)
+        time.sleep(1.0)
+    finally:
+        proc.stop(10)
+    out = {}
+    for topic, rec in recs.items():
+        got = [(s, r) for s, r in rec if s >= t0]
+        lat = np.array([(r - s) / 1e6 for s, r in got])
+        out[topic] = (pct(lat, 50), pct(lat, 99), float(lat.max()), sent - len({s for s, _ in got}))
+        print(f"  {label:10s} {topic:18s}: {sent} JointStates at {rate:.0f} Hz, answered {len(got)}, lost "
+              f"{out[topic][3]}; latency p50 {out[topic][0]:.3f} ms  p99 {out[topic][1]:.3f} ms  max "
+              f"{out[topic][2]:.3f} ms  ({load()})")
+    return out
+
+
+def bench_fk(rx: Receiver, seconds: float, rate: float, rounds: int = 1) -> bool:
     names = ["wrist_3_joint", "shoulder_pan_joint", "elbow_joint", "wrist_1_joint", "shoulder_lift_joint",
              "wrist_2_joint"]
     traj = gt.arm_trajectory(7, tuple(names))
@@ -157,42 +196,25 @@ def bench_fk(rx: Receiver, seconds: float, rate: float) -> bool:
         m.header.stamp = ns_to_time(stamp)
         return m
 
-    pub = rx.node.create_publisher(JointState, "/joint_states", QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    pub = rx.node.create_publisher(JointState, "/joint_states",
+                                   QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
     late = run_alone("floor", str(rate), str(seconds))  # the floor, no ROS, in a process of its own
     print(f"  no-ROS 1 kHz wake-up loop: lateness p50 {pct(late, 50):.3f} ms  p99 {pct(late, 99):.3f} ms  max "
           f"{max(late):.1f} ms  ({load()})")
+    relay_argv = [sys.executable, "-c", RELAY]
+    fk_argv = [sys.executable, "-m", "rbot_kinematics.nodes.fk_node", "--ros-args", "-p",
+               f"model_path:={data_path('ur5e.urdf')}", "-p", "ignore_timestamp:=true"]
+    fk_topics = {"/fk_node/ee_pose": PoseStamped, "/tf": TFMessage}
     ok = True
-    for label, argv, topic in (
-        ("relay peer", [sys.executable, "-c", RELAY], "/relay_peer/ee_pose"),
-        ("fk_node", [sys.executable, "-m", "rbot_kinematics.nodes.fk_node", "--ros-args", "-p", "model_path:=ur5e"],
-         "/fk_node/ee_pose"),
-    ):
-        rec = rx.listen(PoseStamped, topic)
-        proc = NodeProcess(argv, name=label).start()
-        try:
-            proc.wait_for_output(r"ready", 30)
-            wait(lambda: pub.get_subscription_count() >= 1 and rx.node.count_publishers(topic) >= 1, 20, label)
-            time.sleep(1.0)  # discovery both ways
-            paced_publish(pub, make, 50, 0.5)  # warm-up (not counted)
-            time.sleep(0.5)
-            rec.clear()
-            t0 = time.time_ns()
-            sent = paced_publish(pub, make, rate, seconds)
-            time.sleep(1.0)
-        finally:
-            proc.stop(10)
-        got = [(s, r) for s, r in rec if s >= t0]
-        lat = np.array([(r - s) / 1e6 for s, r in got])
-        lost = sent - len({s for s, _ in got})
-        print(f"  {label:10s}: {sent} JointStates at {rate:.0f} Hz, answered {len(got)}, lost {lost}; latency "
-              f"p50 {pct(lat, 50):.3f} ms  p99 {pct(lat, 99):.3f} ms  max {lat.max():.3f} ms  ({load()})")
-        if label == "relay peer":
-            peer = (pct(lat, 50), pct(lat, 99))
-        else:
-            print(f"  ratio fk_node / relay: p50 {pct(lat, 50) / peer[0]:.2f}x, p99 {pct(lat, 99) / peer[1]:.2f}x"
-                  f"   target p99 <= 1 ms: {'met' if pct(lat, 99) <= 1.0 else 'NOT met'}; no loss: "
-                  f"{'yes' if lost == 0 else 'NO'}")
-            ok = lost == 0
+    for r in range(rounds):
+        relay = fk_run(rx, pub, make, "relay peer", relay_argv, {"/relay_peer/ee_pose": PoseStamped}, seconds, rate)
+        p50, p99 = relay["/relay_peer/ee_pose"][:2]
+        fk = fk_run(rx, pub, make, "fk_node", fk_argv, fk_topics, seconds, rate)
+        for topic, (f50, f99, _, lost) in fk.items():
+            met = f99 <= 1.3 * p99 and f50 <= 1.25 * p50 and lost == 0
+            print(f"  round {r + 1}: ratio fk_node {topic} / relay: p50 {f50 / p50:.2f}x, p99 {f99 / p99:.2f}x; "
+                  f"targets p50 <= 1.25x, p99 <= 1.3x, no loss: {'met' if met else 'NOT met'}  ({load()})")
+            ok = ok and lost == 0
     return ok
 
 
@@ -259,7 +281,8 @@ def bench_icp(rx: Receiver, seconds: float, data_dir: pathlib.Path) -> None:
         m.header.stamp = ns_to_time(stamp)
         return m
 
-    pub = rx.node.create_publisher(PointCloud2, "/bench/scan", QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE))
+    pub = rx.node.create_publisher(PointCloud2, "/bench/scan",
+                                   QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE))
     rec = rx.listen(TransformStamped, "/icp_node/transform")
     node_side: dict[int, tuple[float, int]] = {}  # stamp -> (the node's own latency_ms, ICP iterations)
 
@@ -291,7 +314,8 @@ def bench_icp(rx: Receiver, seconds: float, data_dir: pathlib.Path) -> None:
     got = [(s, r) for s, r in rec if s >= t0]
     e2e = np.array([(r - s) / 1e6 for s, r in got])
     print(f"  icp_node  : {sent} frames at 10 Hz (160x120, ~17k finite points), answered {len(got)} "
-          f"({100 * len(got) / sent:.0f} %), end to end p50 {pct(e2e, 50):.1f} ms  p99 {pct(e2e, 99):.1f} ms  ({load()})")
+          f"({100 * len(got) / sent:.0f} %), end to end p50 {pct(e2e, 50):.1f} ms  p99 {pct(e2e, 99):.1f} ms  "
+          f"({load()})")
     inside = [node_side[s] for s, _ in got if s in node_side]
     if inside:
         own = [ms for ms, _ in inside]
@@ -331,6 +355,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--fk-seconds", type=float, default=10.0)
     ap.add_argument("--fk-rate", type=float, default=1000.0)
+    ap.add_argument("--fk-rounds", type=int, default=1, help="relay / fk_node pairs, alternating")
     ap.add_argument("--icp-seconds", type=float, default=10.0)
     ap.add_argument("--skip-fk", action="store_true")
     ap.add_argument("--skip-icp", action="store_true")
@@ -351,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.skip_fk:
             print(f"fk_node latency, {args.fk_rate:.0f} Hz for {args.fk_seconds:.0f} s "
                   f"(ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']})")
-            ok = bench_fk(rx, args.fk_seconds, args.fk_rate)
+            ok = bench_fk(rx, args.fk_seconds, args.fk_rate, args.fk_rounds)
         if not args.skip_icp:
             print(f"icp_node at 10 Hz for {args.icp_seconds:.0f} s")
             bench_icp(rx, args.icp_seconds, args.data_dir or data_dir())

@@ -33,6 +33,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -40,14 +41,21 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from tf2_msgs.msg import TFMessage
 
+from rbot_kinematics import rotations
 from rbot_kinematics.errors import KinematicsError, UrdfError
 from rbot_kinematics.loader import load_model
 from rbot_kinematics.model import RobotModel
-from rbot_kinematics.nodes.fk_outputs import ChainLinks, TreeBroadcast, check_description, jacobian_msg
+from rbot_kinematics.nodes.fk_outputs import (
+    SerializedPoses,
+    TreeBroadcast,
+    chain_links,
+    check_description,
+    ee_pose,
+    jacobian_msg,
+)
 from rbot_kinematics.poe import fk_all, jacobian_body, jacobian_space
 from rbot_kinematics.tree import TreeModel, tree_from_urdf
 from rbot_kinematics.urdf import model_from_urdf_string, read_urdf_text
-from rbot_msgs_py.geometry import matrices_to_poses
 from rbot_msgs_py.joint_state import JointStateError, JointStateMerger
 from rbot_msgs_py.node_utils import (
     LATCHED_QOS,
@@ -86,7 +94,8 @@ class Robot:
     urdf: str  # republished on robot_description ("" for a YAML chain or a topic description)
     note: str  # why there is no chain, if there is none
     broadcast: TreeBroadcast | None
-    links: ChainLinks | None
+    links: SerializedPoses | None  # ~/link_poses, serialized
+    ee: SerializedPoses | None  # ~/ee_pose, serialized
 
 
 def _chain_of(urdf: str, base: str, tip: str) -> tuple[RobotModel | None, str]:
@@ -124,7 +133,8 @@ def build_robot(urdf: str, model_path: str, base: str, tip: str, prefix: str, ma
         tree=tree, chain=chain, names=names, index=index, urdf=urdf if republish else "", note=note,
         chain_index=None if chain is None else np.array([index[n] for n in chain.joint_names], dtype=np.intp),
         broadcast=None if tree is None else TreeBroadcast(tree, prefix),
-        links=None if chain is None else ChainLinks(chain.base_frame, chain.frame_names, prefix),
+        links=None if chain is None else chain_links(chain.base_frame, chain.frame_names, prefix),
+        ee=None if chain is None else ee_pose(chain.base_frame, prefix),
     )
 
 
@@ -164,6 +174,7 @@ class FkNode(Node):
         self._pending_count, self._unknown_logged = 0, -UNKNOWN_WARN_PERIOD_S
         self._last_tf = np.zeros(0, dtype=np.int64)  # per joint: stamp of its last /tf (publish_frequency)
         self._published = 0
+        self._tf_rate = (p.value("publish_frequency"), p.value("ignore_timestamp"))  # read per JointState
         depth = p.value("qos_depth")
         self._pub_tf = self.create_publisher(TFMessage, "/tf", TF_QOS)
         self._pub_static = self.create_publisher(TFMessage, "/tf_static", TF_STATIC_PUB_QOS)
@@ -172,7 +183,6 @@ class FkNode(Node):
         self._pub_links = self.create_publisher(TFMessage, "~/link_poses", depth)
         self._pub_twist = self.create_publisher(TwistStamped, "~/ee_twist", depth)
         self._pub_jac = self.create_publisher(Float64MultiArray, "~/jacobian", depth)
-        self._out_pose = PoseStamped()
         self._diag = Diagnostics(self, "forward kinematics")
         try:
             self._set_robot(self._build({}))
@@ -206,6 +216,7 @@ class FkNode(Node):
         return None
 
     def _apply(self, names: set[str]) -> None:
+        self._tf_rate = (self._params.value("publish_frequency"), self._params.value("ignore_timestamp"))
         if names & set(MODEL_KEYS) and self._next is not None:
             self._set_robot(self._next)
             self._next = None
@@ -274,11 +285,24 @@ class FkNode(Node):
                 if not msg.name:
                     self._diag.reject("JointState", "the message names no joints", msg.header.stamp)
                 return  # only other robots' joints (another publisher): nothing of ours changed
-            q = merger.positions
-            if robot.chain is not None:
-                self._publish_chain(robot, merger, q, update.stamp_ns, len(msg.velocity) > 0)
-            if robot.broadcast is not None:
-                self._publish_tf(robot, q, update, msg.header.stamp)
+            self._publish(robot, merger, update, msg)
+
+    def _publish(self, robot: Robot, merger: JointStateMerger, update, msg: JointState) -> None:
+        """Every output somebody listens to: poses first (ee_pose, link_poses, /tf), then twist and Jacobian."""
+        q, stamp, out = merger.positions, msg.header.stamp, []
+        try:
+            q_chain = self._chain_poses(robot, q, stamp, len(msg.velocity) > 0, out) if robot.chain else None
+            tf_index = self._tf_poses(robot, q, update, out) if robot.broadcast else None
+            if out:
+                self._send(out, stamp)
+            if tf_index is not None:
+                self._last_tf[tf_index] = update.stamp_ns
+            if q_chain is not None:
+                self._publish_velocity(robot.chain, q_chain, merger.velocities[robot.chain_index], stamp,
+                                       self._pub_jac.get_subscription_count() > 0, len(msg.velocity) > 0
+                                       and self._pub_twist.get_subscription_count() > 0)
+        except ValueError as exc:  # KinematicsError, TimeError: never into the executor
+            self._diag.reject("forward kinematics", exc, stamp)
 
     def _warn_unknown(self, names: tuple[str, ...], robot: Robot) -> None:
         """Note names that are not the robot's joints: each is warned about once (while fewer than
@@ -314,62 +338,58 @@ class FkNode(Node):
                                               "joints": " ".join(merger.joint_names)}, ns_to_time(merger.stamp_ns))
 
     # ------------------------------------------------------------------------------------------- publishing
-    def _publish_tf(self, robot: Robot, q: np.ndarray, update, stamp) -> None:
-        """/tf for the joints this JointState named (robot_state_publisher's rule), if somebody listens."""
+    def _tf_poses(self, robot: Robot, q: np.ndarray, update, out: list) -> list[int] | None:
+        """Queue /tf for the joints this JointState named (robot_state_publisher's rule) if somebody listens and
+        publish_frequency allows; returns their indices (to note the stamp once sent)."""
         if self._pub_tf.get_subscription_count() == 0:
-            return
+            return None
         index = [robot.index[n] for n in update.updated]
-        if not self._tf_due(index, update.stamp_ns):
-            return
-        msg = robot.broadcast.moving_message(q, tuple(index), stamp)
-        if msg is not None:
-            self._pub_tf.publish(msg)
-            self._last_tf[index] = update.stamp_ns
+        hz, every = self._tf_rate
+        if not every and hz > 0.0 and update.stamp_ns < int(self._last_tf[index].min()) + int(1e9 / hz):
+            return None
+        moving = robot.broadcast.moving(q, tuple(index))
+        if moving is None:
+            return None
+        out.append((self._pub_tf, *moving))
+        return index
 
-    def _tf_due(self, index: list[int], stamp_ns: int) -> bool:
-        hz = self._params.value("publish_frequency")
-        if hz <= 0.0 or self._params.value("ignore_timestamp"):
-            return True
-        return stamp_ns >= int(self._last_tf[index].min()) + int(1e9 / hz)
-
-    def _publish_chain(self, robot: Robot, merger: JointStateMerger, q_all: np.ndarray, stamp_ns: int,
-                       has_velocity: bool) -> None:
-        """The chain outputs somebody listens to (an output without subscribers is not computed)."""
+    def _chain_poses(self, robot: Robot, q_all: np.ndarray, stamp: Time, has_velocity: bool,
+                     out: list) -> np.ndarray | None:
+        """Queue the chain's pose outputs somebody listens to; returns q when the velocity outputs are wanted."""
         want_pose = self._pub_pose.get_subscription_count() > 0
         want_links = self._pub_links.get_subscription_count() > 0
-        want_jac = self._pub_jac.get_subscription_count() > 0
-        want_twist = has_velocity and self._pub_twist.get_subscription_count() > 0
-        if not (want_pose or want_links or want_jac or want_twist):
-            return
+        want_velocity = self._pub_jac.get_subscription_count() > 0 or (
+            has_velocity and self._pub_twist.get_subscription_count() > 0)
+        if not (want_pose or want_links or want_velocity):
+            return None  # an output without subscribers is not computed
         chain, q = robot.chain, q_all[robot.chain_index]
         if not np.isfinite(q).all():
             missing = [n for n, v in zip(chain.joint_names, q) if not np.isfinite(v)]
-            self._diag.publish(WARN, f"waiting for joints {missing}", stamp=ns_to_time(stamp_ns))
-            return
-        body = self._params.value("twist_frame") == "body"
-        prefix = self._params.value("frame_prefix")
-        try:
+            self._diag.publish(WARN, f"waiting for joints {missing}", stamp=stamp)
+            return None
+        if want_pose or want_links:
             T = fk_all(chain, q)  # (k, 4, 4): T_base_frame for every frame of the chain (RBOT101 eq. 5.3.15)
-            stamp = ns_to_time(stamp_ns)
             if want_pose:
-                ee = self._out_pose
-                matrices_to_poses(T[-1:], [ee.pose])
-                ee.header.stamp, ee.header.frame_id = stamp, prefix + chain.base_frame
-                self._pub_pose.publish(ee)  # publish serialises at once: the buffer is refilled next time
+                out.append((self._pub_pose, robot.ee, T[-1:]))
             if want_links:
-                self._pub_links.publish(robot.links.fill(T, stamp))
-            if want_jac or want_twist:
-                qdot = merger.velocities[robot.chain_index]
-                self._publish_velocity(chain, q, qdot, body, prefix, stamp, want_jac, want_twist)
-        except ValueError as exc:  # KinematicsError, TimeError, a non-rigid pose: never into the executor
-            self._diag.reject("forward kinematics", exc, ns_to_time(stamp_ns))
-            return
+                out.append((self._pub_links, robot.links, T))
         self._published += 1
+        return q if want_velocity else None
 
-    def _publish_velocity(self, chain: RobotModel, q: np.ndarray, qdot: np.ndarray, body: bool, prefix: str,
-                          stamp, want_jac: bool, want_twist: bool) -> None:
+    def _send(self, out: list, stamp: Time) -> None:
+        """Publish the queued (publisher, serialized template, poses) with one quaternion conversion for all."""
+        T = out[0][2] if len(out) == 1 else np.concatenate([poses for _, _, poses in out])
+        quats = rotations.quaternion_from_matrix(T[:, :3, :3])
+        k = 0
+        for pub, serialized, poses in out:
+            pub.publish(serialized.fill(poses, stamp, quats[k:k + len(poses)]))
+            k += len(poses)
+
+    def _publish_velocity(self, chain: RobotModel, q: np.ndarray, qdot: np.ndarray, stamp: Time, want_jac: bool,
+                          want_twist: bool) -> None:
+        body = self._params.value("twist_frame") == "body"
         J = jacobian_body(chain, q) if body else jacobian_space(chain, q)
-        frame = prefix + (chain.tip_frame if body else chain.base_frame)
+        frame = self._params.value("frame_prefix") + (chain.tip_frame if body else chain.base_frame)
         if want_jac:
             self._pub_jac.publish(jacobian_msg(J, frame, chain.joint_names))
         if want_twist and np.isfinite(qdot).all():

@@ -10,11 +10,13 @@ rigid by construction and no per-message rigidity check is made.
 """
 from __future__ import annotations
 
+import struct
 from xml.parsers import expat
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import TransformStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped
+from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from tf2_msgs.msg import TFMessage
 
@@ -22,8 +24,8 @@ from rbot_kinematics import rotations
 from rbot_kinematics.errors import UrdfError
 from rbot_kinematics.tree import TreeModel, local_transforms
 
-__all__ = ["DescriptionRefused", "check_description", "TreeBroadcast", "fill_transforms", "ChainLinks",
-           "jacobian_msg", "MAX_DEPTH", "MAX_ELEMENTS"]
+__all__ = ["DescriptionRefused", "check_description", "SerializedPoses", "TreeBroadcast", "fill_transforms",
+           "chain_links", "ee_pose", "jacobian_msg", "MAX_DEPTH", "MAX_ELEMENTS"]
 
 #: A URDF nests robot > joint > origin (4 levels, a few more with xacro leftovers); a document nesting deeper
 #: than this is not a robot description.
@@ -75,6 +77,55 @@ def check_description(xml: str, max_bytes: int) -> None:
         return  # not well-formed: the URDF parser reports it with its position
 
 
+def _sentinel(pose: int, k: int) -> float:
+    """A distinct value for number k of pose ``pose`` in a template (no real pose holds one)."""
+    return (8 * pose + k + 1) * 1.0e297
+
+
+class SerializedPoses:
+    """A message of k stamped poses (a TFMessage of k transforms, or one PoseStamped), serialized once by rclpy,
+    whose stamps and 7 numbers per pose (x, y, z, qx, qy, qz, qw) are rewritten in place for each publish.
+
+    Publishing the bytes (``Publisher.publish(bytes)``) skips rclpy's conversion of the Python message, which is
+    most of a 1 kHz node's own time (benchmarks/bench_nodes.py). Where each number sits is found by serializing
+    the template with distinct sentinel values and locating them, so the layout is rclpy's, not ours.
+    """
+
+    def __init__(self, msg: TFMessage | PoseStamped) -> None:
+        poses = [(t.header.stamp, t.transform.translation, t.transform.rotation) for t in msg.transforms] \
+            if isinstance(msg, TFMessage) else [(msg.header.stamp, msg.pose.position, msg.pose.orientation)]
+        for i, (stamp, p, r) in enumerate(poses):
+            stamp.sec, stamp.nanosec = 0x5A5A0000 + i, 0x3C3C0000 + i
+            p.x, p.y, p.z, r.x, r.y, r.z, r.w = (_sentinel(i, k) for k in range(7))
+        self._buf = bytearray(serialize_message(msg))
+        if self._buf[:2] != b"\x00\x01":  # little-endian CDR: the only layout the views below read
+            raise ValueError(f"unexpected CDR encapsulation {bytes(self._buf[:4])!r}")
+        values, stamps = [], []
+        for i in range(len(poses)):
+            first = self._buf.find(struct.pack("<d", _sentinel(i, 0)))
+            stamp = self._buf.find(struct.pack("<iI", 0x5A5A0000 + i, 0x3C3C0000 + i))
+            seven = b"".join(struct.pack("<d", _sentinel(i, k)) for k in range(7))
+            if first < 4 or stamp < 0 or (first - 4) % 8 or stamp % 4 or self._buf[first:first + 56] != seven:
+                raise ValueError(f"pose {i} not found in the serialized template")
+            values.append((first - 4) // 8 + np.arange(7))
+            stamps.append(stamp // 4 + np.arange(2))
+        self._f64 = np.frombuffer(self._buf, dtype="<f8", offset=4, count=(len(self._buf) - 4) // 8)
+        self._u32 = np.frombuffer(self._buf, dtype="<u4", count=len(self._buf) // 4)
+        self._values, self._stamps = np.concatenate(values), np.array(stamps)  # (7k,), (k, 2)
+        self._k = len(poses)
+
+    def __len__(self) -> int:
+        return self._k
+
+    def fill(self, T: np.ndarray, stamp: Time, q_wxyz: np.ndarray | None = None) -> bytes:
+        """The serialized message for poses ``T (k, 4, 4)`` (rigid), all stamped ``stamp``; ``q_wxyz (k, 4)`` are
+        their rotations' quaternions when the caller has them already."""
+        q = rotations.quaternion_from_matrix(T[:, :3, :3]) if q_wxyz is None else q_wxyz
+        self._f64[self._values] = np.concatenate([T[:, :3, 3], q[:, 1:], q[:, :1]], axis=1).ravel()
+        self._u32[self._stamps] = (stamp.sec & 0xFFFFFFFF, stamp.nanosec)
+        return bytes(self._buf)
+
+
 def fill_transforms(out: list[TransformStamped], T: np.ndarray, stamp: Time) -> None:
     """Write ``T (k, 4, 4)`` and ``stamp`` into the k preallocated ``out`` transforms (frame names untouched)."""
     quats = rotations.quaternion_from_matrix(T[:, :3, :3]).tolist()  # (w, x, y, z) rows
@@ -109,7 +160,7 @@ class TreeBroadcast:
         self._tf = {int(i): _transform(prefix + frames[parent[i]], prefix + frames[i]) for i in self._moving}
         self._static = [_transform(prefix + frames[parent[i]], prefix + frames[i]) for i in self._fixed]
         self._by_variable = [self._moving[tree.variable_of[self._moving] == v] for v in range(len(tree.variables))]
-        self._messages: dict[tuple[int, ...], tuple[np.ndarray, TFMessage]] = {}
+        self._messages: dict[tuple[int, ...], tuple[np.ndarray, SerializedPoses]] = {}
 
     @property
     def n_moving(self) -> int:
@@ -121,9 +172,10 @@ class TreeBroadcast:
             fill_transforms(self._static, self.tree.origins[self._fixed], stamp)
         return TFMessage(transforms=self._static)
 
-    def moving_message(self, q: np.ndarray, variables: tuple[int, ...], stamp: Time) -> TFMessage | None:
-        """The transforms of the frames that ``variables`` (indices into ``tree.variables``) drive, mimic joints
-        included, at joint values ``q`` (len(tree.variables),); None if they drive no frame."""
+    def moving(self, q: np.ndarray, variables: tuple[int, ...]) -> tuple[SerializedPoses, np.ndarray] | None:
+        """(the serialized TFMessage, its (k, 4, 4) transforms) of the frames that ``variables`` (indices into
+        ``tree.variables``) drive, mimic joints included, at joint values ``q`` (len(tree.variables),); None if
+        they drive no frame. ``SerializedPoses.fill`` gives the bytes to publish."""
         hit = self._messages.get(variables)
         if hit is None:
             sel = np.unique(np.concatenate([self._by_variable[v] for v in variables])) if variables else []
@@ -131,22 +183,23 @@ class TreeBroadcast:
                 return None
             if len(self._messages) >= self._CACHE:
                 self._messages.clear()
-            hit = self._messages[variables] = (sel, TFMessage(transforms=[self._tf[int(i)] for i in sel]))
-        sel, msg = hit
-        fill_transforms(msg.transforms, local_transforms(self.tree, q)[sel], stamp)
-        return msg
+            template = TFMessage(transforms=[self._tf[int(i)] for i in sel])
+            hit = self._messages[variables] = (sel, SerializedPoses(template))
+        sel, serialized = hit
+        return serialized, local_transforms(self.tree, q)[sel]
 
 
-class ChainLinks:
+def chain_links(base: str, frames: tuple[str, ...], prefix: str) -> SerializedPoses:
     """``~/link_poses``: a TFMessage with ``T_base_frame`` of every chain frame (base first, tip last), each
     named by ``header.frame_id`` = base and ``child_frame_id`` = the frame, so every pose says which frame it is."""
+    return SerializedPoses(TFMessage(transforms=[_transform(prefix + base, prefix + f) for f in frames]))
 
-    def __init__(self, base: str, frames: tuple[str, ...], prefix: str) -> None:
-        self.msg = TFMessage(transforms=[_transform(prefix + base, prefix + f) for f in frames])
 
-    def fill(self, T: np.ndarray, stamp: Time) -> TFMessage:
-        fill_transforms(self.msg.transforms, T, stamp)
-        return self.msg
+def ee_pose(base: str, prefix: str) -> SerializedPoses:
+    """``~/ee_pose``: one PoseStamped in ``prefix + base``."""
+    msg = PoseStamped()
+    msg.header.frame_id = prefix + base
+    return SerializedPoses(msg)
 
 
 def jacobian_msg(J: np.ndarray, frame: str, joint_names) -> Float64MultiArray:
