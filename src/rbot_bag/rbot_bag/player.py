@@ -9,9 +9,8 @@ Where lateness comes from: the summary also gives how long the publishing thread
 a CPU (``runqueue_wait_ms``, from Linux ``/proc/thread-self/schedstat``) and how long the garbage collector ran
 (``gc_ms``) during playback. On a loaded machine a long tail over a small median is the scheduler (a pure
 sleep+spin loop without ROS shows the same tail; benchmarks/bench_bags.py runs it beside the player), not the
-player, which
-does no I/O while it waits: a message's bytes are copied out of the memory-mapped bag (chunks are decompressed
-when the bag is opened) before the wait for its due time. ``realtime_priority`` (off by default; needs
+player, which does no I/O while it waits: a message's bytes are copied out of the memory-mapped bag (chunks
+are decompressed when the bag is opened) before the wait for its due time. ``realtime_priority`` (off by default; needs
 CAP_SYS_NICE) runs the publishing thread under SCHED_FIFO for the playback.
 
 QoS and lossless replay: each topic is offered the recorded profile (reliable if every recorded publisher was,
@@ -21,14 +20,13 @@ blocks the publisher when its queue is full, so even ``--as-fast-as-possible`` d
 reliable subscriber (flow control; a KEEP_LAST writer overwrites samples it has not yet delivered). ``lossy``
 keeps the old KEEP_LAST 100 history (faster, may drop); ``qos_overrides`` replaces any field per topic.
 
+The loop itself is :mod:`rbot_bag.pacing`; QoS, summary and option helpers are in :mod:`rbot_bag.play_options`.
 Controls (:mod:`rbot_bag.controls`): pause/resume, play next, rate, burst and seek act on a
 :class:`PlaybackControl` shared by the publishing loop, the keyboard thread and the ``~/...`` services.
 """
 
 from __future__ import annotations
 
-import bisect
-import dataclasses
 import gc
 import os
 import pathlib
@@ -39,198 +37,34 @@ from typing import Any
 
 import numpy as np
 import rclpy
-import yaml
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from rbot_bag.pacing import _GcTimer, _publish_when_acked, _Run, _runqueue_wait_ns, _set_realtime, _sleep_until
+from rbot_bag.play_options import (
+    PlayOptionError,
+    PlaySummary,
+    apply_qos_override,
+    load_qos_overrides,
+    parse_remaps,
+    publisher_qos,
+)
 from rbot_bag.storage import BagContents, open_bag
 from rbot_bag.typesupport import UnknownMessageType, message_class
 
-
-class PlayOptionError(ValueError):
-    """A play option with a value that cannot work (named in the message)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class PlaySummary:
-    """What one playback published. Timing errors are in ms (``nan`` when playing as fast as possible)."""
-
-    counts: dict[str, int]
-    skipped: dict[str, str]
-    timing_error_p50_ms: float
-    timing_error_p99_ms: float
-    timing_error_max_ms: float
-    wall_s: float
-    loops: int
-    recovery_note: str
-    runqueue_wait_ms: float = float("nan")
-    gc_ms: float = 0.0
-    realtime_priority: int = 0
-    timing_errors_ns: np.ndarray = dataclasses.field(
-        repr=False, compare=False, default_factory=lambda: np.zeros(0, np.int64)
-    )
-
-    @property
-    def total(self) -> int:
-        return sum(self.counts.values())
-
-    def report(self) -> str:
-        rate = self.total / self.wall_s if self.wall_s > 0 else float("nan")
-        lines = [f"published {self.total} messages in {self.wall_s:.3f} s ({rate:.0f} msg/s, {self.loops} pass(es))"]
-        lines += [f"  {topic}: {n}" for topic, n in sorted(self.counts.items())]
-        lines += [f"  skipped {t} ({m}: not importable)" for t, m in sorted(self.skipped.items())]
-        lines.append(
-            f"timing error vs schedule: p50 {self.timing_error_p50_ms:.3f} ms, "
-            f"p99 {self.timing_error_p99_ms:.3f} ms, max {self.timing_error_max_ms:.3f} ms"
-        )
-        lines.append(
-            f"publishing thread: waited {self.runqueue_wait_ms:.1f} ms for a CPU (runnable, not running), "
-            f"{self.gc_ms:.1f} ms in the garbage collector; "
-            + (f"SCHED_FIFO priority {self.realtime_priority}" if self.realtime_priority else "normal scheduling")
-        )
-        if self.recovery_note:
-            lines.append("note: " + self.recovery_note.replace("\n", "\n      "))
-        return "\n".join(lines)
-
-
-_POLICIES = {
-    "history": (HistoryPolicy, {"keep_last": HistoryPolicy.KEEP_LAST, "keep_all": HistoryPolicy.KEEP_ALL}),
-    "reliability": (
-        ReliabilityPolicy,
-        {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT},
-    ),
-    "durability": (
-        DurabilityPolicy,
-        {"volatile": DurabilityPolicy.VOLATILE, "transient_local": DurabilityPolicy.TRANSIENT_LOCAL},
-    ),
-    "liveliness": (
-        LivelinessPolicy,
-        {"automatic": LivelinessPolicy.AUTOMATIC, "manual_by_topic": LivelinessPolicy.MANUAL_BY_TOPIC},
-    ),
-}
-
-
-def publisher_qos(
-    offered: Sequence[Mapping[str, Any]], override: Mapping[str, Any] | None = None, lossy: bool = False
-) -> QoSProfile:
-    """The profile to offer for recorded profiles ``offered`` (rosbag2 v9 dicts), with an optional override.
-
-    Reliable volatile topics get KEEP_ALL (lossless, see the module doc) unless ``lossy``."""
-    reliable = bool(offered) and all(str(p.get("reliability")).lower() == "reliable" for p in offered)
-    latched = bool(offered) and all(str(p.get("durability")).lower() == "transient_local" for p in offered)
-    depth = max([int(p.get("depth", 1) or 1) for p in offered] + [1])
-    if not latched:
-        depth = max(depth, 100)
-    profile = QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
-    )
-    if reliable and not latched and not lossy:
-        profile.history = HistoryPolicy.KEEP_ALL
-    return apply_qos_override(profile, override)
-
-
-def apply_qos_override(profile: QoSProfile, override: Mapping[str, Any] | None) -> QoSProfile:
-    """``profile`` with the fields of a ros2 bag QoS override entry (history, depth, reliability, durability,
-    liveliness; deadline, lifespan, liveliness_lease_duration as ``{sec, nsec}``) replaced."""
-    for key, value in (override or {}).items():
-        if key == "depth":
-            profile.depth = int(value)
-        elif key in _POLICIES:
-            names = _POLICIES[key][1]
-            if str(value).lower() not in names:
-                raise PlayOptionError(f"QoS override {key}: {value!r} is not one of {sorted(names)}")
-            setattr(profile, key, names[str(value).lower()])
-        elif key == "avoid_ros_namespace_conventions":
-            profile.avoid_ros_namespace_conventions = bool(value)
-        elif key in ("deadline", "lifespan", "liveliness_lease_duration"):
-            if not isinstance(value, Mapping):
-                raise PlayOptionError(f"QoS override {key}: expected {{sec, nsec}}, got {value!r}")
-            ns = int(value.get("sec", 0)) * 10**9 + int(value.get("nsec", 0))
-            setattr(profile, key, rclpy.duration.Duration(nanoseconds=ns))
-        else:
-            raise PlayOptionError(
-                f"unsupported QoS override key {key!r} (history, depth, reliability, durability, liveliness)"
-            )
-    return profile
-
-
-def load_qos_overrides(path: pathlib.Path | str | None) -> dict[str, dict[str, Any]]:
-    """Read a ``ros2 bag play --qos-profile-overrides-path`` file: ``{topic: {reliability: ..., ...}}``."""
-    if path is None:
-        return {}
-    from rbot_bag.bagdir import read_text_safely
-
-    try:
-        data = yaml.safe_load(read_text_safely(pathlib.Path(path))) or {}
-    except yaml.YAMLError as exc:
-        raise PlayOptionError(f"{path}: not YAML ({exc})") from None
-    if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
-        raise PlayOptionError(f"{path}: expected a mapping topic -> QoS fields, got {type(data).__name__}")
-    return data
-
-
-def parse_remaps(remaps: Sequence[str] | Mapping[str, str] | None) -> dict[str, str]:
-    """``["old:=new", ...]`` (or a mapping) as ``{old: new}``."""
-    if remaps is None:
-        return {}
-    if isinstance(remaps, Mapping):
-        return dict(remaps)
-    out = {}
-    for item in remaps:
-        if ":=" not in item:
-            raise PlayOptionError(f"remap {item!r} is not of the form old:=new")
-        old, new = item.split(":=", 1)
-        out[old] = new
-    return out
-
-
-def _runqueue_wait_ns() -> int | None:
-    """This thread's total time runnable but not running (Linux schedstat), or None where unavailable."""
-    try:
-        with open("/proc/thread-self/schedstat", "rb") as fh:
-            return int(fh.read().split()[1])
-    except (OSError, IndexError, ValueError):
-        return None
-
-
-class _GcTimer:
-    """Total time spent in garbage collections while installed (``gc.callbacks``)."""
-
-    def __init__(self) -> None:
-        self.total_ns = 0
-        self._start = 0
-
-    def __call__(self, phase: str, _info: dict) -> None:
-        if phase == "start":
-            self._start = time.perf_counter_ns()
-        else:
-            self.total_ns += time.perf_counter_ns() - self._start
-
-
-def _set_realtime(priority: int) -> tuple[int, Any] | None:
-    """Put the calling thread under SCHED_FIFO ``priority``; returns what to restore. PlayOptionError if refused."""
-    if not priority:
-        return None
-    if not 1 <= priority <= 99:
-        raise PlayOptionError(f"realtime priority must be 1..99, got {priority}")
-    try:
-        previous = (os.sched_getscheduler(0), os.sched_getparam(0))
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (AttributeError, PermissionError, OSError) as exc:
-        raise PlayOptionError(f"cannot use SCHED_FIFO priority {priority}: {exc} (needs CAP_SYS_NICE)") from exc
-    return previous
-
-
-def _sleep_until(target_ns: int, spin_margin_ns: int) -> None:
-    remaining = target_ns - time.perf_counter_ns()
-    if remaining > spin_margin_ns:
-        time.sleep((remaining - spin_margin_ns) / 1e9)
-    while time.perf_counter_ns() < target_ns:
-        pass
+__all__ = [
+    "PlayOptionError",
+    "PlaySummary",
+    "Player",
+    "apply_qos_override",
+    "load_qos_overrides",
+    "parse_remaps",
+    "play",
+    "publisher_qos",
+    "_publish_when_acked",
+    "_runqueue_wait_ns",
+    "_sleep_until",
+]
 
 
 class Player:
@@ -409,151 +243,6 @@ class Player:
             msg.clock.sec, msg.clock.nanosec = divmod(run.bag_now(), 10**9)
             self.clock_pub.publish(msg)  # type: ignore[union-attr]
             time.sleep(period)
-
-
-def _publish_when_acked(pub: Any, data: bytes, stop: threading.Event, timeout: float = 60.0) -> None:
-    """Flow control for KEEP_ALL: the writer's queue is full of unacknowledged samples (the middleware gave up
-    after its blocking time); wait for the readers to acknowledge, then publish again."""
-    deadline = time.monotonic() + timeout
-    while True:
-        pub.wait_for_all_acked(rclpy.duration.Duration(seconds=0.5))
-        try:
-            pub.publish(data)
-            return
-        except RCLError:
-            if stop.is_set() or time.monotonic() > deadline:
-                raise PlayOptionError(
-                    f"{pub.topic_name}: the subscribers acknowledged nothing for {timeout} s "
-                    "(use --lossy, or a best_effort QoS override, for readers that cannot "
-                    "keep up)"
-                ) from None
-
-
-class _Run:
-    """One pass of the publishing loop over ``schedule``, obeying the player's :class:`PlaybackControl`.
-
-    The schedule is anchored: message *i* is due at ``wall0 + (t_i - bag0) / rate``; every control change
-    (pause, rate, seek, play next) re-anchors ``(wall0, bag0)`` at the current bag time.
-    """
-
-    def __init__(
-        self, player: Player, schedule: list[tuple], fast: bool, margin_ns: int, read_ahead: int, stop: threading.Event
-    ) -> None:
-        self.player, self.schedule, self.fast, self.margin, self.stop = player, schedule, fast, margin_ns, stop
-        self.control = player.control
-        self.names = player.bag.channel_topics
-        self.pubs = {cid: player.publishers[t] for cid, t in self.names.items() if t in player.publishers}
-        self.counts = {t: 0 for t in player.publishers}
-        self.times = [e[0] for e in schedule]
-        self.errors = np.empty(len(schedule), dtype=np.int64)
-        self.n_err = 0
-        self.read_ahead = read_ahead
-        self.ahead: dict[int, bytes] = {}
-        self.done = False
-        self.idx = 0
-        self.bag0 = schedule[0][0]
-        self.wall0 = time.perf_counter_ns()
-
-    def bag_now(self) -> int:
-        if self.control.paused or self.idx >= len(self.schedule) and self.done:
-            return self.bag0
-        return self.bag0 + int((time.perf_counter_ns() - self.wall0) * self.control.rate)
-
-    def _anchor(self, bag_time: int) -> None:
-        self.bag0, self.wall0 = bag_time, time.perf_counter_ns()
-
-    def _payload(self, i: int) -> bytes:
-        data = self.ahead.pop(i, None)
-        if data is None:  # refill the read-ahead queue: copy the next payloads out of the bag now
-            data_of = self.player.bag.data
-            self.ahead = {
-                j: data_of(self.schedule[j]) for j in range(i + 1, min(i + self.read_ahead, len(self.schedule)))
-            }
-            data = data_of(self.schedule[i])
-        return data
-
-    def _publish(self, i: int) -> None:
-        entry = self.schedule[i]
-        pub, data = self.pubs[entry[1]], self._payload(i)
-        try:
-            pub.publish(data)
-        except RCLError:
-            _publish_when_acked(pub, data, self.stop)
-        self.counts[self.names[entry[1]]] += 1
-
-    def _requests(self) -> None:
-        """Carry out queued play-next / burst / seek requests (called with the control's lock held)."""
-        control = self.control
-        while control.requests:
-            req = control.requests.popleft()
-            if req.kind == "seek":
-                ok = self.times[0] <= req.value <= self.times[-1]
-                if ok:
-                    self.idx = bisect.bisect_left(self.times, req.value)
-                    self._anchor(req.value)
-                req.result = ok
-            elif req.kind in ("next", "burst"):
-                n = 1 if req.kind == "next" else max(0, int(req.value))
-                sent = 0
-                if control.paused:
-                    while sent < n and self.idx < len(self.schedule):
-                        self._publish(self.idx)
-                        self._anchor(self.times[self.idx])
-                        self.idx += 1
-                        sent += 1
-                req.result = sent if req.kind == "burst" else sent == 1
-            req.done.set()
-
-    def play_once(self) -> None:
-        self.idx = 0
-        self._anchor(self.times[0])
-        control = self.control
-        while self.idx < len(self.schedule) and not self.stop.is_set():
-            with control.cond:
-                if control.requests:
-                    self._requests()
-                if control.paused:
-                    control.cond.wait(0.05)
-                    self._anchor(self.times[min(self.idx, len(self.times) - 1)] if self.idx else self.bag0)
-                    continue
-                version, rate = control.version, control.rate
-            if self.idx >= len(self.schedule):
-                break
-            if not self.fast:
-                target = self.wall0 + int((self.times[self.idx] - self.bag0) / rate)
-                if not self._wait(target, version):
-                    self._anchor(self.bag_now_at(rate))
-                    continue
-                if self.n_err == len(self.errors):
-                    self.errors = np.resize(self.errors, 2 * len(self.errors) + 16)
-                self.errors[self.n_err] = time.perf_counter_ns() - target
-                self.n_err += 1
-            self._publish(self.idx)
-            self.idx += 1
-        with control.cond:  # answer what came in at the very end
-            self._requests()
-
-    def bag_now_at(self, rate: float) -> int:
-        return self.bag0 + int((time.perf_counter_ns() - self.wall0) * rate)
-
-    def _wait(self, target_ns: int, version: int) -> bool:
-        """Sleep, then spin, until ``target_ns``; False as soon as the controls change (or stop is set)."""
-        control = self.control
-        while True:
-            remaining = target_ns - time.perf_counter_ns()
-            if remaining <= self.margin:
-                break
-            with control.cond:
-                if control.version != version:
-                    return False
-                control.cond.wait(min((remaining - self.margin) / 1e9, 0.1))
-                if control.version != version:
-                    return False
-            if self.stop.is_set():
-                return False
-        while time.perf_counter_ns() < target_ns:
-            pass
-        return control.version == version
 
 
 def play(
