@@ -15,6 +15,7 @@ setup(
     install_requires=[
         "backports.zstd; python_version < '3.14'", "lz4", "mcap", "numpy", "rosbags", "ruamel.yaml", "PyYAML",
     ],
+    extras_require={"test": ["pytest"]},  # colcon test's pytest step: tests/colcon_package_tests.py
     zip_safe=True,
     maintainer="rbot maintainers",
     maintainer_email="rbot@example.com",

@@ -15,6 +15,7 @@ setup(
         ("share/" + package_name + "/config", glob("config/*")),
     ],
     install_requires=["PyYAML", "rbot_kinematics", "rbot_msgs_py", "rbot_registration"],
+    extras_require={"test": ["pytest"]},  # colcon test's pytest step: tests/colcon_package_tests.py
     zip_safe=True,
     maintainer="rbot maintainers",
     maintainer_email="rbot@example.com",

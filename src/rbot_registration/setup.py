@@ -20,6 +20,7 @@ setup(
         "numba", "numpy", "plyfile", "pykdtree", "scipy", "threadpoolctl", "tqdm", "trimesh",
         "rbot_kinematics", "rbot_msgs_py",
     ],
+    extras_require={"test": ["pytest"]},  # colcon test's pytest step: tests/colcon_package_tests.py
     zip_safe=True,
     maintainer="rbot maintainers",
     maintainer_email="rbot@example.com",
