@@ -20,7 +20,18 @@ As in robot_state_publisher: ``publish_frequency`` (Hz, default 20) caps /tf by 
 is broadcast when its stamp is at least 1/f after the last broadcast of its joints); ``ignore_timestamp`` broadcasts
 every JointState; ``frame_prefix`` prefixes every frame id; joints a JointState does not name keep their last
 transform on /tf (they are not re-sent); floating and planar joints are left out with one warning; a JointState
-whose positions do not match its names is ignored. Where fk_node differs: see the README (fk_node section).
+whose positions do not match its names is ignored.
+
+Where fk_node differs from robot_state_publisher (Jazzy, 3.3):
+- an empty ``robot_description`` is allowed: the node then takes ``model_path`` or the latched topic (rsp refuses
+  to start); the topic is republished only when the URDF came from a parameter or a file;
+- ``publish_frequency = 0`` sends every JointState (rsp divides by it); the interval is exact, not whole ms;
+- stamps that go backwards (a bag played again) send /tf at once (rsp resets only when its clock goes back);
+- planar joints are skipped like floating ones (rsp publishes them as fixed on /tf_static, through kdl_parser),
+  with one warning (rsp: a debug line);
+- a JointState that names a mimic joint does not move it: mimic joints always follow their source;
+- NaN/inf values and duplicate names are rejected too, with an ERROR diagnostic (rsp: length mismatch only);
+- /tf_static is sent again when ``frame_prefix`` changes (rsp: only for a new robot_description).
 
 The chain outputs answer every JointState once every chain joint is known. Bad input (NaN, length mismatch,
 duplicate names, names without positions, a robot_description that is too large, too deep or has no joints) is
@@ -30,7 +41,6 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -42,20 +52,11 @@ from std_msgs.msg import Float64MultiArray, String
 from tf2_msgs.msg import TFMessage
 
 from rbot_kinematics import rotations
-from rbot_kinematics.errors import KinematicsError, UrdfError
-from rbot_kinematics.loader import load_model
+from rbot_kinematics.errors import KinematicsError
 from rbot_kinematics.model import RobotModel
-from rbot_kinematics.nodes.fk_outputs import (
-    SerializedPoses,
-    TreeBroadcast,
-    chain_links,
-    check_description,
-    ee_pose,
-    jacobian_msg,
-)
+from rbot_kinematics.nodes.fk_outputs import jacobian_msg
+from rbot_kinematics.nodes.fk_robot import Robot, build_robot
 from rbot_kinematics.poe import fk_all, jacobian_body, jacobian_space
-from rbot_kinematics.tree import TreeModel, tree_from_urdf
-from rbot_kinematics.urdf import model_from_urdf_string, read_urdf_text
 from rbot_msgs_py.joint_state import JointStateError, JointStateMerger
 from rbot_msgs_py.node_utils import (
     LATCHED_QOS,
@@ -70,7 +71,7 @@ from rbot_msgs_py.node_utils import (
 )
 from rbot_msgs_py.time import ns_to_time
 
-__all__ = ["FkNode", "Robot", "build_robot", "main"]
+__all__ = ["FkNode", "main"]
 
 TWIST_FRAMES = ("body", "space")
 MODEL_KEYS = ("robot_description", "model_path", "base_frame", "tip_frame", "frame_prefix")
@@ -80,62 +81,6 @@ TF_STATIC_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliabi
 UNKNOWN_NAMES_KEPT = 1024  # unknown joint names remembered (warned about once each); beyond, warnings still throttled
 UNKNOWN_WARN_PERIOD_S = 1.0
 UNKNOWN_SHOWN = 8  # names listed in one warning line
-
-
-@dataclass(frozen=True, eq=False)
-class Robot:
-    """One loaded robot: the tree (for /tf; None for a YAML chain) and the chain (None when it cannot be picked)."""
-
-    tree: TreeModel | None
-    chain: RobotModel | None
-    names: tuple[str, ...]  # the joints a JointState sets, in merger order
-    index: dict[str, int]  # name -> its place in ``names``
-    chain_index: np.ndarray | None  # the chain's joints in ``names``
-    urdf: str  # republished on robot_description ("" for a YAML chain or a topic description)
-    note: str  # why there is no chain, if there is none
-    broadcast: TreeBroadcast | None
-    links: SerializedPoses | None  # ~/link_poses, serialized
-    ee: SerializedPoses | None  # ~/ee_pose, serialized
-
-
-def _chain_of(urdf: str, base: str, tip: str) -> tuple[RobotModel | None, str]:
-    """The chain of a URDF; when neither end was asked for, a tree without one chain is fine (no chain outputs)."""
-    try:
-        chain = model_from_urdf_string(urdf, base_frame=base or None, tip_frame=tip or None)
-    except UrdfError as exc:
-        if base or tip:
-            raise
-        return None, f"no chain outputs: {exc}"
-    if chain.n_joints == 0:
-        return None, f"no chain outputs: the chain {chain.base_frame} -> {chain.tip_frame} has no moving joints"
-    return chain, ""
-
-
-def build_robot(urdf: str, model_path: str, base: str, tip: str, prefix: str, max_bytes: int,
-                republish: bool) -> Robot | None:
-    """The robot from the first source given (URDF text, then ``model_path``), or None when there is none."""
-    if not urdf and model_path.lower().endswith((".urdf", ".xml")):
-        urdf = read_urdf_text(model_path)
-    if urdf:
-        check_description(urdf, max_bytes)
-        tree = tree_from_urdf(urdf)
-        if tree.n_frames == 1:
-            raise UrdfError(f"URDF {tree.name!r} has no joints (one link, {tree.root!r}): nothing to publish")
-        chain, note = _chain_of(urdf, base, tip)
-        names = tree.variables
-    elif model_path:
-        tree, chain, note, urdf = None, load_model(model_path, base or None, tip or None), "", ""
-        names = chain.joint_names
-    else:
-        return None
-    index = {n: i for i, n in enumerate(names)}
-    return Robot(
-        tree=tree, chain=chain, names=names, index=index, urdf=urdf if republish else "", note=note,
-        chain_index=None if chain is None else np.array([index[n] for n in chain.joint_names], dtype=np.intp),
-        broadcast=None if tree is None else TreeBroadcast(tree, prefix),
-        links=None if chain is None else chain_links(chain.base_frame, chain.frame_names, prefix),
-        ee=None if chain is None else ee_pose(chain.base_frame, prefix),
-    )
 
 
 class FkNode(Node):
@@ -345,8 +290,11 @@ class FkNode(Node):
             return None
         index = [robot.index[n] for n in update.updated]
         hz, every = self._tf_rate
-        if not every and hz > 0.0 and update.stamp_ns < int(self._last_tf[index].min()) + int(1e9 / hz):
-            return None
+        if not every and hz > 0.0:
+            last = self._last_tf[index]
+            backwards = update.stamp_ns < int(last.max())  # a replayed bag started again: send at once
+            if not backwards and update.stamp_ns < int(last.min()) + int(1e9 / hz):
+                return None
         moving = robot.broadcast.moving(q, tuple(index))
         if moving is None:
             return None
