@@ -24,6 +24,7 @@ setup(
         "console_scripts": [
             "rbot-handeye = rbot_calibration.cli:main",
             "handeye_node = rbot_calibration.nodes.handeye_node:main",
+            "calibration_publisher = rbot_calibration.nodes.calibration_publisher:main",
         ],
     },
 )

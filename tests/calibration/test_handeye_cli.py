@@ -136,3 +136,18 @@ def test_still_sampler_does_not_depend_on_arrival_order():
     assert len(A) == 5
     for a, station in zip(A, stations):
         assert np.allclose(a, station)
+
+
+def test_cli_solves_the_calibration_bag_within_its_bounds(tmp_path):
+    """The recorded scenario (joint states through FK, fiducials through the paired core) against its truth."""
+    import pathlib
+
+    fixtures = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags"
+    truth = json.loads((fixtures / "calibration.truth.json").read_text())
+    r = _cli(fixtures / "calibration", "--out", tmp_path / "cal.yaml")
+    assert r.returncode == 0, r.stderr
+    doc = io.load_result(tmp_path / "cal.yaml")
+    e = np.concatenate([se3.log(se3.inverse(doc["T_flange_marker"]) @ np.array(truth["T_flange_marker"])),
+                        se3.log(se3.inverse(doc["T_base_tracker"]) @ np.array(truth["T_base_tracker"]))])
+    assert np.all(np.abs(e) <= 3.0 * np.sqrt(np.diag(doc["covariance"]))), e
+    assert r.stdout.count("set aside: sample") == len(truth["bad_stations"])

@@ -55,20 +55,21 @@ def _call(service: str, timeout: float = 60.0) -> str:
 def test_replayed_calibration_recovers_the_truth(tmp_path):
     truth = json.loads((FIXTURES / "calibration.truth.json").read_text())
     result = tmp_path / "calibration.yaml"
-    he = _node("rbot_calibration.nodes.handeye_node", "-p", "sensor_source:=fiducials",
+    he = _node("rbot_calibration.nodes.handeye_node", "-p", "sensor_source:=fiducials", "-p", "publish_tf_static:=true",
                "-p", f"result_path:={result}", "-r", "~/robot_pose:=/fk_node/ee_pose",
                "-r", "~/sensor_fiducials:=/tracker/marker_fiducials", "-r", "~/sensor_model:=/tracker/marker_model")
     fk = _node("rbot_kinematics.nodes.fk_node", "-p", "model_path:=ur5e")
     with running(fk, ready=r"\bready\b", ready_timeout=60), running(he, ready="handeye_node ready",
                                                                      ready_timeout=60) as he_proc:
         time.sleep(2.0)  # discovery between fk_node and handeye_node, which the player cannot wait for
-        play = NodeProcess(bag_cli("play", FIXTURES / "calibration", "--rate", "2", "--wait-for-subscribers", "1",
+        play = NodeProcess(bag_cli("play", FIXTURES / "calibration", "--rate", "1", "--wait-for-subscribers", "1",
                                    "--wait-timeout", "30", "--topics", "/joint_states", "/tracker/marker_fiducials",
                                    "/tracker/marker_model")).start()
         assert play.wait(timeout=90) == 0, play.describe()
         time.sleep(1.0)
         message = _call("/handeye_node/compute")
         _call("/handeye_node/save")
+        static = _static_transforms()
         log = he_proc.output_text()
     doc = yaml.safe_load(result.read_text())
     # Which station each sample was taken at, from the simulator's record of every dwell.
@@ -82,3 +83,57 @@ def test_replayed_calibration_recovers_the_truth(tmp_path):
     std = np.sqrt(np.diag(np.array(doc["covariance"])))
     assert np.all(np.abs(e) <= 3.0 * std), (e / std).round(2)
     assert doc["T_base_tracker"]["parent"] == "base_link" and doc["T_base_tracker"]["child"] == "tracker"
+    # the estimate on /tf_static is the saved one (the last auto-sampled estimate equals the full solve's)
+    np.testing.assert_allclose(static[("base_link", "tracker")], Y, atol=1e-9)
+    np.testing.assert_allclose(static[("tool0", "marker")], X, atol=1e-9)
+
+
+def _static_transforms(timeout: float = 20.0) -> dict:
+    """``{(parent, child): (4, 4)}`` heard on /tf_static (transient local: a late joiner gets the latched sample)."""
+    import rclpy
+    from tf2_msgs.msg import TFMessage
+
+    from rbot_msgs_py.geometry import transform_to_matrix
+    from rbot_msgs_py.node_utils import TF_STATIC_QOS
+
+    got: dict = {}
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node("tf_static_probe", context=ctx)
+        node.create_subscription(TFMessage, "/tf_static", lambda msg: got.update(
+            {(t.header.frame_id, t.child_frame_id): transform_to_matrix(t.transform) for t in msg.transforms}),
+            TF_STATIC_QOS)
+        executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and len(got) < 2:
+            executor.spin_once(timeout_sec=0.1)
+        return got
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_saved_calibration_is_published_on_tf_static(tmp_path):
+    from rbot_calibration import calibrate, io
+
+    from .test_handeye import _samples
+
+    res = calibrate(*_samples(20, n=12))
+    path = tmp_path / "cell.yaml"
+    io.save_result(path, res, {"flange": "tool0", "base": "base_link", "sensor": "polaris", "target": "tool_marker"})
+    argv = _node("rbot_calibration.nodes.calibration_publisher", "-p", f"calibration_file:={path}",
+                 "-p", "frame_prefix:=cell1/")
+    with running(argv, ready="calibration_publisher ready"):
+        got = _static_transforms()
+    assert set(got) == {("cell1/tool0", "cell1/tool_marker"), ("cell1/base_link", "cell1/polaris")}
+    np.testing.assert_allclose(got[("cell1/tool0", "cell1/tool_marker")], res.X, atol=1e-9)
+    np.testing.assert_allclose(got[("cell1/base_link", "cell1/polaris")], res.Y, atol=1e-9)
+
+
+def test_a_missing_calibration_file_is_one_error_line(tmp_path):
+    proc = NodeProcess(_node("rbot_calibration.nodes.calibration_publisher", "-p",
+                             f"calibration_file:={tmp_path / 'nope.yaml'}")).start()
+    assert proc.wait(timeout=30) == 1
+    err = proc.stderr_text()
+    assert err.startswith("error: calibration_file") and "Traceback" not in err

@@ -1,7 +1,7 @@
 """``rbot-handeye``: solve a hand-eye calibration from sample files or a bag, print its accuracy, plot residuals.
 
     rbot-handeye samples.csv [--setup eye_to_hand] [--method park] [--out result.yaml] [--plot residuals.png]
-    rbot-handeye BAG --robot-topic /fk_node/ee_pose --sensor-topic /tracker/marker_pose [--still-time 0.5] ...
+    rbot-handeye BAG [--robot-topic /joint_states] [--sensor-topic /tracker/marker_fiducials] [--still-time 0.5] ...
 
 Exit status 0 with the result, 1 with one ``error: ...`` line on bad input or samples that cannot determine the
 calibration.  ``--json`` prints the result as JSON instead of the text report.
@@ -28,8 +28,13 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--plot", type=pathlib.Path, help="write a PNG of the residual of every sample")
     ap.add_argument("--json", action="store_true", help="print the result as JSON")
     bag = ap.add_argument_group("bag input")
-    bag.add_argument("--robot-topic", default="/fk_node/ee_pose", help="PoseStamped T_base_flange")
-    bag.add_argument("--sensor-topic", default="/tracker/marker_pose", help="PoseStamped T_sensor_target")
+    bag.add_argument("--robot-topic", default="/joint_states",
+                     help="PoseStamped T_base_flange, or JointState (FK of the bag's /robot_description or --model)")
+    bag.add_argument("--model", help="chain model for a JointState topic: .urdf, rbot .yaml or ur5e")
+    bag.add_argument("--sensor-topic", default="/tracker/marker_fiducials",
+                     help="PoseStamped T_sensor_target, or fiducial PoseArray (registered to --model-topic)")
+    bag.add_argument("--model-topic", default="/tracker/marker_model", help="marker fiducials in the marker frame")
+    bag.add_argument("--max-fre", type=float, default=0.001, help="leave out fiducial readings above this FRE, m")
     bag.add_argument("--still-time", type=float, default=0.5, help="s the robot must be still before a sample")
     bag.add_argument("--min-motion-deg", type=float, default=5.0, help="rotation since the last sample, degrees")
     return ap
@@ -79,7 +84,8 @@ def _load(args):
     if args.samples.is_dir() or args.samples.suffix in (".mcap", ".db3"):
         from .bag_samples import samples_from_bag
 
-        A, B = samples_from_bag(args.samples, args.robot_topic, args.sensor_topic, still_time=args.still_time,
+        A, B = samples_from_bag(args.samples, args.robot_topic, args.sensor_topic, model=args.model,
+                                model_topic=args.model_topic, max_fre=args.max_fre, still_time=args.still_time,
                                 min_motion_deg=args.min_motion_deg)
         return A, B, None
     return read_samples(args.samples)

@@ -27,7 +27,7 @@ from std_srvs.srv import Trigger
 
 from rbot_kinematics import se3
 from rbot_msgs_py.geometry import fiducials_from_pose_array, matrix_to_transform_stamped, pose_stamped_to_matrix
-from rbot_msgs_py.node_utils import ERROR, LATCHED_QOS, OK, TF_STATIC_QOS, WARN, Diagnostics, Parameters, \
+from rbot_msgs_py.node_utils import ERROR, LATCHED_QOS, OK, WARN, Diagnostics, Parameters, \
     run_node, sensor_qos
 from rbot_msgs_py.time import ns_to_time, time_to_ns
 from rbot_registration.paired import register_paired
@@ -80,12 +80,12 @@ class HandEyeNode(Node):
 
             self._tf = TfTree(self)
         if self.robot_source == "pose":
-            self.create_subscription(PoseStamped, "~/robot_pose", self._on_robot_pose, sensor_qos(100))
+            self.create_subscription(PoseStamped, "~/robot_pose", self._on_robot_pose, sensor_qos(1000))
         if self.sensor_source == "pose":
-            self.create_subscription(PoseStamped, "~/sensor_pose", self._on_sensor_pose, sensor_qos(100))
+            self.create_subscription(PoseStamped, "~/sensor_pose", self._on_sensor_pose, sensor_qos(1000))
         elif self.sensor_source == "fiducials":
             self.create_subscription(PoseArray, "~/sensor_model", self._on_model, LATCHED_QOS)
-            self.create_subscription(PoseArray, "~/sensor_fiducials", self._on_fiducials, sensor_qos(100))
+            self.create_subscription(PoseArray, "~/sensor_fiducials", self._on_fiducials, sensor_qos(1000))
         else:
             self.create_timer(0.02, self._poll_sensor_tf)
         self.create_subscription(Empty, "~/trigger", lambda _msg: self._take(), 10)
@@ -95,7 +95,7 @@ class HandEyeNode(Node):
 
         self._tf_type = TFMessage
         self.estimate_pub = self.create_publisher(TFMessage, "~/estimate", LATCHED_QOS)
-        self.static_pub = self.create_publisher(TFMessage, "/tf_static", TF_STATIC_QOS) if self.publish_static else None
+        self.static_pub = self.create_publisher(TFMessage, "/tf_static", LATCHED_QOS) if self.publish_static else None
         for name, fn in (("~/take_sample", self._srv_take), ("~/compute", self._srv_compute),
                          ("~/save", self._srv_save), ("~/reset", self._srv_reset)):
             self.create_service(Trigger, name, fn)
