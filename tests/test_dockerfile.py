@@ -80,6 +80,7 @@ def test_every_pip_only_dependency_of_the_packages_is_in_the_pip_list():
         wanted |= {m.lower() for m in re.findall(r"<exec_depend>python3-([\w.\-]+?)-pip</exec_depend>", text)}
         for line in re.findall(r"<!-- pip-only \(no rosdep key\): ([^>]*) -->", text):
             wanted |= {w.lower() for w in line.split()}
+        wanted |= {m.lower() for m in re.findall(r"<!-- not in rosdep: ([\w.\-]+) \(pip\) -->", text)}
     assert wanted and wanted <= pins, sorted(wanted - pins)
 
 
