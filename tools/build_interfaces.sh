@@ -42,6 +42,9 @@ if [ "$installed" = 1 ] && [ "$(cat "$stamp" 2>/dev/null)" = "$want" ]; then
   exit 0
 fi
 
+for tool in cmake cc; do
+  command -v "$tool" >/dev/null || { log "ERROR: building interfaces/ needs $tool (apt-get install cmake gcc)"; exit 1; }
+done
 log "installing the build wheels (requirements-build.txt)"
 "$PY" -m pip install -q --disable-pip-version-check -r requirements-build.txt 2>&1 | grep -v '^WARNING: Location' || true
 
