@@ -359,6 +359,38 @@ def bench_read(bag: pathlib.Path, label: str) -> None:
         )
 
 
+def bench_read_formats(tmp: pathlib.Path, n: int = 20_000) -> None:
+    """The hand-written scan against the mcap library's reader on files the library wrote, per chunk compression
+    (small 600-byte chunks, the worst case for per-chunk overhead), best of 3. The scan is kept only where it wins."""
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests" / "bags"))
+    from bag_makers import mcap_library_bag
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType
+
+    for comp in CompressionType:
+        path = tmp / f"lib_{comp.name.lower()}.mcap"
+        mcap_library_bag(path, compression=comp, n=n // 2)
+
+        def ours(path=path):
+            with open_bag(path) as bag:
+                return sum(len(m.data) for m in bag.messages())
+
+        def lib(path=path):
+            with open(path, "rb") as fh:
+                return sum(len(m.data) for _s, _c, m in make_reader(fh).iter_messages(log_time_order=True))
+
+        best = {}
+        for name, fn in (("rbot scan", ours), ("mcap library", lib)):
+            times = []
+            for _ in range(3):
+                t = time.perf_counter()
+                fn()
+                times.append(time.perf_counter() - t)
+            best[name] = min(times)
+        print(f"read {n} msgs, {comp.name.lower()} chunks: rbot scan {best['rbot scan']:.3f} s, mcap library "
+              f"{best['mcap library']:.3f} s, library/rbot time ratio {best['mcap library'] / best['rbot scan']:.2f}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--record-duration", type=float, default=30.0, help="seconds of recording (default 30)")
@@ -393,6 +425,7 @@ def main() -> int:
                 print(f"  ({load()})")
             fixtures = pathlib.Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "bags"
             bench_read(fixtures / "arm", "fixture arm (small JointState)")
+            bench_read_formats(tmp)
         if not args.skip_record:
             big = bench_record(tmp, args.record_duration)
             print(f"  ({load()})")

@@ -20,6 +20,7 @@ an index into the shared list of buffers (memory maps or decompressed chunks); `
 
 from __future__ import annotations
 
+import functools
 import struct
 from typing import Any
 
@@ -36,23 +37,29 @@ class ScanDamage(ValueError):
     """A record whose fields do not fit inside it, or a chunk that does not decompress."""
 
 
+@functools.lru_cache(maxsize=None)
+def codec(compression: str) -> Any:
+    """The decompress function for a chunk compression name (looked up once: a failed import is slow)."""
+    if compression == "zstd":
+        try:
+            from compression import zstd  # type: ignore[import-not-found]
+        except ImportError:
+            from backports import zstd  # type: ignore[no-redef]
+        return zstd.decompress
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.decompress
+    return None
+
+
 def decompress(compression: str, data: bytes, size: int = -1) -> bytes:
     """A chunk's records; ScanDamage if the compression is unknown or the data does not decompress."""
+    fn = codec(compression)
+    if fn is None:
+        raise UnknownCompression(compression)
     try:
-        if compression == "zstd":
-            try:
-                from compression import zstd  # type: ignore[import-not-found]
-            except ImportError:
-                from backports import zstd  # type: ignore[no-redef]
-            out = zstd.decompress(data)
-        elif compression == "lz4":
-            import lz4.frame
-
-            out = lz4.frame.decompress(data)
-        else:
-            raise UnknownCompression(compression)
-    except UnknownCompression:
-        raise
+        out = fn(data)
     except Exception as exc:  # noqa: BLE001 - each codec raises its own error type for corrupt data
         raise ScanDamage(f"{compression} data does not decompress ({type(exc).__name__}: {exc})") from None
     if size >= 0 and len(out) != size:
