@@ -185,6 +185,51 @@ def fk_run(rx: Receiver, pub, make, label: str, argv: list[str], topics: dict, s
     return out
 
 
+def fk_own_cost(n: int = 3000) -> None:
+    """The node's own path, no DDS in between: fk_node's JointState callback (with /tf and ~/ee_pose wanted) and
+    the relay's callback, each called n times in this process on the same messages; per call p50/p99 in us."""
+    from rclpy.context import Context
+
+    from rbot_kinematics.nodes.fk_node import FkNode
+
+    names = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint",
+             "wrist_3_joint"]
+    msgs = []
+    for k in range(n):
+        m = JointState(name=names, position=[1e-3 * k] * 6, velocity=[0.1] * 6)
+        m.header.stamp = ns_to_time(10**12 + k * 10**6)
+        msgs.append(m)
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    try:
+        node = FkNode(context=context, parameter_overrides=[
+            rclpy.parameter.Parameter("model_path", value=str(data_path("ur5e.urdf"))),
+            rclpy.parameter.Parameter("ignore_timestamp", value=True)])
+        for pub in (node._pub_tf, node._pub_pose):  # as if a tf listener and an ee_pose subscriber were there
+            pub.get_subscription_count = lambda: 1
+        relay_pub = node.create_publisher(PoseStamped, "/bench_own_cost/relay", 10)
+
+        def relay(m: JointState) -> None:
+            out = PoseStamped()
+            out.header = m.header
+            out.pose.orientation.w = 1.0
+            relay_pub.publish(out)
+
+        for label, cb in (("relay callback", relay), ("fk_node callback", node._on_joint_state)):
+            for m in msgs[:200]:
+                cb(m)
+            cost = []
+            for m in msgs:
+                t = time.perf_counter_ns()
+                cb(m)
+                cost.append((time.perf_counter_ns() - t) / 1e3)
+            print(f"  own path, no DDS: {label:16s} p50 {pct(cost, 50):6.1f} us  p99 {pct(cost, 99):6.1f} us  "
+                  f"({load()})")
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
 def bench_fk(rx: Receiver, seconds: float, rate: float, rounds: int = 1) -> bool:
     names = ["wrist_3_joint", "shoulder_pan_joint", "elbow_joint", "wrist_1_joint", "shoulder_lift_joint",
              "wrist_2_joint"]
@@ -198,6 +243,7 @@ def bench_fk(rx: Receiver, seconds: float, rate: float, rounds: int = 1) -> bool
 
     pub = rx.node.create_publisher(JointState, "/joint_states",
                                    QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    fk_own_cost()
     late = run_alone("floor", str(rate), str(seconds))  # the floor, no ROS, in a process of its own
     print(f"  no-ROS 1 kHz wake-up loop: lateness p50 {pct(late, 50):.3f} ms  p99 {pct(late, 99):.3f} ms  max "
           f"{max(late):.1f} ms  ({load()})")
