@@ -220,3 +220,41 @@ def test_unknown_topic_or_empty_selection_is_an_error(args, message) -> None:
         [sys.executable, "-m", "rbot_bag.cli", "play", str(fixture), *args], capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_playback_duration_read_ahead_and_loop(tmp_path) -> None:
+    import signal
+
+    from rclpy.serialization import deserialize_message
+
+    bag = tmp_path / "numbers"
+    texts = [f"d {i}" for i in range(40)]
+    write_bag(bag, {"/numbers": ("std_msgs/msg/String", [serialize_message(String(data=t)) for t in texts], 20.0)})
+    collector = RawCollector({"/numbers": String})
+    player = looper = None
+    try:
+        argv = bag_cli("play", bag, "--playback-duration", "1.0", "--read-ahead-queue-size", "3",
+                       "--start-offset", "0.5", "--rate", "4", "--wait-for-subscribers", "1")
+        player = NodeProcess(argv, name="player").start()
+        collector.spin_until(lambda: player.poll() is not None, 60)
+        collector.spin_until(lambda: len(collector.got["/numbers"]) >= 21, 3)
+        assert player.poll() == 0, player.describe()
+        # bag time 0.5 s .. 1.5 s at 20 Hz: messages 10..30 inclusive
+        assert [deserialize_message(d, String).data for d in collector.got["/numbers"]] == texts[10:31]
+        collector.got["/numbers"].clear()
+        looper = NodeProcess(bag_cli("play", bag, "--loop", "--rate", "20", "--wait-for-subscribers", "1"),
+                             name="looper").start()
+        collector.spin_until(lambda: len(collector.got["/numbers"]) >= 100, 60)
+        looper.send_signal(signal.SIGINT)
+        assert looper.wait(timeout=30) == 0, looper.describe()
+    finally:
+        for proc in (player, looper):
+            if proc is not None:
+                proc.stop()
+        collector.close()
+    import re
+
+    got = [deserialize_message(d, String).data for d in collector.got["/numbers"]]
+    assert got[:100] == (texts * 3)[:100]
+    passes = re.search(r"(\d+) pass\(es\)", looper.stdout_text())
+    assert passes and int(passes.group(1)) >= 2, looper.stdout_text()
