@@ -9,7 +9,10 @@ What it does, all over real DDS on this host (own ROS_DOMAIN_ID, localhost disco
   2. replays tests/fixtures/bags/tracker, depth and arm with `rbot-bag play`, collecting the nodes' outputs;
   3. prints a short report against the ground truth rbot-sim wrote beside each bag: the tracker<->model
      transform, FRE and expected TRE; ICP fitness, RMSE and error per frame; the arm's tool0 pose;
-  4. writes PNGs to OUT (default out/demo, git-ignored): fiducial_residuals.png, icp_error.png, tool0_path.png.
+  4. replays tests/fixtures/bags/calibration through fk_node and handeye_node and reports the hand-eye
+     calibration against its truth and its own 3σ bounds (tools/demo_calibration.py);
+  5. writes PNGs to OUT (default out/demo, git-ignored): fiducial_residuals.png, icp_error.png, tool0_path.png,
+     calibration.png.
      `--img-dir docs/img` writes them where the README shows them.
 Exits 0 when every stage produced its outputs; non-zero with the reason otherwise.
 """
@@ -45,6 +48,8 @@ from rbot_bag.testing import NodeProcess, play_and_collect  # noqa: E402
 from rbot_msgs_py.data import DataFileNotFoundError, data_file  # noqa: E402
 from rbot_msgs_py.geometry import pose_to_matrix, transform_to_matrix  # noqa: E402
 from rbot_msgs_py.time import time_to_ns  # noqa: E402
+
+from demo_calibration import CalibrationDemoError, calibration_section  # noqa: E402  (tools/, beside this file)
 
 PARAMS = """\
 # Written by tools/demo.py: the demo's rbot-bringup parameters (standard ROS 2 params file).
@@ -315,6 +320,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}\n{suite.describe()}", file=sys.stderr)
         return 1
     files = plots(args.img_dir or args.out, tr, ic, ar)
+    print()
+    try:
+        cal_lines, cal_png = calibration_section(args.out, args.img_dir or args.out)
+    except CalibrationDemoError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print("\n".join(cal_lines))
+    files.append(cal_png)
     print()
     print("plots: " + ", ".join(str(f.relative_to(REPO) if f.is_relative_to(REPO) else f) for f in files))
     print(f"demo finished in {time.monotonic() - t_start:.1f} s")
