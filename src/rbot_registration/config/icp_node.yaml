@@ -20,3 +20,6 @@ icp_node:
     tracking: true
     min_fitness: 0.3
     publish_aligned: false
+    publish_tf: false         # broadcast the result on /tf
+    invert_tf: false          # true: scan frame (or base_frame) -> model, so the camera keeps its parent
+    base_frame: ""            # empty: the scan frame moves; else this frame's pose (its link to the scan from /tf)

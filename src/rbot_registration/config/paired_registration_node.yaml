@@ -12,3 +12,7 @@ paired_registration_node:
     output_frame_id: ""       # empty: the model's frame_id
     child_frame_id: ""        # empty: the measurement's frame_id
     qos_depth: 50             # read-only: queue depth of ~/measured and ~/measured_cloud (sensor QoS)
+    publish_tf: false         # broadcast the result on /tf
+    invert_tf: false          # true: measurement frame (or base_frame) -> model, so the tracker keeps its parent
+    base_frame: ""            # empty: the measurement frame moves; else this frame's pose
+    marker_diameter: 0.01     # m, ~/markers sphere size
