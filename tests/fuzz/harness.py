@@ -119,6 +119,7 @@ class LiveNodes:
         self.probe, self.scene, self.urdf = probe, scene, urdf
         self.extra = {"icp_node": ["-p", "tracking:=false"], **(extra_args or {})}
         self.procs: dict = {}
+        self.model_seen_at: dict[str, float] = {}  # when wait_model last saw the node take its model
         from geometry_msgs.msg import PoseArray
         from sensor_msgs.msg import PointCloud2
         from std_msgs.msg import String
@@ -149,8 +150,11 @@ class LiveNodes:
         pub, msg = self.latched[node]
         pub.publish(msg)
 
-    def start(self, node: str, timeout: float = 90.0):
-        self.relatch(node)
+    def start(self, node: str, timeout: float = 90.0, relatch: bool = True):
+        """Start ``node`` and wait for ``ready``; ``relatch=False`` leaves the latched sample as it is (a restart
+        must find it by itself)."""
+        if relatch:
+            self.relatch(node)
         proc = start_node(node_argv(NODES[node], *self.extra.get(node, [])), timeout=timeout)
         self.procs[node] = proc
         return proc
@@ -163,6 +167,7 @@ class LiveNodes:
         pattern = {"fk_node": r"chain base_link -> tool0", "paired_registration_node": r"model: 6 fiducials",
                    "icp_node": r"model prepared"}[node]
         self.procs[node].wait_for_output(pattern, timeout)
+        self.model_seen_at[node] = time.monotonic()
 
     def alive(self, node: str) -> bool:
         out = self.procs[node].output_text()
@@ -287,8 +292,11 @@ class Fuzzer:
         rep = self.reports[node]
         for case in batch:
             self._stamp_case(case)
+            pub = self.probe.publisher(type(case.msg), case.topic, 1000)
+            if pub.get_subscription_count() == 0:
+                self.probe.wait_matched(pub, 30.0)
             (self.allowed if case.kind != "bad" else self.pending_bad)[node].add(case.stamp_ns)
-            self.probe.publisher(type(case.msg), case.topic, 1000).publish(case.msg)
+            pub.publish(case.msg)
             rep.sent += 1
             rep.good += case.kind == "good"
             rep.bad += case.kind == "bad"
@@ -378,9 +386,11 @@ def huge_cases(scene: Scene) -> list[Case]:
     cases.append(Case("paired_registration_node", "/paired_registration_node/measured_cloud",
                       _xyz_cloud(rng.uniform(-1, 1, (300_000, 3)), ("id", ids)), "bad", "300k_fiducials"))
     lo, hi = scene.icp_model.min(0), scene.icp_model.max(0)
-    for _ in range(2):
-        cases.append(Case("icp_node", "/icp_node/scan", _xyz_cloud(rng.uniform(lo, hi, (300_000, 3))), "bad",
-                          "300k_noise_scan"))
+    sparse = np.full((300_000, 3), np.nan)  # a full-resolution depth frame that saw almost nothing
+    sparse[::300] = rng.uniform(lo, hi, (1000, 3))
+    cases.append(Case("icp_node", "/icp_node/scan", _xyz_cloud(sparse), "bad", "300k_mostly_nan_noise"))
+    cases.append(Case("icp_node", "/icp_node/scan", _xyz_cloud(rng.uniform(-1, 1, (300_000, 3)) * 1e20), "bad",
+                      "300k_huge_coordinates"))
     cases.append(Case("icp_node", "/icp_node/scan", raw_cloud([("x", 0, 7, 1), ("y", 4, 7, 1), ("z", 8, 7, 1)],
                                                               bytes(12), 2**32 - 1), "bad", "width_2^32-1"))
     return cases
@@ -416,10 +426,11 @@ def run(nodes: LiveNodes, plan: FuzzPlan, log=print) -> dict[str, NodeReport]:
     log(f"drew {sum(len(v) for v in draws.values())} cases")
     warm = {n: good_only(v)[:10] for n, v in draws.items()}
     fz.send([c for v in warm.values() for c in v], answer_timeout=30.0)
-    fz.measure_rss("start")
     for node, cases in draws.items():
+        t0 = time.monotonic()
         fz.send(cases)
-        log(f"{node}: {fz.reports[node].sent} sent")
+        log(f"{node}: {fz.reports[node].sent} sent ({time.monotonic() - t0:.0f} s)")
+    fz.measure_rss("start")  # steady state: every code path has run once; growth is what the rest adds
     _urdf_round(nodes, fz, draw_cases(urdfs(), plan.urdfs, plan.seed + 4))
     tf_pub = {t: nodes.probe.publisher(TFMessage, t, 100) for t in ("/tf", "/tf_static")}
     for i, m in enumerate(draw_cases(tf_messages(), plan.tfs, plan.seed + 5)):

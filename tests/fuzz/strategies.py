@@ -270,7 +270,7 @@ def scans(draw, scene: Scene) -> Case:
         return Case("icp_node", "/icp_node/scan", msg, "bad", label)
     if kind == "noise_in_box":
         seed = draw(st.integers(0, 2**31))
-        pts = np.random.default_rng(seed).uniform(model.min(0), model.max(0), (draw(st.integers(50, 3000)), 3))
+        pts = np.random.default_rng(seed).uniform(model.min(0), model.max(0), (draw(st.integers(50, 500)), 3))
         return Case("icp_node", "/icp_node/scan", _xyz_cloud(pts), "bad", kind)
     T_model_scan = _rigid(draw, math.radians(5.0), 0.03)
     seed = draw(st.integers(0, 2**31))

@@ -1,0 +1,34 @@
+"""The floor of a restart: a bare rclpy process that subscribes to one latched topic, prints ``ready``, and
+exits when the latched sample arrives (``python latched_floor.py TOPIC pkg.msg/Type``). The time between the two
+is what DDS discovery and the transient-local hand-over alone cost on this machine, in this run."""
+from __future__ import annotations
+
+import importlib
+import sys
+
+import rclpy
+
+from rbot_msgs_py.node_utils import LATCHED_QOS
+
+
+def main() -> int:
+    topic, type_name = sys.argv[1], sys.argv[2]
+    module, cls = type_name.split("/")
+    msg_type = getattr(importlib.import_module(module), cls)
+    rclpy.init()
+    node = rclpy.create_node("latched_floor")
+    got = []
+    node.create_subscription(msg_type, topic, got.append, LATCHED_QOS)
+    print("ready", flush=True)
+    try:
+        while not got:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        print("got", flush=True)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

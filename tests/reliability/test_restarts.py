@@ -1,0 +1,152 @@
+"""Restarts (issue 13 §6): each node is killed with SIGKILL in the middle of a stream and started again; it must
+take its latched input again (robot_description, the fiducial model, the ICP model: still held by their
+transient-local publisher) and answer the stream within 2 s of printing ``ready``, with the right answer.
+
+The answers are checked against what was drawn here (pinocchio's FK for the arm, a known motion for the two
+registrations), as the fuzz harness does.
+"""
+from __future__ import annotations
+
+import math
+import pathlib
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped, TransformStamped
+from harness import LiveNodes, make_scene
+from node_probe import pose_matrix, stamp_ns, tf_matrix
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import JointState, PointCloud2
+from strategies import _xyz_cloud
+
+from rbot_bag.testing import NodeProcess
+
+pytestmark = pytest.mark.live
+
+ANSWER_WITHIN_S = 2.0  # beyond the floor: what discovery and the latched hand-over alone cost (latched_floor.py)
+LATCHED = {"fk_node": ("/robot_description", "std_msgs.msg/String"),
+           "paired_registration_node": ("/paired_registration_node/model", "geometry_msgs.msg/PoseArray"),
+           "icp_node": ("/icp_node/model", "sensor_msgs.msg/PointCloud2")}
+
+
+def _latched_floor(node: str) -> float:
+    """Seconds from a bare process's ``ready`` to its receipt of ``node``'s latched input (same run)."""
+    proc = NodeProcess([sys.executable, str(pathlib.Path(__file__).with_name("latched_floor.py")),
+                        *LATCHED[node]]).start()
+    try:
+        proc.wait_for_output(r"\bready\b", 60.0)
+        ready = time.monotonic()
+        proc.wait_for_output(r"\bgot\b", 60.0)
+        return time.monotonic() - ready
+    finally:
+        proc.stop(5.0)
+
+
+@pytest.fixture(scope="module")
+def nodes(probe, data_dir):
+    scene, urdf = make_scene(data_dir)
+    live = LiveNodes(probe, scene, urdf)
+    try:
+        yield live
+    finally:
+        live.stop_all()
+
+
+def _motion() -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("xyz", [0.02, -0.03, 0.04]).as_matrix()
+    T[:3, 3] = [0.01, -0.02, 0.015]
+    return T
+
+
+def _stream(nodes: LiveNodes, node: str):
+    """(publisher, make_message(stamp), result topic and type, expected (4, 4), rate Hz) for a node's stream."""
+    scene, T = nodes.scene, _motion()
+    if node == "fk_node":
+        q = np.array([0.1, -1.2, 1.0, -0.5, 0.3, 0.2])
+        names = scene.joint_names
+
+        def make(s):
+            return JointState(name=list(names), position=[float(v) for v in q])
+
+        return (nodes.probe.publisher(JointState, "/joint_states", 1000), make,
+                ("/fk_node/ee_pose", PoseStamped), scene.fk_reference(names, q), 200.0)
+    if node == "paired_registration_node":
+        measured = (scene.fiducials - T[:3, 3]) @ T[:3, :3]
+
+        def make(s):
+            m = PoseArray()
+            poses = []
+            for p in measured:
+                pose = Pose()
+                pose.position.x, pose.position.y, pose.position.z = (float(v) for v in p)
+                poses.append(pose)
+            m.poses = poses
+            return m
+
+        return (nodes.probe.publisher(PoseArray, "/paired_registration_node/measured", 100), make,
+                ("/paired_registration_node/transform", TransformStamped), T, 50.0)
+    scan = (scene.icp_model[::3] - T[:3, 3]) @ T[:3, :3]
+    return (nodes.probe.publisher(PointCloud2, "/icp_node/scan", 10), lambda s: _xyz_cloud(scan),
+            ("/icp_node/transform", TransformStamped), T, 10.0)
+
+
+class _Publisher(threading.Thread):
+    """Publishes the stream at its rate with increasing stamps; remembers when each stamp went out."""
+
+    def __init__(self, pub, make, rate: float) -> None:
+        super().__init__(daemon=True)
+        self.pub, self.make, self.period = pub, make, 1.0 / rate
+        self.sent: dict[int, float] = {}
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        k, stamp0 = 0, 1_960_000_000 * 10**9
+        deadline = time.monotonic() + 120.0  # bounded, whatever the test does
+        while not self.stop.is_set() and time.monotonic() < deadline:
+            s = stamp0 + k * 10**6
+            msg = self.make(s)
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(s, 10**9)
+            msg.header.frame_id = "sensor"
+            self.sent[s] = time.monotonic()
+            self.pub.publish(msg)
+            k += 1
+            time.sleep(self.period)
+
+
+@pytest.mark.parametrize("node", ["fk_node", "paired_registration_node", "icp_node"])
+def test_kill_9_mid_stream_then_restart_answers_within_2_s(nodes, probe, node: str) -> None:
+    pub, make, (topic, cls), expect, rate = _stream(nodes, node)
+    got = probe.collect(cls, topic, 2000)
+    nodes.start(node)
+    nodes.wait_model(node)
+    stream = _Publisher(pub, make, rate)
+    stream.start()
+    try:
+        probe.wait_for(lambda: len(got) >= 3, 30.0, f"{node} answering before the kill")
+        floor = _latched_floor(node)
+        nodes.kill9(node)
+        killed_at = time.monotonic()
+        with probe.lock:
+            got.clear()
+        nodes.start(node, relatch=False)  # nothing re-published: the latched sample from before the kill
+        ready_at = time.monotonic()
+        first = probe.wait_for(lambda: [m for _, m in got if stream.sent.get(stamp_ns(m), 0) > ready_at], 30.0,
+                               f"{node}'s first answer after the restart")[0]
+        answered_in = time.monotonic() - ready_at
+        nodes.wait_model(node, 5.0)
+        model_in = nodes.model_seen_at[node] - ready_at
+        assert stream.sent[stamp_ns(first)] > killed_at
+    finally:
+        stream.stop.set()
+        stream.join(timeout=5.0)
+    T = pose_matrix(first.pose) if node == "fk_node" else tf_matrix(first)
+    E = np.linalg.inv(expect) @ T
+    assert np.linalg.norm(E[:3, 3]) < 2e-3 and math.degrees(Rotation.from_matrix(E[:3, :3]).magnitude()) < 0.2
+    print(f"{node}: answered {answered_in:.2f} s after printing ready (latched model taken after "
+          f"{model_in:.2f} s; a bare process takes that sample after {floor:.2f} s) on the restart after kill -9")
+    assert answered_in <= ANSWER_WITHIN_S + floor, f"{node}: {answered_in:.2f} s after ready, floor {floor:.2f} s"
+    assert nodes.alive(node), nodes.procs[node].describe()
