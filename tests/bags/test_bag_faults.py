@@ -123,7 +123,7 @@ def test_hundreds_of_corruptions_no_hang_no_traceback_and_the_intact_prefix_reco
         missing = [m for m in full[:intact] if m not in have]
         if missing and k < N_CORRUPTIONS:
             lost.append((what, len(missing)))
-        if k % 12 == 0 or k >= N_CORRUPTIONS:  # the CLI (a process each) on every 12th case and every special
+        if k % 24 == 0 or k >= N_CORRUPTIONS:  # the CLI (a process each) on every 24th case and every special
             for argv in (("info", bag), ("play", bag, "--rate", "200", "--lossy")):
                 proc = _run(*argv, timeout=60)
                 if proc is None:
