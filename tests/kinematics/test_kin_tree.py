@@ -91,12 +91,14 @@ def test_local_transforms_are_pinocchios_parent_to_child(robot):
 def test_batched_shapes_and_the_numpy_twin(robot, monkeypatch):
     _, t, _, _ = robot
     qs = np.random.default_rng(9).uniform(-3.0, 3.0, size=(2, 3, len(t.variables)))
-    compiled = tree.fk_tree(t, qs)
-    assert compiled.shape == (2, 3, t.n_frames, 4, 4)
+    compiled, local = tree.fk_tree(t, qs), tree.local_transforms(t, qs)
+    assert compiled.shape == local.shape == (2, 3, t.n_frames, 4, 4)
     np.testing.assert_allclose(compiled[1, 2], tree.fk_tree(t, qs[1, 2]), atol=1e-15)
+    np.testing.assert_allclose(local[0, 1], tree.local_transforms(t, qs[0, 1]), atol=1e-15)
     monkeypatch.setattr(_kernels, "tree_fk", None)
+    monkeypatch.setattr(_kernels, "tree_local", None)
     np.testing.assert_allclose(tree.fk_tree(t, qs), compiled, atol=1e-12, rtol=0)
-    assert tree.local_transforms(t, qs).shape == (2, 3, t.n_frames, 4, 4)
+    np.testing.assert_allclose(tree.local_transforms(t, qs), local, atol=1e-12, rtol=0)
 
 
 # ---------------------------------------------------------------------------------------------- mimic joints
@@ -211,11 +213,13 @@ def test_floating_and_planar_joints_are_skipped_and_held_at_their_origin():
 
 def test_bad_joint_values_raise(monkeypatch):
     t = tree.tree_from_urdf(MIMIC)
-    for kernel in (_kernels.tree_fk, None):
-        monkeypatch.setattr(_kernels, "tree_fk", kernel)
-        with pytest.raises(JointError, match=r"expected shape \(\.\.\., 2\)"):
-            tree.fk_tree(t, np.zeros(3))
-        with pytest.raises(JointError, match="NaN"):
-            tree.fk_tree(t, [0.0, np.nan])
-    with pytest.raises(JointError, match="NaN"):
-        tree.local_transforms(t, [np.inf, 0.0])
+    for fk, local in ((_kernels.tree_fk, _kernels.tree_local), (None, None)):
+        monkeypatch.setattr(_kernels, "tree_fk", fk)
+        monkeypatch.setattr(_kernels, "tree_local", local)
+        for fn in (tree.fk_tree, tree.local_transforms):
+            with pytest.raises(JointError, match=r"expected shape \(\.\.\., 2\)"):
+                fn(t, np.zeros(3))
+            with pytest.raises(JointError, match="NaN"):
+                fn(t, [0.0, np.nan])
+            with pytest.raises(JointError, match="NaN"):
+                fn(t, [[0.0, 0.0], [np.inf, 0.0]])

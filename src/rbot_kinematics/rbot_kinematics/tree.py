@@ -248,10 +248,7 @@ def local_transforms(tree: TreeModel, q) -> np.ndarray:
 
     q: (..., len(tree.variables)) in ``tree.variables`` order -> (..., F, 4, 4); the root's row is the identity.
     """
-    plan = _plan(tree)
-    qa = _joint_values(tree, q, plan)
-    _check_finite(qa)
-    return _local_numpy(plan, qa)
+    return _run(tree, q, _kernels.tree_local, _local_numpy)
 
 
 def _fk_numpy(plan: _TreePlan, q: np.ndarray) -> np.ndarray:
@@ -269,12 +266,16 @@ def fk_tree(tree: TreeModel, q) -> np.ndarray:
     q: (..., len(tree.variables)) in ``tree.variables`` order -> (..., F, 4, 4) (frame 0, the root: identity).
     Compiled (numba) when available; the numpy loop gives the same answer.
     """
+    return _run(tree, q, _kernels.tree_fk, _fk_numpy)
+
+
+def _run(tree: TreeModel, q, kernel, numpy_twin) -> np.ndarray:
+    """(..., F, 4, 4) from the compiled ``kernel`` (which checks finiteness itself), or from the numpy twin."""
     plan = _plan(tree)
     qa = _joint_values(tree, q, plan)
-    kernel = _kernels.tree_fk
     if kernel is None:
         _check_finite(qa)
-        return _fk_numpy(plan, qa)
+        return numpy_twin(plan, qa)
     lead = qa.shape[:-1]
     out = np.empty(lead + (plan.F, 4, 4))
     if kernel(qa.reshape((math.prod(lead), plan.n)), plan.packed, out.reshape((-1, plan.F, 4, 4))):

@@ -33,7 +33,9 @@ def warm_up() -> dict[str, int]:
         poe.jacobian_space(model, q)
         poe.jacobian_body(model, q)
         tree.fk_tree(t, q)
-    return {name: len(getattr(_kernels, name).signatures) for name in ("chain_fk", "chain_jacobian", "tree_fk")}
+        tree.local_transforms(t, q)
+    names = ("chain_fk", "chain_jacobian", "tree_fk", "tree_local")
+    return {name: len(getattr(_kernels, name).signatures) for name in names}
 
 
 def main() -> int:
