@@ -24,7 +24,7 @@ from tf2_msgs.msg import TFMessage
 from rbot_bag.testing import play_and_collect
 from rbot_kinematics.poe import ee_twists, fk_all, jacobian_body
 from rbot_kinematics.urdf import model_from_urdf_string
-from rbot_msgs_py.node_utils import LATCHED_QOS, TF_QOS
+from rbot_msgs_py.node_utils import LATCHED_QOS, TF_QOS, TF_STATIC_QOS
 
 pytestmark = pytest.mark.live
 
@@ -189,12 +189,15 @@ def test_partial_messages_merge_and_unknown_names_are_warned_once(fk, probe, arm
 
 
 def test_parameters_are_validated_on_set(fk, probe) -> None:
-    bad = {"publish_frequency": -1.0, "twist_frame": "world", "tip_frame": "no_such_link"}
-    for name, value in bad.items():
+    bad = [("publish_frequency", -1.0), ("publish_frequency", 1001.0), ("twist_frame", "world"),
+           ("tip_frame", "no_such_link")]
+    for name, value in bad:
         (result,) = probe.set_parameters(NODE, {name: value})
         assert not result.successful and result.reason, (name, result)
     assert "no_such_link" in probe.set_parameters(NODE, {"tip_frame": "no_such_link"})[0].reason
 
+    tf = probe.collect(TFMessage, "/tf", TF_QOS)
+    static = probe.collect(TFMessage, "/tf_static", TF_STATIC_QOS)
     (ok,) = probe.set_parameters(NODE, {"frame_prefix": "left_"})
     assert ok.successful
     pub = probe.publisher(JointState, "/joint_states", 10)
@@ -204,6 +207,13 @@ def test_parameters_are_validated_on_set(fk, probe) -> None:
     got = probe.publish_until(pub, _good(s), lambda: [m for _, m in poses if stamp_ns(m) == s], 10,
                               "an ee_pose after frame_prefix")
     assert got[0].header.frame_id == "left_base_link"
+    # robot_state_publisher's frame_prefix: on both ends of every /tf and /tf_static transform
+    moved = probe.wait_for(lambda: [m for _, m in tf if m.transforms and stamp_ns(m.transforms[0]) == s], 10,
+                           "/tf after frame_prefix")
+    fixed = probe.wait_for(lambda: [m for _, m in static if m.transforms and
+                                    m.transforms[0].child_frame_id.startswith("left_")], 10, "/tf_static again")
+    for t in moved[0].transforms + fixed[-1].transforms:
+        assert t.header.frame_id.startswith("left_") and t.child_frame_id.startswith("left_"), t
     assert probe.set_parameters(NODE, {"frame_prefix": ""})[0].successful
 
 
