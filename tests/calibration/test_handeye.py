@@ -195,3 +195,16 @@ def test_malformed_samples_name_what_is_wrong():
         calibrate(A, B, setup="eye_on_hand")
     with pytest.raises(CalibrationError, match="method must be one of"):
         calibrate(A, B, method="andreff")
+
+
+def test_refinement_jacobian_matches_finite_differences_near_the_solution():
+    from rbot_calibration import refine
+
+    A, B = _samples(21, n=10)
+    res = calibrate(A, B, leave_one_out=False)
+    w = np.repeat([1.0 / res.sigma_rot, 1.0 / res.sigma_trans], 3)
+    J, Jn = refine._jacobian(A, B, res.X, res.Y, w), refine.numeric_jacobian(A, B, res.X, res.Y, w)
+    # first order in the residual (|r| ~ 1e-3): the two agree to that order
+    assert np.abs(J - Jn).max() <= 5e-3 * np.abs(Jn).max()
+    cov_n = np.linalg.inv(Jn.T @ Jn)
+    np.testing.assert_allclose(np.sqrt(np.diag(res.covariance)), np.sqrt(np.diag(cov_n)), rtol=5e-3)

@@ -138,7 +138,7 @@ def daniilidis(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     S[:, 3:, 1:4] = so3.hat(ad[:, 1:] + bd[:, 1:])
     S[:, 3:, 4] = S[:, :3, 0]
     S[:, 3:, 5:8] = S[:, :3, 1:4]
-    v7, v8 = np.linalg.svd(S.reshape(-1, 8))[2][-2:]
+    v7, v8 = np.linalg.svd(S.reshape(-1, 8), full_matrices=False)[2][-2:]
     u1, w1, u2, w2 = v7[:4], v7[4:], v8[:4], v8[4:]
     roots = np.roots([u1 @ w1, u1 @ w2 + u2 @ w1, u2 @ w2]).real
     vals = roots**2 * (u1 @ u1) + 2.0 * roots * (u1 @ u2) + u2 @ u2

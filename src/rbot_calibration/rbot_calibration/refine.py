@@ -9,9 +9,11 @@ which is exactly ``-η`` when the sensor's pose carries right-multiplied noise `
 exact.  The unknowns are perturbed on the right, ``X exp(δx)``, ``Y exp(δy)``; the parameter vector is
 ``[δx; δy]`` (12,), each ``[ω; v]``, and the covariance is over that vector.
 
-Residuals are whitened by ``w_rot = 1/σ_rot`` and ``w_trans = 1/σ_trans``; Gauss–Newton with the Jacobian
-taken by central differences of the exact residual (12 parameters, so cheap), and the covariance is
-``(JᵀJ)⁻¹`` of the whitened problem.  The second-order test of RBOT101 ch. 2 (the quadratic form of the
+Residuals are whitened by ``w_rot = 1/σ_rot`` and ``w_trans = 1/σ_trans``.  With ``E_i = B_i⁻¹ Y⁻¹ A_i X``,
+perturbing X gives ``E_i exp(δx)`` and perturbing Y gives ``E_i exp(-Ad(X⁻¹ A_i⁻¹ Y) δy)``, so to first order in
+the (small) residual the Jacobian is ``[I, -Ad(X⁻¹ A_i⁻¹ Y)]`` per sample (the right Jacobian of log at ``r_i``
+is I up to ``|r_i|/2``, a fraction of a percent here; the tests hold the result to a central-difference
+Gauss–Newton).  The covariance is ``(JᵀJ)⁻¹`` of the whitened problem.  The second-order test of RBOT101 ch. 2 (the quadratic form of the
 Hessian must be positive definite at a minimum) names the unobservable directions: eigenvectors of ``JᵀJ``
 whose eigenvalue is negligible next to the largest.
 """
@@ -40,7 +42,15 @@ def _whitened(A, B, X, Y, w: np.ndarray) -> np.ndarray:
 
 
 def _jacobian(A, B, X, Y, w: np.ndarray) -> np.ndarray:
-    """(6N, 12) central-difference Jacobian of the whitened residual with respect to ``[δx; δy]``."""
+    """(6N, 12) Jacobian of the whitened residual with respect to ``[δx; δy]`` (module docstring)."""
+    J = np.zeros((len(A), 6, 12))
+    J[:, :, :6] = np.eye(6)
+    J[:, :, 6:] = -se3.adjoint(se3.inverse(X) @ se3.inverse(A) @ Y)
+    return (J * w[None, :, None]).reshape(-1, 12)
+
+
+def numeric_jacobian(A, B, X, Y, w: np.ndarray) -> np.ndarray:
+    """(6N, 12) central-difference Jacobian of the exact whitened residual (the reference for :func:`_jacobian`)."""
     J = np.empty((6 * len(A), 12))
     E = se3.exp(np.eye(6) * _STEP), se3.exp(-np.eye(6) * _STEP)
     for k in range(6):
