@@ -17,9 +17,9 @@ import math
 import numpy as np
 
 # Published by _load() at the first look-up of one of these (module __getattr__): numba and the compiled loops.
-_HELPERS = ("_start", "_advance", "_tree_local", "_count_bad")
+_HELPERS = ("_start", "_advance", "_tree_walk")
 _COMPILED = _HELPERS + ("tree_fk", "tree_local", "chain_fk", "chain_jacobian")
-_start = _advance = _tree_local = _count_bad = None  # the loops' helpers, compiled before any loop calls them
+_start = _advance = _tree_walk = None  # helpers, compiled before the loops that call them
 
 
 #: Columns of a tree plan row (rbot_kinematics.tree._TreePlan.packed): parent, variable, multiplier, offset,
@@ -27,27 +27,38 @@ _start = _advance = _tree_local = _count_bad = None  # the loops' helpers, compi
 TREE_PARENT, TREE_VAR, TREE_MULT, TREE_OFFSET, TREE_KIND, TREE_COEFS = 0, 1, 2, 3, 4, 5
 
 
-def _tree_local_loop(q, packed, b, i, out):
-    """``out[b, i] = T_parent_i``: ``O + sin θ O·A + (1 - cos θ) O·B`` (revolute), ``O + θ O·C`` (prismatic) or
-    ``O`` (fixed), with ``θ = multiplier · q[b, variable] + offset``."""
-    kind = packed[i, TREE_KIND]
-    th = s = c1 = 0.0
-    if kind != 0.0:
-        th = packed[i, TREE_MULT] * q[b, int(packed[i, TREE_VAR])] + packed[i, TREE_OFFSET]
-        if kind == 1.0:
-            s, c1 = math.sin(th), 1.0 - math.cos(th)
-    for r in range(3):
-        for c in range(4):
-            e = TREE_COEFS + 4 * r + c
-            out[b, i, r, c] = packed[i, e] + s * packed[i, e + 12] + c1 * packed[i, e + 24] + th * packed[i, e + 36]
-    out[b, i, 3, 0], out[b, i, 3, 1], out[b, i, 3, 2], out[b, i, 3, 3] = 0.0, 0.0, 0.0, 1.0
-
-
-def _count_bad_loop(q, b):
+def _tree_walk_loop(q, packed, out, compose):
+    """Every frame's local transform into ``out[b, i]``, times its parent's pose when ``compose`` (frames in tree
+    order, parents first).  ``T_parent_i = O + sin θ O·A + (1 - cos θ) O·B`` (revolute), ``O + θ O·C``
+    (prismatic) or ``O`` (fixed), ``θ = multiplier · q[b, variable] + offset``.  Returns the count of non-finite q.
+    One body, no per-frame calls: a call per frame costs as much as the frame."""
+    N, F, n = out.shape[0], out.shape[1], q.shape[1]
     bad = 0
-    for k in range(q.shape[1]):
-        if not math.isfinite(q[b, k]):
-            bad += 1
+    for b in range(N):
+        for k in range(n):
+            if not math.isfinite(q[b, k]):
+                bad += 1
+        for i in range(F):
+            kind = packed[i, TREE_KIND]
+            th = s = c1 = 0.0
+            if kind != 0.0:
+                th = packed[i, TREE_MULT] * q[b, int(packed[i, TREE_VAR])] + packed[i, TREE_OFFSET]
+                if kind == 1.0:
+                    s, c1 = math.sin(th), 1.0 - math.cos(th)
+            for r in range(3):
+                for c in range(4):
+                    e = TREE_COEFS + 4 * r + c
+                    out[b, i, r, c] = (packed[i, e] + s * packed[i, e + 12] + c1 * packed[i, e + 24]
+                                       + th * packed[i, e + 36])
+            out[b, i, 3, 0], out[b, i, 3, 1], out[b, i, 3, 2], out[b, i, 3, 3] = 0.0, 0.0, 0.0, 1.0
+            p = int(packed[i, TREE_PARENT])
+            if not compose or p < 0:
+                continue
+            for c in range(4):  # parent @ local, one column at a time (column c is read before it is written)
+                a0, a1, a2 = out[b, i, 0, c], out[b, i, 1, c], out[b, i, 2, c]
+                for r in range(3):
+                    val = out[b, p, r, 0] * a0 + out[b, p, r, 1] * a1 + out[b, p, r, 2] * a2
+                    out[b, i, r, c] = val + out[b, p, r, 3] if c == 3 else val
     return bad
 
 
@@ -56,33 +67,15 @@ def tree_local_loop(q, packed, out):
 
     q (N, n); packed (F, 53) rows as described above; out (N, F, 4, 4).  Returns the count of non-finite q.
     """
-    bad = 0
-    for b in range(out.shape[0]):
-        bad += _count_bad(q, b)
-        for i in range(out.shape[1]):
-            _tree_local(q, packed, b, i, out)
-    return bad
+    return _tree_walk(q, packed, out, False)
 
 
 def tree_fk_loop(q, packed, out):
-    """``out[b, i] = out[b, parent_i] @ T_parent_i``, frames in tree order (parents first).
+    """``out[b, i] = out[b, parent_i] @ T_parent_i`` = ``T_root_i``, frames in tree order (parents first).
 
     q (N, n); packed (F, 53) rows as described above; out (N, F, 4, 4).  Returns the count of non-finite q.
     """
-    bad = 0
-    for b in range(out.shape[0]):
-        bad += _count_bad(q, b)
-        for i in range(out.shape[1]):
-            _tree_local(q, packed, b, i, out)
-            p = int(packed[i, TREE_PARENT])
-            if p < 0:
-                continue
-            for c in range(4):  # parent @ local, one column at a time (column c is read before it is written)
-                a0, a1, a2 = out[b, i, 0, c], out[b, i, 1, c], out[b, i, 2, c]
-                for r in range(3):
-                    val = out[b, p, r, 0] * a0 + out[b, p, r, 1] * a1 + out[b, p, r, 2] * a2
-                    out[b, i, r, c] = val + out[b, p, r, 3] if c == 3 else val
-    return bad
+    return _tree_walk(q, packed, out, True)
 
 
 def _advance_loop(P, D, coefs, j, theta):
