@@ -102,7 +102,8 @@ def main() -> None:
               f"{r['inside'].mean():9.2f} {1e3 * np.median(r['t_ours']):7.2f}/{1e3 * np.median(r['t_cv']):.2f}")
     print("(ours refined: our Gauss-Newton on SE(3) over all samples, started from that closed form; "
           "'solve ms ours' includes the refinement and the covariance)")
-    print(f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB (one process: ours and OpenCV)")
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak RSS {rss:.0f} MiB (one process: ours and OpenCV)")
 
 
 if __name__ == "__main__":

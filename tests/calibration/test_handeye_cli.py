@@ -47,8 +47,9 @@ def test_cli_solves_csv_writes_result_and_plot(tmp_path):
 def test_cli_yaml_samples_and_text_report(tmp_path):
     A, B = _samples(12, n=12)
     B[4] = B[4] @ se3.exp(np.array([0.05, 0, 0, 0.01, 0, 0]))
-    doc = {"setup": "eye_to_hand", "samples": [{"T_base_flange": a.ravel().tolist(), "T_sensor_target": b.ravel().tolist()}
-                                               for a, b in zip(A, B)]}
+    doc = {"setup": "eye_to_hand",
+           "samples": [{"T_base_flange": a.ravel().tolist(), "T_sensor_target": b.ravel().tolist()}
+                       for a, b in zip(A, B)]}
     import yaml
 
     (tmp_path / "s.yaml").write_text(yaml.safe_dump(doc))

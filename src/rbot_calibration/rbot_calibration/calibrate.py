@@ -2,10 +2,10 @@
 
 Two set-ups, one equation ``A_i X = Y B_i`` (see :mod:`rbot_calibration.closed_form`):
 
-| setup | sensor reading | X | Y |
-|---|---|---|---|
-| ``eye_to_hand``: a tracker in the world sees a marker on the flange | ``T_tracker_marker`` | ``T_flange_marker`` | ``T_base_tracker`` |
-| ``eye_in_hand``: a camera on the flange sees a fixed target | ``T_camera_target`` | ``T_flange_camera`` | ``T_base_target`` |
+- ``eye_to_hand``, a tracker in the world sees a marker on the flange: the reading is ``T_tracker_marker``,
+  ``X = T_flange_marker``, ``Y = T_base_tracker``;
+- ``eye_in_hand``, a camera on the flange sees a fixed target: the reading is ``T_camera_target``,
+  ``X = T_flange_camera``, ``Y = T_base_target``.
 
 For ``eye_in_hand`` the reading is inverted (``B_i = T_target_camera``) so that the same equation holds:
 ``T_base_flange · T_flange_camera = T_base_target · T_target_camera``.

@@ -13,9 +13,11 @@ Residuals are whitened by ``w_rot = 1/σ_rot`` and ``w_trans = 1/σ_trans``.  Wi
 perturbing X gives ``E_i exp(δx)`` and perturbing Y gives ``E_i exp(-Ad(X⁻¹ A_i⁻¹ Y) δy)``, so to first order in
 the (small) residual the Jacobian is ``[I, -Ad(X⁻¹ A_i⁻¹ Y)]`` per sample (the right Jacobian of log at ``r_i``
 is I up to ``|r_i|/2``, a fraction of a percent here; the tests hold the result to a central-difference
-Gauss–Newton).  The covariance is ``(JᵀJ)⁻¹`` of the whitened problem.  The second-order test of RBOT101 ch. 2 (the quadratic form of the
-Hessian must be positive definite at a minimum) names the unobservable directions: eigenvectors of ``JᵀJ``
-whose eigenvalue is negligible next to the largest.
+Gauss–Newton).  The covariance is ``(JᵀJ)⁻¹`` of the whitened problem.
+
+The second-order test of RBOT101 ch. 2 (the quadratic form of the Hessian must be positive definite at a
+minimum) names the unobservable directions: eigenvectors of ``JᵀJ`` whose eigenvalue is negligible next to the
+largest.
 """
 from __future__ import annotations
 

@@ -1,12 +1,12 @@
 """``rbot-sim-calibration``: the hand-eye calibration scenario over real topics (see
 :mod:`rbot_sim.calibration_scenario` for the truth and the noise model).
 
-| topic | type | rate | what |
-|---|---|---|---|
-| ``/joint_states`` | sensor_msgs/JointState | ``arm_rate`` (100 Hz) | UR5e joints visiting the stations, encoder noise; off at ``bad_stations`` |
-| ``/robot_description`` | std_msgs/String | latched | the UR5e URDF |
-| ``/tracker/marker_fiducials`` | geometry_msgs/PoseArray | ``tracker_rate`` (30 Hz) | the marker's fiducials in the tracker frame, noisy |
-| ``/tracker/marker_model`` | geometry_msgs/PoseArray | latched | the marker's fiducials in the marker frame |
+- ``/joint_states`` (sensor_msgs/JointState, ``arm_rate``, 100 Hz): the UR5e's joints visiting the stations, with
+  encoder noise, and off at ``bad_stations``;
+- ``/robot_description`` (std_msgs/String, latched): the UR5e URDF;
+- ``/tracker/marker_fiducials`` (geometry_msgs/PoseArray, ``tracker_rate``, 30 Hz): the marker's fiducials in the
+  tracker frame, noisy;
+- ``/tracker/marker_model`` (geometry_msgs/PoseArray, latched): the marker's fiducials in the marker frame.
 
 Stamps come from this node's clock; the simulation starts (t = 0) once every sensor topic has
 ``wait_for_subscribers`` subscribers and stops after the scenario's last dwell.  The truth (the scenario, and the

@@ -107,4 +107,5 @@ def make_scenario(seed: int = 7, stations: int = 16, move_s: float = 0.5, dwell_
     return CalibrationScenario(
         joint_names=_UR5E.joint_names, stations=_stations(rng, stations), move_s=move_s, dwell_s=dwell_s,
         T_base_tracker=T_base_tracker, T_flange_marker=T_flange_marker, marker_fiducials=marker, fle=fle,
-        joint_noise=joint_noise, bad_stations=tuple(sorted(bad_stations)), bad_joint_offset=np.array([0.0, 0.0, 0.0, 0.0, 0.01, 0.0]))
+        joint_noise=joint_noise, bad_stations=tuple(sorted(bad_stations)),
+        bad_joint_offset=np.array([0.0, 0.0, 0.0, 0.0, 0.01, 0.0]))
