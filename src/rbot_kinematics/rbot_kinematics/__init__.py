@@ -6,11 +6,37 @@ Modules: ``so3``, ``se3`` (verbs hat, vee, exp, log, inverse, compose, act, adjo
 ``loader`` (``load_model``), ``mobility`` (Grübler-Kutzbach), ``cli`` (``rbot-fk``).
 The ROS node lives in ``rbot_kinematics.nodes`` and is the only part that imports rclpy.
 """
-from .errors import JointError, KinematicsError, ModelError, ShapeError, UrdfError
-from .loader import load_model
-from .model import RobotModel
-from .poe import ee_twists, fk_all, fk_body, fk_space, jacobian_body, jacobian_space, manipulability
-from .tree import TreeModel, fk_tree, local_transforms, tree_from_urdf
+import importlib
+
+# The names below are imported on first use (PEP 562), so that ``from rbot_kinematics import so3`` (the
+# registration core, ``rbot-register``) does not pay for the model loader, the URDF parser and the compiled FK.
+_EXPORTS = {
+    **dict.fromkeys(("JointError", "KinematicsError", "ModelError", "ShapeError", "UrdfError"), "errors"),
+    "load_model": "loader",
+    "RobotModel": "model",
+    **dict.fromkeys(("ee_twists", "fk_all", "fk_body", "fk_space", "jacobian_body", "jacobian_space",
+                     "manipulability"), "poe"),
+    **dict.fromkeys(("TreeModel", "fk_tree", "local_transforms", "tree_from_urdf"), "tree"),
+}
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        try:  # a submodule not imported yet, e.g. ``rbot_kinematics.poe`` after ``import rbot_kinematics``
+            return importlib.import_module(f"{__name__}.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"{__name__}.{name}":
+                raise  # the submodule exists but needs something that is not installed
+            raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
+
 
 __all__ = [
     "RobotModel",
