@@ -145,7 +145,8 @@ def bench_paired(repeats: int, floor: tuple[float, float]) -> None:
         paths = []
         for name, pts in (("model", model), ("measured", measured)):
             path = pathlib.Path(tmp) / f"{name}.csv"
-            path.write_text("x,y,z\n" + "".join(f"{x!r},{y!r},{z!r}\n" for x, y, z in pts), encoding="utf-8")
+            lines = [",".join(repr(float(v)) for v in row) for row in pts]
+            path.write_text("x,y,z\n" + "\n".join(lines) + "\n", encoding="utf-8")
             paths.append(str(path))
         cmd = [str(BIN / "rbot-register"), "paired", "--model", paths[0], "--measured", paths[1]]
         wall, rss, _ = best(cmd, repeats)
@@ -169,6 +170,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--skip-help", action="store_true")
+    p.add_argument("--skip-icp", action="store_true")
     args = p.parse_args(argv)
     from rbot_msgs_py.data import data_dir
 
@@ -176,7 +178,8 @@ def main(argv=None) -> int:
     bare = best([sys.executable, "-c", "pass"], args.repeats)[:2]
     numpy_floor = best([sys.executable, "-c", "import numpy"], args.repeats)[:2]
     row("floor: python -c pass", *bare, "python -c 'import numpy'", *numpy_floor)
-    bench_icp(args.repeats, data_dir())
+    if not args.skip_icp:
+        bench_icp(args.repeats, data_dir())
     bench_paired(args.repeats, bare)
     if not args.skip_help:
         bench_help(args.repeats, bare)

@@ -35,9 +35,9 @@
      (``python -m rbot_registration.warmup`` fills that cache at setup). Before anything is timed,
      :func:`_warm_up` runs both methods once, untimed, which loads them (a one-off per process, like
      importing a library); Open3D's and small_gicp's code is compiled ahead of time.
-2. Peak memory (``ru_maxrss``, read as ``VmHWM``): each library's full-resolution point-to-plane ICP (downsampling and normals
-   excluded, as above) in a fresh process of its own that imports only that library; printed as the peak of
-   that process and its growth over the peak after loading the data.
+2. Peak memory (``ru_maxrss``, read as ``VmHWM``): each library's full-resolution point-to-plane ICP
+   (downsampling and normals excluded, as above) in a fresh process of its own that imports only that
+   library; printed as the peak of that process and its growth over the peak after loading the data.
 3. Paired registration: 100,000 six-point problems, batched ``kabsch_batched`` / ``horn_batched`` against a
    per-problem loop of ``scipy.spatial.transform.Rotation.align_vectors`` on centred points.
 
