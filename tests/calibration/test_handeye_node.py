@@ -136,3 +136,62 @@ def test_a_missing_calibration_file_is_one_error_line(tmp_path):
     assert proc.wait(timeout=30) == 1
     err = proc.stderr_text()
     assert err.startswith("error: calibration_file") and "Traceback" not in err
+
+
+def test_samples_on_the_service_and_topic_triggers_give_the_exact_answer():
+    """auto_sample off: a pair of noise-free PoseStampeds per pose, then ~/take_sample or ~/trigger; the estimate
+    on ~/estimate equals the truth the poses were made from."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from std_msgs.msg import Empty
+    from std_srvs.srv import Trigger
+    from tf2_msgs.msg import TFMessage
+
+    from rbot_msgs_py.geometry import matrix_to_pose_stamped, transform_to_matrix
+    from rbot_msgs_py.node_utils import LATCHED_QOS
+
+    from .test_handeye import X_TRUE, Y_TRUE, _poses
+
+    A = _poses(np.random.default_rng(22), 8)
+    B = se3.inverse(Y_TRUE) @ A @ X_TRUE
+    argv = _node("rbot_calibration.nodes.handeye_node", "-p", "auto_sample:=false", "-p", "min_samples:=4")
+    with running(argv, ready="handeye_node ready"):
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx)
+        try:
+            node = rclpy.create_node("trigger_probe", context=ctx)
+            robot = node.create_publisher(PoseStamped, "/handeye_node/robot_pose", 10)
+            sensor = node.create_publisher(PoseStamped, "/handeye_node/sensor_pose", 10)
+            trigger = node.create_publisher(Empty, "/handeye_node/trigger", 10)
+            take = node.create_client(Trigger, "/handeye_node/take_sample")
+            estimates = []
+            node.create_subscription(TFMessage, "/handeye_node/estimate", estimates.append, LATCHED_QOS)
+            ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+            ex.add_node(node)
+            assert take.wait_for_service(timeout_sec=20.0)
+            end = time.monotonic() + 20
+            while robot.get_subscription_count() < 1 or sensor.get_subscription_count() < 1 or \
+                    trigger.get_subscription_count() < 1:
+                assert time.monotonic() < end, "handeye_node did not subscribe"
+                ex.spin_once(timeout_sec=0.05)
+            for k, (a, b) in enumerate(zip(A, B)):
+                stamp = (k + 1) * 10**9
+                robot.publish(matrix_to_pose_stamped(a, "base_link", stamp))
+                sensor.publish(matrix_to_pose_stamped(b, "tracker", stamp))
+                time.sleep(0.3)
+                if k % 2:
+                    trigger.publish(Empty())
+                    time.sleep(0.3)
+                else:
+                    future = take.call_async(Trigger.Request())
+                    ex.spin_until_future_complete(future, timeout_sec=10.0)
+                    assert future.result().success, future.result().message
+            end = time.monotonic() + 10
+            while len(estimates) < 5 and time.monotonic() < end:
+                ex.spin_once(timeout_sec=0.1)
+        finally:
+            rclpy.try_shutdown(context=ctx)
+    assert len(estimates) >= 5  # one per sample from the 4th on
+    got = {(t.header.frame_id, t.child_frame_id): transform_to_matrix(t.transform) for t in estimates[-1].transforms}
+    np.testing.assert_allclose(got[("tool0", "marker")], X_TRUE, atol=1e-6)
+    np.testing.assert_allclose(got[("base_link", "tracker")], Y_TRUE, atol=1e-6)
