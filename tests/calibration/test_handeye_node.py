@@ -138,29 +138,32 @@ def test_a_missing_calibration_file_is_one_error_line(tmp_path):
     assert err.startswith("error: calibration_file") and "Traceback" not in err
 
 
-def test_samples_on_the_service_and_topic_triggers_give_the_exact_answer():
-    """auto_sample off: a pair of noise-free PoseStampeds per pose, then ~/take_sample or ~/trigger; the estimate
-    on ~/estimate equals the truth the poses were made from."""
+@pytest.mark.parametrize("robot_source", ["pose", "tf"])
+def test_samples_on_the_service_and_topic_triggers_give_the_exact_answer(robot_source):
+    """auto_sample off: a noise-free robot pose (PoseStamped, or base_link -> tool0 on /tf) and sensor pose per
+    station, then ~/take_sample or ~/trigger; the estimate on ~/estimate equals the truth they were made from."""
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from std_msgs.msg import Empty
     from std_srvs.srv import Trigger
     from tf2_msgs.msg import TFMessage
 
-    from rbot_msgs_py.geometry import matrix_to_pose_stamped, transform_to_matrix
-    from rbot_msgs_py.node_utils import LATCHED_QOS
+    from rbot_msgs_py.geometry import matrix_to_pose_stamped, matrix_to_transform_stamped, transform_to_matrix
+    from rbot_msgs_py.node_utils import LATCHED_QOS, TF_QOS
 
     from .test_handeye import X_TRUE, Y_TRUE, _poses
 
     A = _poses(np.random.default_rng(22), 8)
     B = se3.inverse(Y_TRUE) @ A @ X_TRUE
-    argv = _node("rbot_calibration.nodes.handeye_node", "-p", "auto_sample:=false", "-p", "min_samples:=4")
+    argv = _node("rbot_calibration.nodes.handeye_node", "-p", "auto_sample:=false", "-p", "min_samples:=4",
+                 "-p", f"robot_source:={robot_source}")
     with running(argv, ready="handeye_node ready"):
         ctx = rclpy.Context()
         rclpy.init(context=ctx)
         try:
             node = rclpy.create_node("trigger_probe", context=ctx)
-            robot = node.create_publisher(PoseStamped, "/handeye_node/robot_pose", 10)
+            robot = node.create_publisher(PoseStamped, "/handeye_node/robot_pose", 10) if robot_source == "pose" \
+                else node.create_publisher(TFMessage, "/tf", TF_QOS)
             sensor = node.create_publisher(PoseStamped, "/handeye_node/sensor_pose", 10)
             trigger = node.create_publisher(Empty, "/handeye_node/trigger", 10)
             take = node.create_client(Trigger, "/handeye_node/take_sample")
@@ -176,7 +179,9 @@ def test_samples_on_the_service_and_topic_triggers_give_the_exact_answer():
                 ex.spin_once(timeout_sec=0.05)
             for k, (a, b) in enumerate(zip(A, B)):
                 stamp = (k + 1) * 10**9
-                robot.publish(matrix_to_pose_stamped(a, "base_link", stamp))
+                robot.publish(matrix_to_pose_stamped(a, "base_link", stamp) if robot_source == "pose" else
+                              TFMessage(transforms=[matrix_to_transform_stamped(a, "base_link", "tool0", stamp)]))
+                time.sleep(0.1)
                 sensor.publish(matrix_to_pose_stamped(b, "tracker", stamp))
                 time.sleep(0.3)
                 if k % 2:
