@@ -17,7 +17,7 @@ import time
 import numpy as np
 import yaml
 
-from rbot_bag.testing import NodeProcess, bag_cli
+from rbot_bag.testing import NodeProcess, bag_cli, call_trigger
 from rbot_calibration import calibrate
 from rbot_calibration.bag_samples import samples_from_bag
 from rbot_kinematics import se3
@@ -32,26 +32,10 @@ class CalibrationDemoError(RuntimeError):
 
 
 def _trigger(service: str) -> str:
-    import rclpy
-    from std_srvs.srv import Trigger
-
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
-        node = rclpy.create_node("demo_calibration_client", context=ctx)
-        client = node.create_client(Trigger, service)
-        if not client.wait_for_service(timeout_sec=20.0):
-            raise CalibrationDemoError(f"{service} is not offered")
-        executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
-        executor.add_node(node)
-        future = client.call_async(Trigger.Request())
-        executor.spin_until_future_complete(future, timeout_sec=60.0)
-        resp = future.result()
-        if resp is None or not resp.success:
-            raise CalibrationDemoError(f"{service}: {resp.message if resp else 'no answer'}")
-        return resp.message
-    finally:
-        rclpy.try_shutdown(context=ctx)
+    resp = call_trigger(service)
+    if resp is None or not resp.success:
+        raise CalibrationDemoError(f"{service}: {resp.message if resp else 'no answer'}")
+    return resp.message
 
 
 def _run_nodes(result: pathlib.Path) -> str:

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import yaml
 
-from rbot_bag.testing import NodeProcess, bag_cli, running
+from rbot_bag.testing import NodeProcess, bag_cli, call_trigger, running
 from rbot_kinematics import se3
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags"
@@ -27,28 +27,11 @@ def _node(module: str, *ros_args: str) -> list[str]:
     return [sys.executable, "-m", module, "--ros-args", *ros_args]
 
 
-def _call(service: str, timeout: float = 60.0) -> str:
-    """Call a std_srvs/Trigger service from a context of our own; returns its message (raises on failure)."""
-    import rclpy
-    from std_srvs.srv import Trigger
-
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
-        node = rclpy.create_node("handeye_test_client", context=ctx)
-        client = node.create_client(Trigger, service)
-        if not client.wait_for_service(timeout_sec=20.0):
-            raise TimeoutError(f"{service} not offered")
-        future = client.call_async(Trigger.Request())
-        executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
-        executor.add_node(node)
-        executor.spin_until_future_complete(future, timeout_sec=timeout)
-        resp = future.result()
-        if resp is None or not resp.success:
-            raise AssertionError(f"{service} failed: {resp}")
-        return resp.message
-    finally:
-        rclpy.try_shutdown(context=ctx)
+def _call(service: str) -> str:
+    resp = call_trigger(service)
+    if resp is None or not resp.success:
+        raise AssertionError(f"{service} failed: {resp}")
+    return resp.message
 
 
 def test_replayed_calibration_recovers_the_truth(tmp_path):

@@ -371,3 +371,25 @@ def receive_times_ns(items: Sequence[tuple[int, Any]]) -> np.ndarray:
 def header_stamps_ns(items: Sequence[tuple[int, Any]]) -> np.ndarray:
     """``(N,) int64`` ``header.stamp`` of each collected message, in ns."""
     return np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in items], dtype=np.int64)
+
+
+def call_trigger(service: str, timeout: float = 60.0) -> Any:
+    """Call a std_srvs/Trigger service from an rclpy context of its own; returns the response (None if no
+    answer came within ``timeout``). Raises TimeoutError when the service is not offered within 20 s."""
+    import rclpy
+    from std_srvs.srv import Trigger
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("rbot_trigger_client", context=context)
+        client = node.create_client(Trigger, service)
+        if not client.wait_for_service(timeout_sec=20.0):
+            raise TimeoutError(f"{service} is not offered")
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        future = client.call_async(Trigger.Request())
+        executor.spin_until_future_complete(future, timeout_sec=timeout)
+        return future.result()
+    finally:
+        rclpy.try_shutdown(context=context)
