@@ -284,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--target", required=True, help="target points (PCD / PLY / CSV) or mesh (STL / OBJ / PLY)")
     i.add_argument("--method", choices=("point_to_point", "point_to_plane"), default="point_to_point")
     i.add_argument("--max-correspondence-distance", type=_positive_float, default=None, metavar="D",
-                   help="ignore matches farther than D ('inf': no limit; default: derived from the data, 10 median "
+                   help="ignore matches farther than D ('inf': no limit; default: derived from the data, 20 median "
                         "point spacings of the target, rbot_registration.spacing)")
     i.add_argument("--max-iterations", type=int, default=50, metavar="N")
     i.add_argument("--tolerance", type=_nonneg_float, default=1e-12, metavar="TAU",

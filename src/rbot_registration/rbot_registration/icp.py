@@ -31,7 +31,7 @@ method); the Gauss–Newton ``hessian`` of the point-to-surface cost, its ``cova
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -48,6 +48,7 @@ from .preprocess import remove_nonfinite, voxel_downsample
 from .quality import quality
 from .settings import KERNELS, METHODS, IcpSettings
 from .solvers import gauss_newton_step, kabsch_step, mean_rows
+from .spacing import derived_max_correspondence_distance
 from .target import Target, prepare_target, readonly
 
 __all__ = ["IcpSettings", "IcpIteration", "IcpResult", "Target", "prepare_target", "icp", "METHODS", "KERNELS"]
@@ -87,6 +88,8 @@ class IcpResult:
             ones, listed in ``degeneracy``, get zero, not infinite, variance: read them there).
         degeneracy: classification of ``hessian`` (RBOT101 ch. 2).
         sigma2: ``σ²``, the residual variance per degree of freedom (m²).
+        max_correspondence_distance: the gate the matches were held to (metres), derived from the data when the
+            settings said ``None``.
     """
 
     T_target_source: np.ndarray
@@ -102,6 +105,7 @@ class IcpResult:
     covariance: np.ndarray
     degeneracy: DegeneracyReport
     sigma2: float
+    max_correspondence_distance: float = math.inf  # the gate used (derived when the settings said None)
 
 
 def icp(source, target, settings: IcpSettings = IcpSettings(), init=np.eye(4),
@@ -186,6 +190,9 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
     T = _check_init(init)
     src = _prepare_source(source, settings)
     tgt = target if isinstance(target, Target) else prepare_target(target, settings=settings)
+    if settings.max_correspondence_distance is None:
+        gate = derived_max_correspondence_distance(src, tgt.points if tgt.kind == "points" else None, tgt.tree)
+        settings = replace(settings, max_correspondence_distance=gate)
     p2plane = settings.method == "point_to_plane"
     if p2plane and tgt.normals is None:
         raise RegistrationError(
@@ -240,4 +247,5 @@ def _result(T, stop_reason, history, src, P, m, tgt: Target, settings: IcpSettin
         covariance=readonly(q.covariance),
         degeneracy=q.report,
         sigma2=q.sigma2,
+        max_correspondence_distance=float(settings.max_correspondence_distance),
     )

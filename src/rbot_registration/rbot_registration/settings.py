@@ -19,7 +19,9 @@ class IcpSettings:
     Attributes:
         method: ``"point_to_point"`` (Besl–McKay) or ``"point_to_plane"`` (needs target normals; estimated
             by kd-tree PCA when the target has none).
-        max_correspondence_distance: matches farther than this (metres) are ignored; ``inf`` keeps all.
+        max_correspondence_distance: matches farther than this (metres) are ignored; ``inf`` keeps all; ``None``
+            derives it from the data at each call (:mod:`rbot_registration.spacing`: 20 median point spacings),
+            the default of icp_node and ``rbot-register icp``.
         max_iterations: at most this many updates (>= 1).
         tolerance: RBOT101's ``τ``: stop when the mean-square residual changes by less than this (m²); 0 = off.
         transform_epsilon: stop when the update's twist norm ``|[ω; v]|`` is below this (rad, m); 0 = off.
@@ -34,7 +36,7 @@ class IcpSettings:
     """
 
     method: str = "point_to_point"
-    max_correspondence_distance: float = math.inf
+    max_correspondence_distance: float | None = math.inf
     max_iterations: int = 50
     tolerance: float = 1e-12
     transform_epsilon: float = 1e-6
@@ -51,8 +53,9 @@ class IcpSettings:
         if self.method not in METHODS:
             raise RegistrationError(f"method must be one of {METHODS}, got {self.method!r}")
         d = self.max_correspondence_distance
-        if not (isinstance(d, (int, float)) and not math.isnan(d) and d > 0):
-            raise RegistrationError(f"max_correspondence_distance must be > 0 metres (inf allowed), got {d!r}")
+        if d is not None and not (isinstance(d, (int, float)) and not math.isnan(d) and d > 0):
+            raise RegistrationError(f"max_correspondence_distance must be > 0 metres (inf allowed) or None "
+                                    f"(derived), got {d!r}")
         if isinstance(self.max_iterations, bool) or int(self.max_iterations) != self.max_iterations \
                 or self.max_iterations < 1:
             raise RegistrationError(f"max_iterations must be an integer >= 1, got {self.max_iterations!r}")

@@ -1,0 +1,161 @@
+"""ICP accuracy against truth on simulated depth frames (rbot_sim: ray-cast table scene, Kinect noise model),
+honesty of the covariance the core reports, the data-derived correspondence distance, and the accuracy helpers
+against references we did not write (scipy's matrix exponential, χ² from scipy.stats).
+
+The frames are rendered in this process (no DDS): 48 viewpoints along and around the simulator's camera path,
+each with its own noise draw, each registered from the truth moved by 3° and 3 cm.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+from scipy.spatial.transform import Rotation
+
+from rbot_msgs_py.data import data_file
+from rbot_msgs_py.files import read_points, structured_to_xyz
+from rbot_registration import spacing
+from rbot_registration.accuracy import (
+    angle_mm,
+    chi2_bound,
+    coverage,
+    cycle_error,
+    forward_backward_error,
+    mahalanobis2,
+    pose_error,
+)
+from rbot_registration.icp import IcpSettings, icp, prepare_target
+from rbot_sim.depth_camera import frame_rng
+from rbot_sim.scene import sample_model
+from rbot_sim.sim_depth import MODEL_SEED, MODEL_SPACING, SimulatedDepth
+
+pytestmark = pytest.mark.slow
+
+N_FRAMES = 48
+
+
+def _hat(xi: np.ndarray) -> np.ndarray:
+    w, v = xi[:3], xi[3:]
+    X = np.zeros((4, 4))
+    X[:3, :3] = [[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]
+    X[:3, 3] = v
+    return X
+
+
+def _off(T: np.ndarray, deg: float = 3.0, cm: float = 3.0) -> np.ndarray:
+    S = np.eye(4)
+    S[:3, :3] = Rotation.from_rotvec(np.radians(deg) * np.array([1.0, -2.0, 2.0]) / 3.0).as_matrix() @ T[:3, :3]
+    S[:3, 3] = T[:3, 3] + np.array([2.0, -2.0, 1.0]) / 3.0 * cm / 100.0
+    return S
+
+
+@pytest.fixture(scope="module")
+def scene():
+    sim = SimulatedDepth(seed=21, decimation=4)
+    points, normals = sample_model(sim.mesh, MODEL_SPACING, MODEL_SEED)
+    target = prepare_target(points, normals, IcpSettings(method="point_to_plane"))
+    return sim, target
+
+
+def _scan(sim: SimulatedDepth, T: np.ndarray, index: int) -> np.ndarray:
+    xyz = sim.camera.render(T, frame_rng(sim.seed, index)).points.reshape(-1, 3).astype(np.float64)
+    return xyz[np.isfinite(xyz).all(axis=1)]
+
+
+@pytest.fixture(scope="module")
+def runs(scene):
+    sim, target = scene
+    settings = IcpSettings(method="point_to_plane", max_correspondence_distance=None)
+    out = []
+    for k in range(N_FRAMES):
+        T = sim.path.at(0.66 * k)  # the azimuth sweeps ~190° over the frames
+        out.append((T, icp(_scan(sim, T, k), target, settings, _off(T))))
+    return out
+
+
+def test_error_against_truth_is_small(runs) -> None:
+    errors = np.array([angle_mm(r.T_target_source @ np.linalg.inv(T)) for T, r in runs])
+    deg95, mm95 = np.percentile(errors, 95, axis=0)
+    assert deg95 < 0.05 and mm95 < 0.5, (deg95, mm95)
+    assert all(r.fitness > 0.95 for _, r in runs)
+    # A few frames end at max_iterations while their matches flip between neighbours (the default tolerance is
+    # 1e-12 m²), already accurate; most stop by the tolerance or transform_epsilon test.
+    assert np.mean([r.converged for _, r in runs]) >= 0.9
+
+
+def test_covariance_is_honest_about_99_percent_inside_its_ellipsoid(runs) -> None:
+    errors = [pose_error(r.T_target_source, T) for T, r in runs]
+    covs = [r.covariance for _, r in runs]
+    inside = coverage(errors, covs, 0.99)
+    # Measured: 45 of these 48 frames (94 %) inside the 99 % ellipsoid, median d² 7.8 against χ²(6)'s 5.35: the
+    # core's σ²H⁻¹ is ~20 % small in σ here, mostly from a bias the sampled model leaves at the scene's edges
+    # (a scan point matched to a sample on the neighbouring face). Held at >= 90 %, so a covariance that lost
+    # its σ² or its dof (several times too small) fails.
+    assert inside >= 0.9, inside
+    # ... and not inflated: χ²(6) has median 5.35; a covariance 4x too large would put it near 1.3.
+    d2 = np.array([mahalanobis2(x, c) for x, c in zip(errors, covs)])
+    assert 3.0 < np.median(d2) < 12.0, np.median(d2)
+
+
+def test_derived_gate_is_twenty_model_spacings_and_locked_frames_pass_the_lost_rule(scene, runs) -> None:
+    _, target = scene
+    gate = runs[0][1].max_correspondence_distance
+    assert gate == pytest.approx(20 * spacing.median_spacing(target.points), rel=1e-12)
+    # The spacing against scipy's tree on another sample of the same points.
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(target.points).query(target.points[::97], k=2)
+    assert 0.9 < spacing.median_spacing(target.points) / np.median(d[:, 1]) < 1.1
+    for _, r in runs:
+        assert not spacing.lost_reasons(r.fitness, r.inlier_rmse, r.max_correspondence_distance, 0.3), r.fitness
+
+
+def test_a_frame_of_another_scene_is_lost(scene) -> None:
+    """The real office scan (kinect_seq_0, decimated like the depth bag) against the table model, started at
+    several camera poses: with the derived gate it is never a locked-on result (not converged, or the lost rule
+    fires on its fitness or RMSE); with no gate the same frame would score a perfect fitness."""
+    sim, target = scene
+    office = structured_to_xyz(read_points(data_file("kinect_seq_0.pcd"))[::4, ::4])[0]
+    settings = IcpSettings(method="point_to_plane", max_correspondence_distance=None)
+    for k in range(0, 48, 6):
+        r = icp(office, target, settings, sim.path.at(0.66 * k))
+        lost = spacing.lost_reasons(r.fitness, r.inlier_rmse, r.max_correspondence_distance, 0.3)
+        assert lost or not r.converged, (k, r.fitness, r.inlier_rmse / r.max_correspondence_distance)
+        assert r.inlier_rmse > 0.25 * r.max_correspondence_distance or r.fitness < 0.3
+    r = icp(office, target, IcpSettings(method="point_to_plane", max_iterations=5), sim.path.at(0.0))
+    assert r.fitness == 1.0
+
+
+def test_pose_error_inverts_the_left_perturbation_of_scipys_expm() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        xi = rng.normal(0, [0.05, 0.05, 0.05, 0.02, 0.02, 0.02])
+        T_true = expm(_hat(rng.normal(0, 1.0, 6)))
+        np.testing.assert_allclose(pose_error(expm(_hat(xi)) @ T_true, T_true), xi, atol=1e-10)
+
+
+def test_mahalanobis_and_chi2_bound_against_sampling() -> None:
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(6, 6))
+    cov = A @ A.T * 1e-6 + np.eye(6) * 1e-8
+    samples = rng.multivariate_normal(np.zeros(6), cov, size=4000)
+    d2 = np.array([mahalanobis2(x, cov) for x in samples])
+    assert abs(np.mean(d2 <= chi2_bound(0.99)) - 0.99) < 0.006
+    assert chi2_bound(0.99) == pytest.approx(16.812, abs=1e-3)  # tables of χ²(6)
+
+
+def test_cycle_and_forward_backward_errors() -> None:
+    R = Rotation.from_rotvec([0.0, 0.0, math.radians(0.5)]).as_matrix()
+    T_1_0, T_2_1 = np.eye(4), np.eye(4)
+    T_1_0[:3, 3] = [0.1, 0.0, 0.0]
+    T_2_1[:3, :3] = R
+    T_0_2 = np.linalg.inv(T_2_1 @ T_1_0)
+    assert cycle_error(T_1_0, T_2_1, T_0_2) == pytest.approx((0.0, 0.0), abs=1e-9)
+    bad = T_0_2.copy()
+    bad[:3, 3] += [0.0, 0.002, 0.0]
+    deg, mm = cycle_error(T_1_0, T_2_1, bad)
+    assert deg == pytest.approx(0.0, abs=1e-9) and mm == pytest.approx(2.0, rel=1e-9)
+    deg, mm = forward_backward_error(T_2_1, np.linalg.inv(T_2_1) @ expm(_hat(np.r_[0, 0.001, 0, 0, 0, 0])))
+    assert deg == pytest.approx(math.degrees(0.001), rel=1e-6) and mm < 1e-9
