@@ -31,9 +31,10 @@ import time
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
 from rclpy.node import Node
-from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 
+from rbot_kinematics.rotations import matrix_from_rpy
+from rbot_kinematics.se3 import check_rigid
 from rbot_msgs_py.geometry import matrix_to_transform_stamped
 from rbot_msgs_py.node_utils import (
     LATCHED_QOS,
@@ -70,15 +71,11 @@ def initial_guess_matrix(values) -> np.ndarray:
         raise ValueError(f"initial_guess must be finite, got {v.tolist()}")
     if v.size == 6:
         T = np.eye(4)
-        T[:3, :3] = Rotation.from_euler("xyz", v[3:]).as_matrix()  # lower case: extrinsic x, y, z
+        T[:3, :3] = matrix_from_rpy(v[3:])
         T[:3, 3] = v[:3]
         return T
     if v.size == 16:
-        T = v.reshape(4, 4)
-        R = T[:3, :3]
-        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0 or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-9:
-            raise ValueError("initial_guess (16 values, row-major) is not a rigid transform")
-        return T
+        return check_rigid(v.reshape(4, 4), name="initial_guess (16 values, row-major)")  # NotRigidError: a ValueError
     raise ValueError(f"initial_guess needs 16 values (4x4 row-major) or 6 (x y z roll pitch yaw), got {v.size}")
 
 
