@@ -4,10 +4,10 @@
                                                [--icp-seconds 10] [--skip-fk] [--skip-icp]
 
 fk      fk_node (the shipped UR5e URDF as model_path, ignore_timestamp: every JointState goes to /tf) fed
-        JointState at 1 kHz for 10 s by a paced thread here, with /tf on (this process subscribes to /tf and to
-        ~/ee_pose, so the node computes and sends both); latency = the output's DDS receive time here minus the
-        JointState's header stamp (both this host's system clock), for ~/ee_pose and for /tf. Reports p50/p99/max
-        and lost messages (the run fails if any JointState goes unanswered on either).
+        JointState at 1 kHz for 10 s by a paced thread here, with /tf on (this process subscribes to ~/ee_pose,
+        a tf listener process of its own to /tf, so the node computes and sends both); latency = the output's DDS
+        receive time minus the JointState's header stamp (both this host's system clock), for both outputs.
+        Reports p50/p99/max and lost messages (the run fails if any JointState goes unanswered on either).
         Peers: a bare rclpy relay node (JointState in, PoseStamped with the same header out, no maths), the floor
         that DDS + rclpy put under any Python node (ratio = fk_node / relay, relay and fk_node alternate
         --fk-rounds times); and, with no ROS at all, a loop in a process of its own that wakes on the same 1 kHz
@@ -28,6 +28,7 @@ The machine is shared (2 cores, several engineers): the 1-min load average is pr
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import pathlib
 import sys
@@ -74,6 +75,30 @@ try:
     rclpy.spin(n)
 except BaseException:
     pass
+"""
+
+
+# A tf listener of its own (as RViz or a tf2 buffer would be): it records each /tf message's stamp and DDS
+# receive time and prints them as JSON when stopped. Receiving /tf in the benchmark's own process would make its
+# single Python receiver the bottleneck (two outputs at 1 kHz against the relay's one).
+TF_LISTENER = """
+import json, signal, sys, time
+import rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from tf2_msgs.msg import TFMessage
+rclpy.init()
+n = rclpy.create_node("bench_tf_listener")
+rec = []
+def cb(m, info):
+    st = m.transforms[0].header.stamp
+    rec.append((st.sec * 10**9 + st.nanosec, info.get("received_timestamp") or time.time_ns()))
+n.create_subscription(TFMessage, "/tf", cb, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+print("ready", flush=True)
+try:
+    rclpy.spin(n)
+except BaseException:
+    pass
+print("RECORDS " + json.dumps(rec), flush=True)
 """
 
 
@@ -156,14 +181,18 @@ def paced_publish(pub, make, rate: float, seconds: float) -> int:
 
 
 def fk_run(rx: Receiver, pub, make, label: str, argv: list[str], topics: dict, seconds: float,
-           rate: float) -> dict[str, tuple[float, float, float, int]]:
-    """Start one node, feed it ``rate`` Hz for ``seconds``; per output topic (p50, p99, max ms, lost)."""
+           rate: float, tf_listener: bool = False) -> dict[str, tuple[float, float, float, int]]:
+    """Start one node, feed it ``rate`` Hz for ``seconds``; per output topic (p50, p99, max ms, lost).
+    ``tf_listener``: /tf is received by a listener process of its own (TF_LISTENER)."""
     recs = {t: rx.listen(cls, t) for t, cls in topics.items()}
+    listener = NodeProcess([sys.executable, "-c", TF_LISTENER], name="tf listener").start() if tf_listener else None
     proc = NodeProcess(argv, name=label).start()
     try:
         proc.wait_for_output(r"ready", 30)
-        wait(lambda: pub.get_subscription_count() >= 1 and all(rx.node.count_publishers(t) >= 1 for t in topics),
-             20, label)
+        if listener is not None:
+            listener.wait_for_output(r"ready", 30)
+        wait(lambda: pub.get_subscription_count() >= 1 and all(rx.node.count_publishers(t) >= 1 for t in topics)
+             and (listener is None or rx.node.count_subscribers("/tf") >= 1), 20, label)
         time.sleep(1.0)  # discovery both ways
         paced_publish(pub, make, 50, 0.5)  # warm-up (not counted)
         time.sleep(0.5)
@@ -174,6 +203,11 @@ def fk_run(rx: Receiver, pub, make, label: str, argv: list[str], topics: dict, s
         time.sleep(1.0)
     finally:
         proc.stop(10)
+        if listener is not None:
+            listener.stop(10)
+    if listener is not None:
+        line = [ln for ln in listener.stdout_text().splitlines() if ln.startswith("RECORDS ")]
+        recs["/tf"] = [tuple(r) for r in json.loads(line[-1][8:])] if line else []
     out = {}
     for topic, rec in recs.items():
         got = [(s, r) for s, r in rec if s >= t0]
@@ -250,12 +284,12 @@ def bench_fk(rx: Receiver, seconds: float, rate: float, rounds: int = 1) -> bool
     relay_argv = [sys.executable, "-c", RELAY]
     fk_argv = [sys.executable, "-m", "rbot_kinematics.nodes.fk_node", "--ros-args", "-p",
                f"model_path:={data_path('ur5e.urdf')}", "-p", "ignore_timestamp:=true"]
-    fk_topics = {"/fk_node/ee_pose": PoseStamped, "/tf": TFMessage}
+    fk_topics = {"/fk_node/ee_pose": PoseStamped}
     ok = True
     for r in range(rounds):
         relay = fk_run(rx, pub, make, "relay peer", relay_argv, {"/relay_peer/ee_pose": PoseStamped}, seconds, rate)
         p50, p99 = relay["/relay_peer/ee_pose"][:2]
-        fk = fk_run(rx, pub, make, "fk_node", fk_argv, fk_topics, seconds, rate)
+        fk = fk_run(rx, pub, make, "fk_node", fk_argv, fk_topics, seconds, rate, tf_listener=True)
         for topic, (f50, f99, _, lost) in fk.items():
             met = f99 <= 1.3 * p99 and f50 <= 1.25 * p50 and lost == 0
             print(f"  round {r + 1}: ratio fk_node {topic} / relay: p50 {f50 / p50:.2f}x, p99 {f99 / p99:.2f}x; "
@@ -410,8 +444,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--peer", nargs="+", help=argparse.SUPPRESS)  # internal: run one no-ROS peer, print JSON
     args = ap.parse_args(argv)
     if args.peer:
-        import json
-
         kind, *rest = args.peer
         print(json.dumps(floor_loop(float(rest[0]), float(rest[1])) if kind == "floor"
                          else icp_alone(pathlib.Path(rest[0]), float(rest[1]))))

@@ -45,6 +45,7 @@ import time
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -121,13 +122,16 @@ class FkNode(Node):
         self._published = 0
         self._tf_rate = (p.value("publish_frequency"), p.value("ignore_timestamp"))  # read per JointState
         depth = p.value("qos_depth")
-        self._pub_tf = self.create_publisher(TFMessage, "/tf", TF_QOS)
-        self._pub_static = self.create_publisher(TFMessage, "/tf_static", TF_STATIC_PUB_QOS)
-        self._pub_desc = self.create_publisher(String, "robot_description", LATCHED_QOS)
-        self._pub_pose = self.create_publisher(PoseStamped, "~/ee_pose", depth)
-        self._pub_links = self.create_publisher(TFMessage, "~/link_poses", depth)
-        self._pub_twist = self.create_publisher(TwistStamped, "~/ee_twist", depth)
-        self._pub_jac = self.create_publisher(Float64MultiArray, "~/jacobian", depth)
+        # No QoS event handlers on the outputs: each is one more entity that rclpy's executor walks for every
+        # JointState, and a subscriber with incompatible QoS is reported on its own side.
+        quiet = {"event_callbacks": PublisherEventCallbacks(use_default_callbacks=False)}
+        self._pub_tf = self.create_publisher(TFMessage, "/tf", TF_QOS, **quiet)
+        self._pub_static = self.create_publisher(TFMessage, "/tf_static", TF_STATIC_PUB_QOS, **quiet)
+        self._pub_desc = self.create_publisher(String, "robot_description", LATCHED_QOS, **quiet)
+        self._pub_pose = self.create_publisher(PoseStamped, "~/ee_pose", depth, **quiet)
+        self._pub_links = self.create_publisher(TFMessage, "~/link_poses", depth, **quiet)
+        self._pub_twist = self.create_publisher(TwistStamped, "~/ee_twist", depth, **quiet)
+        self._pub_jac = self.create_publisher(Float64MultiArray, "~/jacobian", depth, **quiet)
         self._diag = Diagnostics(self, "forward kinematics")
         try:
             self._set_robot(self._build({}))

@@ -17,7 +17,8 @@ from rbot_kinematics.nodes.fk_outputs import (
     check_description,
     ee_pose,
 )
-from rbot_kinematics.tree import TreeModel, tree_from_urdf
+from rbot_kinematics.poe import fk_all, jacobian_body, jacobian_space
+from rbot_kinematics.tree import TreeModel, local_transforms, tree_from_urdf
 from rbot_kinematics.urdf import model_from_urdf_string, read_urdf_text
 
 __all__ = ["Robot", "build_robot"]
@@ -52,6 +53,18 @@ def _chain_of(urdf: str, base: str, tip: str) -> tuple[RobotModel | None, str]:
     return chain, ""
 
 
+def _warm(tree: TreeModel | None, chain: RobotModel | None) -> None:
+    """Run each core path once, so that compiling its loops (numba, the first call in a process, cached on disk
+    after) happens while the model loads, not under the first JointStates."""
+    if tree is not None and tree.variables:
+        local_transforms(tree, np.zeros(len(tree.variables)))
+    if chain is not None:
+        q = np.zeros(chain.n_joints)
+        fk_all(chain, q)
+        jacobian_body(chain, q)
+        jacobian_space(chain, q)
+
+
 def build_robot(urdf: str, model_path: str, base: str, tip: str, prefix: str, max_bytes: int,
                 republish: bool) -> Robot | None:
     """The robot from the first source given (URDF text, then ``model_path``), or None when there is none."""
@@ -69,6 +82,7 @@ def build_robot(urdf: str, model_path: str, base: str, tip: str, prefix: str, ma
         names = chain.joint_names
     else:
         return None
+    _warm(tree, chain)
     index = {n: i for i, n in enumerate(names)}
     return Robot(
         tree=tree, chain=chain, names=names, index=index, urdf=urdf if republish else "", note=note,
