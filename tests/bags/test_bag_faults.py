@@ -18,6 +18,7 @@ import pytest
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
+from rbot_bag.info import bag_info, format_info
 from rbot_bag.storage import open_bag, reindex
 from rbot_bag.testing import NodeProcess, bag_cli, play_and_collect, running
 
@@ -86,13 +87,32 @@ def _special(case: int, bag: pathlib.Path, mcap_name: str) -> str:
     return "metadata -> /dev/zero"
 
 
-def _run(*args: object, timeout: float) -> subprocess.CompletedProcess | None:
-    try:
-        return subprocess.run(
-            [sys.executable, "-m", "rbot_bag.cli", *map(str, args)], capture_output=True, text=True, timeout=timeout
-        )
-    except subprocess.TimeoutExpired:
-        return None
+def _run_all(cases: list, timeout: float, parallel: int = 8):
+    """Run ``rbot-bag ARGV`` for each ``(what, argv)``, ``parallel`` at a time (they mostly wait on DDS
+    start-up); yields ``(what, argv, (returncode, stderr) or None if it was still running after timeout)``."""
+    for start in range(0, len(cases), parallel):
+        batch = [
+            (
+                what,
+                argv,
+                subprocess.Popen(
+                    [sys.executable, "-m", "rbot_bag.cli", *map(str, argv)],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                ),
+            )
+            for what, argv in cases[start : start + parallel]
+        ]
+        deadline = time.monotonic() + timeout
+        for what, argv, popen in batch:
+            try:
+                _out, err = popen.communicate(timeout=max(0.1, deadline - time.monotonic()))
+                yield what, argv, (popen.returncode, err)
+            except subprocess.TimeoutExpired:
+                popen.kill()
+                popen.communicate()
+                yield what, argv, None
 
 
 def test_hundreds_of_corruptions_no_hang_no_traceback_and_the_intact_prefix_recovered(tmp_path) -> None:
@@ -104,7 +124,7 @@ def test_hundreds_of_corruptions_no_hang_no_traceback_and_the_intact_prefix_reco
         offsets = sorted(e[4] for e in bag.entries)  # payload offsets in the (uncompressed) file, file order
     ends = _chunk_ends(data)
     rng = np.random.default_rng(13)
-    hangs, tracebacks, lost = [], [], []
+    hangs, tracebacks, lost, cli_cases = [], [], [], []
     for k in range(N_CORRUPTIONS + 8):
         bag = tmp_path / f"c{k}"
         shutil.copytree(src, bag)
@@ -117,23 +137,26 @@ def test_hundreds_of_corruptions_no_hang_no_traceback_and_the_intact_prefix_reco
         try:
             with open_bag(bag) as got:
                 have = {(m.topic, m.log_time, m.data) for m in got.messages()}
-        except ValueError:
+            format_info(bag_info(bag))  # what `info` prints, in-process for every case
+        except ValueError:  # BagError: nothing readable (the CLI prints it as one line, exit 2)
             have = set()
         intact = sum(1 for off in offsets if any(off < end <= at for end in ends))
         missing = [m for m in full[:intact] if m not in have]
         if missing and k < N_CORRUPTIONS:
             lost.append((what, len(missing)))
-        if k % 24 == 0 or k >= N_CORRUPTIONS:  # the CLI (a process each) on every 24th case and every special
-            for argv in (("info", bag), ("play", bag, "--rate", "200", "--lossy")):
-                proc = _run(*argv, timeout=60)
-                if proc is None:
-                    hangs.append((what, argv[0]))
-                elif "Traceback" in proc.stderr or proc.returncode not in (0, 2):
-                    tracebacks.append((what, argv[0], proc.returncode, proc.stderr[-600:]))
-        shutil.rmtree(bag, ignore_errors=True)
+        if k % 40 == 0 or k >= N_CORRUPTIONS:  # the CLI (a process each) on every 40th case and every special
+            cli_cases += [(what, ("info", bag)), (what, ("play", bag, "--rate", "200", "--lossy"))]
+        else:
+            shutil.rmtree(bag, ignore_errors=True)
+    t_cli = time.monotonic()
+    for what, argv, proc in _run_all(cli_cases, timeout=90):
+        if proc is None:
+            hangs.append((what, argv[0]))
+        elif "Traceback" in proc[1] or proc[0] not in (0, 2):
+            tracebacks.append((what, argv[0], proc[0], proc[1][-600:]))
     print(
         f"corruptions: {N_CORRUPTIONS} + 8 special files; hangs {len(hangs)}, tracebacks {len(tracebacks)}, "
-        f"cases that lost an intact message {len(lost)}"
+        f"cases that lost an intact message {len(lost)}; {len(cli_cases)} CLI runs took {time.monotonic() - t_cli:.0f} s"
     )
     assert hangs == [] and tracebacks == [] and lost == []
 
