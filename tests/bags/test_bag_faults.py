@@ -156,7 +156,8 @@ def test_hundreds_of_corruptions_no_hang_no_traceback_and_the_intact_prefix_reco
             tracebacks.append((what, argv[0], proc[0], proc[1][-600:]))
     print(
         f"corruptions: {N_CORRUPTIONS} + 8 special files; hangs {len(hangs)}, tracebacks {len(tracebacks)}, "
-        f"cases that lost an intact message {len(lost)}; {len(cli_cases)} CLI runs took {time.monotonic() - t_cli:.0f} s"
+        f"cases that lost an intact message {len(lost)}; "
+        f"{len(cli_cases)} CLI runs took {time.monotonic() - t_cli:.0f} s"
     )
     assert hangs == [] and tracebacks == [] and lost == []
 
