@@ -107,7 +107,8 @@ def load() -> str:
 
 
 def pct(a, q) -> float:
-    return float(np.percentile(np.asarray(a), q))
+    a = np.asarray(a)
+    return float(np.percentile(a, q)) if a.size else float("nan")
 
 
 class Receiver:
@@ -212,7 +213,7 @@ def fk_run(rx: Receiver, pub, make, label: str, argv: list[str], topics: dict, s
     for topic, rec in recs.items():
         got = [(s, r) for s, r in rec if s >= t0]
         lat = np.array([(r - s) / 1e6 for s, r in got])
-        out[topic] = (pct(lat, 50), pct(lat, 99), float(lat.max()), sent - len({s for s, _ in got}))
+        out[topic] = (pct(lat, 50), pct(lat, 99), pct(lat, 100), sent - len({s for s, _ in got}))
         print(f"  {label:10s} {topic:18s}: {sent} JointStates at {rate:.0f} Hz, answered {len(got)}, lost "
               f"{out[topic][3]}; latency p50 {out[topic][0]:.3f} ms  p99 {out[topic][1]:.3f} ms  max "
               f"{out[topic][2]:.3f} ms  ({load()})")
