@@ -268,3 +268,42 @@ def test_metadata_naming_a_missing_file_says_so(tmp_path) -> None:
     assert f"metadata.yaml names {mcap.name}, which is missing" in info.recovery_note
     assert "renamed.mcap is not listed in metadata.yaml" in info.recovery_note
     assert info.counts() == bag_info(FIXTURES / "arm").counts()
+
+
+def test_qos_override_file_in_ros2_bag_format_parses_like_rclpy(tmp_path) -> None:
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from rbot_bag.player import PlayOptionError, apply_qos_override, load_qos_overrides
+
+    path = tmp_path / "qos.yaml"
+    path.write_text(
+        "/a:\n  history: keep_all\n  reliability: best_available\n  durability: transient_local\n"
+        "  deadline:\n    sec: 1\n    nsec: 500\n  avoid_ros_namespace_conventions: true\n"
+        "/b:\n  reliability: nonsense\n"
+    )
+    overrides = load_qos_overrides(path)
+    got = apply_qos_override(QoSProfile(depth=3), overrides["/a"])
+    assert got.history == HistoryPolicy.get_from_short_key("keep_all") == HistoryPolicy.KEEP_ALL
+    assert got.reliability == ReliabilityPolicy.BEST_AVAILABLE and got.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert got.deadline == Duration(seconds=1, nanoseconds=500) and got.avoid_ros_namespace_conventions
+    with pytest.raises(PlayOptionError, match="nonsense"):
+        apply_qos_override(QoSProfile(depth=3), overrides["/b"])
+    (tmp_path / "bad.yaml").write_text("- just\n- a list\n")
+    with pytest.raises(PlayOptionError):
+        load_qos_overrides(tmp_path / "bad.yaml")
+
+
+def test_a_kill_right_after_a_split_loses_nothing_written_before_it(tmp_path) -> None:
+    bag = tmp_path / "s"
+    writer = StreamingWriter(bag)
+    writer.open()
+    conn = writer.add_connection("/chatter", "std_msgs/msg/String", typestore=TYPESTORE)
+    sent = payloads(50)
+    for i, data in enumerate(sent):
+        writer.write_message(conn, T0 + i, T0 + i, data)
+    writer.split()
+    writer.abort()  # as a kill -9 between two files: the new file holds only its header and channel records
+    with open_bag(bag) as contents:
+        assert [m.data for m in contents.messages()] == sent and contents.recovery.truncated
+        assert [f.name for f in contents.files] == ["s_0.mcap", "s_1.mcap"]

@@ -66,21 +66,10 @@ class PlaySummary:
         return "\n".join(lines)
 
 
-_POLICIES = {
-    "history": (HistoryPolicy, {"keep_last": HistoryPolicy.KEEP_LAST, "keep_all": HistoryPolicy.KEEP_ALL}),
-    "reliability": (
-        ReliabilityPolicy,
-        {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT},
-    ),
-    "durability": (
-        DurabilityPolicy,
-        {"volatile": DurabilityPolicy.VOLATILE, "transient_local": DurabilityPolicy.TRANSIENT_LOCAL},
-    ),
-    "liveliness": (
-        LivelinessPolicy,
-        {"automatic": LivelinessPolicy.AUTOMATIC, "manual_by_topic": LivelinessPolicy.MANUAL_BY_TOPIC},
-    ),
-}
+# The policy fields of a QoS override; their values are rclpy's short keys (keep_last, best_effort,
+# transient_local, system_default, best_available, ...), parsed with rclpy's own get_from_short_key, as ros2 bag does.
+_POLICIES = {"history": HistoryPolicy, "reliability": ReliabilityPolicy, "durability": DurabilityPolicy,
+             "liveliness": LivelinessPolicy}
 
 
 def publisher_qos(
@@ -112,10 +101,11 @@ def apply_qos_override(profile: QoSProfile, override: Mapping[str, Any] | None) 
         if key == "depth":
             profile.depth = int(value)
         elif key in _POLICIES:
-            names = _POLICIES[key][1]
-            if str(value).lower() not in names:
-                raise PlayOptionError(f"QoS override {key}: {value!r} is not one of {sorted(names)}")
-            setattr(profile, key, names[str(value).lower()])
+            policy = _POLICIES[key]
+            try:
+                setattr(profile, key, policy.get_from_short_key(str(value)))
+            except KeyError:
+                raise PlayOptionError(f"QoS override {key}: {value!r} is not one of {policy.short_keys()}") from None
         elif key == "avoid_ros_namespace_conventions":
             profile.avoid_ros_namespace_conventions = bool(value)
         elif key in ("deadline", "lifespan", "liveliness_lease_duration"):
