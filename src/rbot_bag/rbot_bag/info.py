@@ -74,7 +74,7 @@ def bag_info(path: pathlib.Path | str) -> BagInfo:
 
 def _stamp(ns: int) -> str:
     when = datetime.datetime.fromtimestamp(ns / 1e9, tz=datetime.timezone.utc)
-    return f"{when:%Y-%m-%d %H:%M:%S.%f} UTC ({ns / 1e9:.9f})"
+    return f"{when:%Y-%m-%d %H:%M:%S.%f} UTC ({ns // 10**9}.{ns % 10**9:09d})"  # exact: a float has 16 digits
 
 
 def format_info(info: BagInfo) -> str:
