@@ -207,20 +207,18 @@ class _TreePlan:
         self.scale = np.stack([tree.multiplier, tree.offset], axis=1)
         self.n = len(tree.variables)
         self.F = F
+        self.q_shape, self.out_shape, self.out4_shape = (1, self.n), (F, 4, 4), (1, F, 4, 4)
         self.parent = [int(p) for p in tree.parent]
         self.var = np.where(tree.variable_of < 0, self.n, tree.variable_of)  # -1 -> an appended zero column
 
 
-_PLANS: dict[int, tuple[TreeModel, _TreePlan]] = {}
-
-
 def _plan(tree: TreeModel) -> _TreePlan:
-    hit = _PLANS.get(id(tree))
-    if hit is None or hit[0] is not tree:
-        if len(_PLANS) > 64:
-            _PLANS.clear()
-        hit = _PLANS[id(tree)] = (tree, _TreePlan(tree))
-    return hit[1]
+    """The tree's FK plan, built on first use and kept on the (immutable) tree itself."""
+    plan = tree.__dict__.get("_fk_plan")
+    if plan is None:
+        plan = _TreePlan(tree)
+        object.__setattr__(tree, "_fk_plan", plan)
+    return plan
 
 
 def _joint_values(tree: TreeModel, q, plan: _TreePlan) -> np.ndarray:
@@ -276,8 +274,13 @@ def _run(tree: TreeModel, q, kernel, numpy_twin) -> np.ndarray:
     if kernel is None:
         _check_finite(qa)
         return numpy_twin(plan, qa)
-    lead = qa.shape[:-1]
-    out = np.empty(lead + (plan.F, 4, 4))
-    if kernel(qa.reshape((math.prod(lead), plan.n)), plan.packed, out.reshape((-1, plan.F, 4, 4))):
+    if qa.ndim == 1:  # one configuration: the shapes are known, no batch bookkeeping
+        out = np.empty(plan.out_shape)
+        bad = kernel(qa.reshape(plan.q_shape), plan.packed, out.reshape(plan.out4_shape))
+    else:
+        lead = qa.shape[:-1]
+        out = np.empty(lead + plan.out_shape)
+        bad = kernel(qa.reshape((math.prod(lead), plan.n)), plan.packed, out.reshape((-1,) + plan.out_shape))
+    if bad:
         raise JointError("q: contains NaN or inf")
     return out
