@@ -62,7 +62,7 @@ def synthetic_bag(path: pathlib.Path, topic: str, msgtype: str, messages: list[b
     writer.close()
 
 
-def _in_process_player(bag: pathlib.Path):
+def _in_process_player(bag: pathlib.Path, lossy: bool = False):
     import rclpy
     from rclpy.context import Context
     from rclpy.node import Node
@@ -73,37 +73,42 @@ def _in_process_player(bag: pathlib.Path):
     rclpy.init(context=context)
     node = Node("bench_player", context=context)
     contents = open_bag(bag)
-    return context, node, contents, Player(node, contents)
+    return context, node, contents, Player(node, contents, lossy=lossy)
 
 
 def bench_play_fast(tmp: pathlib.Path, n: int) -> None:
+    """--as-fast-as-possible into ``rbot-bag record`` in another process, lossless (KEEP_ALL, the default) and
+    --lossy (KEEP_LAST 100). Lossless throughput is the reader's pace (the publisher waits for acknowledgements);
+    the lossy figure is the player side alone."""
     import rclpy
 
     bag = tmp / "small"
     synthetic_bag(
         bag, "/small", "std_msgs/msg/String", [serialize_message(String(data=f"m{i}")) for i in range(n)], 1000.0
     )
-    rec_dir = tmp / "small_rec"
-    recorder = NodeProcess(bag_cli("record", "-o", rec_dir, "--topics", "/small"), name="recorder").start()
-    context, node, contents, player = _in_process_player(bag)
-    try:
-        player.wait_for_subscribers(1, timeout=60)
-        summary = player.play(as_fast_as_possible=True)
-        time.sleep(2.0)
-    finally:
-        contents.close()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-        recorder.stop(timeout=30)
-    with open_bag(rec_dir) as got:
-        received = got.message_count
-    rate = summary.total / summary.wall_s
-    print(
-        f"play --as-fast-as-possible: {summary.total} std_msgs/String in {summary.wall_s:.3f} s = {rate:,.0f} msg/s "
-        f"(target >= 20,000: {'PASS' if rate >= 20000 else 'FAIL'}); a recorder in another process received "
-        f"{received}/{summary.total} (offered reliable KEEP_LAST 100: publishing faster than the reader "
-        f"acknowledges overwrites samples it has not received; throughput is the player side only)"
-    )
+    for lossy in (False, True):
+        rec_dir = tmp / f"small_rec_{lossy}"
+        recorder = NodeProcess(bag_cli("record", "-o", rec_dir, "--topics", "/small"), name="recorder").start()
+        context, node, contents, player = _in_process_player(bag, lossy=lossy)
+        try:
+            player.wait_for_subscribers(1, timeout=60)
+            summary = player.play(as_fast_as_possible=True)
+            time.sleep(2.0)
+        finally:
+            contents.close()
+            node.destroy_node()
+            rclpy.try_shutdown(context=context)
+            recorder.stop(timeout=30)
+        with open_bag(rec_dir) as got:
+            received = got.message_count
+        rate = summary.total / summary.wall_s
+        how = "--lossy (KEEP_LAST 100)" if lossy else "lossless (KEEP_ALL flow control)"
+        verdict = ("PASS" if rate >= 20000 else "FAIL") if lossy else "n/a: paced by the reader"
+        print(
+            f"play --as-fast-as-possible {how}: {summary.total} std_msgs/String in {summary.wall_s:.3f} s = "
+            f"{rate:,.0f} msg/s (target >= 20,000: {verdict}); rbot-bag record in another process received "
+            f"{received}/{summary.total}"
+        )
 
 
 def _pacing_peer(period_ns: int, n: int, spin_margin_ns: int = 800_000) -> tuple[np.ndarray, float]:
@@ -421,8 +426,9 @@ def main() -> int:
                 bench_play_timing(tmp, args.timing_seconds, hz=hz)
                 print(f"  ({load()})")
             if args.realtime:
-                bench_play_timing(tmp, args.timing_seconds, realtime=args.realtime)
-                print(f"  ({load()})")
+                for hz in (500.0, 1000.0):
+                    bench_play_timing(tmp, args.timing_seconds, realtime=args.realtime, hz=hz)
+                    print(f"  ({load()})")
             fixtures = pathlib.Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "bags"
             bench_read(fixtures / "arm", "fixture arm (small JointState)")
             bench_read_formats(tmp)
