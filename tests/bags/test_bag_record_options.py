@@ -9,10 +9,10 @@ import time
 
 import pytest
 import yaml
+from bag_makers import library_messages
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
-from bag_makers import library_messages
 from rbot_bag.storage import open_bag
 from rbot_bag.testing import NodeProcess, bag_cli, running
 
