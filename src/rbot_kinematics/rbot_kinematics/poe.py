@@ -18,7 +18,6 @@ leading shape ``(..., n)``.
 from __future__ import annotations
 
 import math
-import weakref
 
 import numpy as np
 
@@ -112,14 +111,12 @@ _HAT_SIGN = np.array([0.0, -1.0, 1.0, 1.0, 0.0, -1.0, -1.0, 1.0, 0.0])
 _BLOCK = 256
 
 
-_PLANS: "weakref.WeakKeyDictionary[RobotModel, _Plan]" = weakref.WeakKeyDictionary()
-
-
 def _plan_for(model: RobotModel) -> _Plan:
-    """The cached plan of a model (models are immutable; the cache forgets a model when it is freed)."""
-    plan = _PLANS.get(model)
+    """The plan of a model, built on first use and kept on the (immutable) model itself."""
+    plan = model.__dict__.get("_poe_plan")
     if plan is None:
-        plan = _PLANS[model] = _Plan(model.screw_axes, model.link_frames_home, model.frame_joint_count)
+        plan = _Plan(model.screw_axes, model.link_frames_home, model.frame_joint_count)
+        object.__setattr__(model, "_poe_plan", plan)
     return plan
 
 
@@ -152,11 +149,10 @@ def _compiled(kernel, plan: _Plan, q, tail: tuple[int, ...], *args) -> np.ndarra
     if a.ndim == 0 or a.shape[-1] != plan.n:
         raise JointError(f"q: expected shape (n,) or (N, n) with n = {plan.n} joints, got {a.shape}")
     lead = a.shape[:-1]
-    flat = a.reshape((math.prod(lead), plan.n))
-    out = np.empty((flat.shape[0],) + tail)
-    if kernel(flat, *args, out):
+    out = np.empty(lead + tail)
+    if kernel(a.reshape((math.prod(lead), plan.n)), *args, out.reshape((-1,) + tail)):
         raise JointError("q: contains NaN or inf")
-    return out.reshape(lead + tail)
+    return out
 
 
 def _exponentials(plan: _Plan, q: np.ndarray) -> np.ndarray:
