@@ -14,10 +14,11 @@ and at the solution, the quality figures: :mod:`.quality`. Settings are :class:`
 (:mod:`.settings`); a reusable model is a :class:`Target` (:mod:`.target`).
 
 Stopping (RBOT101's Algorithm 1 prints the test the wrong way round; see docs/ERRATA.md): iterate while the
-mean-square error still drops by more than ``τ`` (Besl & McKay 1992). We stop when ``|d_k − d_{k+1}| < tolerance`` (the absolute value, because a distance gate,
-trimming or a kernel can change which points count, so the error need not fall monotonically), or when the
-update itself is smaller than ``transform_epsilon`` (norm of its twist ``[ω (rad); v (m)]``, as KISS-ICP
-does), or after ``max_iterations`` (then ``converged`` is False).
+mean-square error still drops by more than ``τ`` (Besl & McKay 1992). We stop when
+``|d_k − d_{k+1}| < tolerance`` (the absolute value, because a distance gate, trimming or a kernel can change
+which points count, so the error need not fall monotonically), or when the update itself is smaller than
+``transform_epsilon`` (norm of its twist ``[ω (rad); v (m)]``, as KISS-ICP does), or after ``max_iterations``
+(then ``converged`` is False).
 
 With numba installed, the per-point loops (gathers, point-to-plane rows, normal equations, cross-covariance,
 moving the source) run compiled (:mod:`._kernels`); without it, their numpy twins give the same answer up to
