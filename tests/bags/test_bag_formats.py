@@ -307,3 +307,23 @@ def test_a_kill_right_after_a_split_loses_nothing_written_before_it(tmp_path) ->
     with open_bag(bag) as contents:
         assert [m.data for m in contents.messages()] == sent and contents.recovery.truncated
         assert [f.name for f in contents.files] == ["s_0.mcap", "s_1.mcap"]
+
+
+def test_a_chunk_compression_the_scan_does_not_know_goes_through_the_mcap_library(tmp_path) -> None:
+    from bag_makers import _stream_messages
+
+    path = tmp_path / "odd.mcap"
+    mcap_library_bag(path, compression=CompressionType.LZ4, n=40)
+    raw = bytearray(path.read_bytes())
+    tag = b"\x03\x00\x00\x00lz4"
+    first = raw.find(tag)
+    second = raw.find(tag, first + 1)
+    assert first > 0 and second > first
+    raw[second + 4:second + 7] = b"xz9"  # the second chunk now claims a compression nobody reads
+    path.write_bytes(bytes(raw))
+    with open_bag(path) as bag:
+        got = [(m.topic, m.log_time, m.publish_time, m.sequence, m.data) for m in bag.messages()]
+        report = bag.recovery.report()
+    library = _stream_messages(bytes(raw))
+    assert got == sorted(library, key=lambda m: m[1]) and 0 < len(got) < 80
+    assert "the mcap library stopped" in report, report

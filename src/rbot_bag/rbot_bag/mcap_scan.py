@@ -187,20 +187,24 @@ class Scan:
             raise
 
 
-def library_scan(path: str, sources: list, file_key: int) -> Scan:
+def library_scan(open_file: Any, sources: list, file_key: int) -> Scan:
     """The same index as :class:`Scan`, built with the ``mcap`` library's stream reader (payloads in memory).
 
-    Used where the hand-written scan meets something it does not read; stops where the library stops.
+    ``open_file()`` returns a binary file object of the mcap. Used where the hand-written scan meets something
+    it does not read (a chunk compression it does not know); stops where the library stops.
     """
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Footer, Message, Schema
-    from mcap.stream_reader import StreamReader
-
     scan = Scan(sources, file_key)
+    try:
+        from mcap.exceptions import McapError
+        from mcap.records import Channel, Footer, Message, Schema
+        from mcap.stream_reader import StreamReader
+    except ImportError:
+        scan.stop_reason = "a chunk compression rbot-bag does not read, and the mcap library is not installed"
+        return scan
     payload = bytearray()
     src = len(sources)
     sources.append(payload)  # filled below; bytearray slices are bytes-like, data() copies them out
-    with open(path, "rb") as fh:
+    with open_file() as fh:
         try:
             for record in StreamReader(fh, skip_magic=False, emit_chunks=False).records:
                 if isinstance(record, Message):
@@ -229,7 +233,8 @@ def library_scan(path: str, sources: list, file_key: int) -> Scan:
                 elif isinstance(record, Footer):
                     scan.footer = True
                     break
-        except (McapError, EOFError, ValueError, struct.error, OSError) as exc:
-            scan.stop_reason = f"the mcap library stopped: {type(exc).__name__}: {exc}"
+        except (McapError, EOFError, ValueError, KeyError, struct.error, OSError) as exc:
+            scan.stop_reason = f"the mcap library stopped: {type(exc).__name__}: {str(exc)[:160]}"
+        scan.used = fh.tell()
     sources[src] = bytes(payload)
     return scan
