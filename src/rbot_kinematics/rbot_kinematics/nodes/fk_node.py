@@ -82,6 +82,7 @@ TF_STATIC_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliabi
 UNKNOWN_NAMES_KEPT = 1024  # unknown joint names remembered (warned about once each); beyond, warnings still throttled
 UNKNOWN_WARN_PERIOD_S = 1.0
 UNKNOWN_SHOWN = 8  # names listed in one warning line
+LISTENERS_PERIOD_NS = 20_000_000  # an output's subscribers are counted at most every 20 ms
 
 
 class FkNode(Node):
@@ -132,6 +133,10 @@ class FkNode(Node):
         self._pub_links = self.create_publisher(TFMessage, "~/link_poses", depth, **quiet)
         self._pub_twist = self.create_publisher(TwistStamped, "~/ee_twist", depth, **quiet)
         self._pub_jac = self.create_publisher(Float64MultiArray, "~/jacobian", depth, **quiet)
+        self._outputs = {"tf": self._pub_tf, "pose": self._pub_pose, "links": self._pub_links,
+                         "twist": self._pub_twist, "jac": self._pub_jac}
+        self._listened_at = -LISTENERS_PERIOD_NS
+        self._listening: dict[str, bool] = {}
         self._diag = Diagnostics(self, "forward kinematics")
         try:
             self._set_robot(self._build({}))
@@ -236,8 +241,17 @@ class FkNode(Node):
                 return  # only other robots' joints (another publisher): nothing of ours changed
             self._publish(robot, merger, update, msg)
 
+    def _check_listeners(self) -> None:
+        """Which outputs have subscribers, asked at most every LISTENERS_PERIOD_NS (not 5 queries per JointState)."""
+        now = time.monotonic_ns()
+        if now - self._listened_at < LISTENERS_PERIOD_NS:
+            return
+        self._listened_at = now
+        self._listening = {k: pub.get_subscription_count() > 0 for k, pub in self._outputs.items()}
+
     def _publish(self, robot: Robot, merger: JointStateMerger, update, msg: JointState) -> None:
         """Every output somebody listens to: poses first (ee_pose, link_poses, /tf), then twist and Jacobian."""
+        self._check_listeners()
         q, stamp, out = merger.positions, msg.header.stamp, []
         try:
             q_chain = self._chain_poses(robot, q, stamp, len(msg.velocity) > 0, out) if robot.chain else None
@@ -248,8 +262,7 @@ class FkNode(Node):
                 self._last_tf[tf_index] = update.stamp_ns
             if q_chain is not None:
                 self._publish_velocity(robot.chain, q_chain, merger.velocities[robot.chain_index], stamp,
-                                       self._pub_jac.get_subscription_count() > 0, len(msg.velocity) > 0
-                                       and self._pub_twist.get_subscription_count() > 0)
+                                       self._listening["jac"], len(msg.velocity) > 0 and self._listening["twist"])
         except ValueError as exc:  # KinematicsError, TimeError: never into the executor
             self._diag.reject("forward kinematics", exc, stamp)
 
@@ -290,7 +303,7 @@ class FkNode(Node):
     def _tf_poses(self, robot: Robot, q: np.ndarray, update, out: list) -> list[int] | None:
         """Queue /tf for the joints this JointState named (robot_state_publisher's rule) if somebody listens and
         publish_frequency allows; returns their indices (to note the stamp once sent)."""
-        if self._pub_tf.get_subscription_count() == 0:
+        if not self._listening["tf"]:
             return None
         index = [robot.index[n] for n in update.updated]
         hz, every = self._tf_rate
@@ -308,10 +321,8 @@ class FkNode(Node):
     def _chain_poses(self, robot: Robot, q_all: np.ndarray, stamp: Time, has_velocity: bool,
                      out: list) -> np.ndarray | None:
         """Queue the chain's pose outputs somebody listens to; returns q when the velocity outputs are wanted."""
-        want_pose = self._pub_pose.get_subscription_count() > 0
-        want_links = self._pub_links.get_subscription_count() > 0
-        want_velocity = self._pub_jac.get_subscription_count() > 0 or (
-            has_velocity and self._pub_twist.get_subscription_count() > 0)
+        want_pose, want_links = self._listening["pose"], self._listening["links"]
+        want_velocity = self._listening["jac"] or (has_velocity and self._listening["twist"])
         if not (want_pose or want_links or want_velocity):
             return None  # an output without subscribers is not computed
         chain, q = robot.chain, q_all[robot.chain_index]
