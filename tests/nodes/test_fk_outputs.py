@@ -94,3 +94,20 @@ def test_tree_broadcast_sends_a_joints_frame_and_its_mimic():
     static = broadcast.static_message(Time(sec=2))
     assert [(t.header.frame_id, t.child_frame_id, t.transform.translation.z) for t in static.transforms] == \
         [("x/b", "x/d", 1.0)]
+
+
+def test_floating_and_planar_joints_are_on_neither_tf_topic():
+    urdf = """<robot name="m"><link name="world"/><link name="body"/><link name="slider"/><link name="arm"/>
+      <link name="cam"/>
+      <joint name="free" type="floating"><parent link="world"/><child link="body"/></joint>
+      <joint name="plane" type="planar"><parent link="world"/><child link="slider"/></joint>
+      <joint name="j" type="revolute"><parent link="body"/><child link="arm"/><axis xyz="0 1 0"/></joint>
+      <joint name="mount" type="fixed"><parent link="arm"/><child link="cam"/></joint></robot>"""
+    tree = tree_from_urdf(urdf)
+    broadcast = TreeBroadcast(tree, "")
+    assert tree.variables == ("j",)
+    serialized, T = broadcast.moving(np.array([0.2]), (0,))
+    back = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(serialized.fill(T, Time()), "tf2_msgs/msg/TFMessage")
+    assert [(t.header.frame_id, t.child_frame_id) for t in back.transforms] == [("body", "arm")]
+    assert [(t.header.frame_id, t.child_frame_id) for t in broadcast.static_message(Time()).transforms] == \
+        [("arm", "cam")]
