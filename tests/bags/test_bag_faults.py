@@ -289,3 +289,35 @@ try:
 except KeyboardInterrupt:
     pass
 """
+
+
+def test_corrupted_zstd_chunks_with_crcs_recover_an_exact_prefix(tmp_path) -> None:
+    """Damage inside compressed chunks: a chunk that does not decompress, or whose CRC32 does not match, ends the
+    read there; what was read is exactly the first messages of the undamaged file."""
+    from bag_makers import mcap_library_bag
+    from mcap.writer import CompressionType
+
+    clean = tmp_path / "clean.mcap"
+    mcap_library_bag(clean, compression=CompressionType.ZSTD, n=300)
+    data = clean.read_bytes()
+    with open_bag(clean) as bag:
+        full = [(m.topic, m.log_time, m.data) for m in bag.messages()]
+    rng = np.random.default_rng(7)
+    bad = []
+    for k in range(120):
+        damaged, _at, what = _corrupt(rng, data, k)
+        path = tmp_path / f"z{k}.mcap"
+        path.write_bytes(damaged)
+        try:
+            with open_bag(path) as bag:
+                got = [(m.topic, m.log_time, m.data) for m in bag.messages()]
+        except ValueError:
+            got = []
+        # A flipped opcode can turn an index record into a (garbage) top-level message, which is valid MCAP and
+        # cannot be told from a real one: allow one such stranger per damage, never a lost or altered real one.
+        known = set(full)
+        real = [m for m in got if m in known]
+        if real != full[: len(real)] or len(got) - len(real) > 1:
+            bad.append(what)
+        path.unlink()
+    assert bad == []

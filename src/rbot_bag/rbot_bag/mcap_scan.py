@@ -6,7 +6,8 @@ index, so it reads a file whose writer was killed: it stops at the first record 
 first record it finds damaged, and says where (:attr:`Scan.stop_reason`). It goes on past DataEnd into the
 summary section, where a C++ writer puts channels that never got a message. Unknown opcodes (attachments,
 metadata, indexes, statistics) are skipped by their length, and so is any padding a record carries after
-its fields. Chunks are uncompressed, zstd or lz4 (rosbag2's and the library's choices).
+its fields. Chunks are uncompressed, zstd or lz4 (rosbag2's and the library's choices); a chunk that carries a
+CRC32 of its content (the C++ and Python mcap writers compute one, rosbags writes 0) must match it.
 
 It is kept because it reads faster than the library's reader (``benchmarks/bench_bags.py`` prints the ratio).
 Anything it cannot read (a chunk compression it does not know) goes to :func:`library_scan`, which gives the
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import functools
 import struct
+import zlib
 from typing import Any
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -166,7 +168,7 @@ class Scan:
             self.channels[cid] = (topic.decode(errors="replace"), sid, encoding.decode(errors="replace"), meta)
 
     def _chunk(self, src: int, buf: Any, body: int, end: int) -> None:
-        _start, _end, size, _crc = CHUNK_HEAD.unpack_from(buf, body)
+        _start, _end, size, crc = CHUNK_HEAD.unpack_from(buf, body)
         comp, p = _string(buf, body + CHUNK_HEAD.size, end)
         (clen,) = struct.unpack_from("<Q", buf, p)
         if p + 8 + clen > end:
@@ -176,6 +178,8 @@ class Scan:
             inner, pos, stop = len(self.sources) - 1, 0, len(self.sources[-1])
         else:
             inner, pos, stop = src, p + 8, p + 8 + clen
+        if crc and zlib.crc32(memoryview(self.sources[inner])[pos:stop]) != crc:  # 0 = not computed (rosbags)
+            raise ScanDamage(f"chunk content does not match its CRC32 {crc:#010x}")
         n_entries, counts = len(self.entries), dict(self.counts)
         try:
             _pos, cut = self._records(inner, pos, stop, top=False)
