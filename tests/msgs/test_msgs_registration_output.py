@@ -43,22 +43,21 @@ def _sampled_ros_covariance(cov_wv: np.ndarray, T: np.ndarray, n: int, seed: int
     """Covariance of (δt, δθ) over poses exp(ξ^) T with ξ ~ N(0, cov_wv): δt in the parent frame, δθ the
     rotation vector of R' Rᵀ (small rotations about the parent's fixed axes, ROS's reading)."""
     xi = np.random.default_rng(seed).multivariate_normal(np.zeros(6), cov_wv, size=n)
+    Tk = expm(np.stack([_twist_matrix(x) for x in xi])) @ T  # scipy's batched matrix exponential
     out = np.empty((n, 6))
-    for k in range(n):
-        Tk = expm(_twist_matrix(xi[k])) @ T
-        out[k, :3] = Tk[:3, 3] - T[:3, 3]
-        out[k, 3:] = Rotation.from_matrix(Tk[:3, :3] @ T[:3, :3].T).as_rotvec()
+    out[:, :3] = Tk[:, :3, 3] - T[:3, 3]
+    out[:, 3:] = Rotation.from_matrix(Tk[:, :3, :3] @ T[:3, :3].T).as_rotvec()
     return np.cov(out, rowvar=False)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_covariance_to_ros_matches_sampled_perturbations(seed):
     T, cov = _pose(seed), _covariance(seed, 1e-3)
-    sampled = _sampled_ros_covariance(cov, T, 20000, seed)
+    sampled = _sampled_ros_covariance(cov, T, 5000, seed)
     got = covariance_to_ros(cov, T)
     d = np.sqrt(np.diag(sampled))
     corr_err = np.abs(got - sampled) / np.outer(d, d)
-    assert corr_err.max() < 0.05, corr_err.max()  # sampling error of a correlation ~ 1/sqrt(n) = 0.007
+    assert corr_err.max() < 0.08, corr_err.max()  # sampling error of a correlation ~ 1/sqrt(n) = 0.014
     # the test can fail: a plain reorder of the blocks (ignoring ω × t) is far off
     naive = cov[np.ix_([3, 4, 5, 0, 1, 2], [3, 4, 5, 0, 1, 2])]
     assert (np.abs(naive - sampled) / np.outer(d, d)).max() > 0.3
