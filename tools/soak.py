@@ -42,7 +42,8 @@ class Soak:
         self.late_ns: list[int] = []  # the schedule floor: how late each 1 kHz wake-up was
         self.fk_published = 0  # fk_node's own count (its 1 Hz status): tells its drops from the probe's misses
         node = self.probe.node
-        node.create_subscription(PoseStamped, "/fk_node/ee_pose", lambda m: self._got("fk_node", m), 2000)
+        node.create_subscription(PoseStamped, self.nodes.topic("/fk_node/ee_pose"),
+                                 lambda m: self._got("fk_node", m), 2000)
         node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 2000)
 
     def _got(self, name: str, msg) -> None:
@@ -64,8 +65,9 @@ class Soak:
 
         from rbot_msgs_py.pointcloud2 import create_cloud_xyz
 
-        js_pub = self.probe.publisher(JointState, "/joint_states", 1000)
-        scan_pub = self.probe.publisher(type(create_cloud_xyz(np.zeros((1, 3)))), "/icp_node/scan", 10)
+        js_pub = self.probe.publisher(JointState, self.nodes.topic("/joint_states"), 1000)
+        scan_pub = self.probe.publisher(type(create_cloud_xyz(np.zeros((1, 3)))), self.nodes.topic("/icp_node/scan"),
+                                        10)
         for pub in (js_pub, scan_pub):
             self.probe.wait_matched(pub, 30.0)
         names, model = self.nodes.scene.joint_names, self.nodes.scene.icp_model
@@ -138,9 +140,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--minutes", type=float, default=10.0)
     args = ap.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    data_dir = (REPO.parent / "shared" / "data" / "pcl").resolve()
-    if not data_dir.is_dir():
-        data_dir = REPO / "data" / "pcl"
+    from rbot_msgs_py.data import data_dir as find_data_dir
+
+    data_dir = find_data_dir()
     probe = Probe("rbot_soak_probe")
     scene, urdf = make_scene(data_dir)
     nodes = LiveNodes(probe, scene, urdf, {"icp_node": ["-p", "max_correspondence_distance:=0.05"]})

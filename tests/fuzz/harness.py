@@ -7,7 +7,9 @@ Per node it counts (targets 0 / 0 / 0, RSS growth < 5 MB):
 - ``good_unanswered`` / ``good_wrong``: a good message got no output with its stamp, or one that differs from the
   answer built beside it (a motion we drew, pinocchio's forward kinematics for the URDF in the arm bag);
 - ``bad_as_good``: an output on a result topic whose stamp is not a good (or unjudged) case's;
-- ``rss_growth_mb``: VmRSS after every case (the huge-array ones included) minus VmRSS after a warm-up.
+- ``rss_growth_mb``: private RSS (:func:`rss_mb`) after a second round of huge-array cases and a last good round,
+  minus the same after the first round (which sets the high-water mark, reported beside it with the RSS after
+  the drawn cases).
 
 Run from the command line (``make fuzz``): ``python tests/fuzz/harness.py --messages 10000``.
 """
@@ -103,9 +105,10 @@ def make_scene(data_dir: pathlib.Path) -> tuple[Scene, str]:
 
 # --------------------------------------------------------------------------------------------------- the nodes
 def rss_mb(pid: int) -> float:
-    """VmRSS of a process in MB (from /proc)."""
+    """The private resident memory of a process in MB: ``RssAnon`` from /proc (VmRSS would also count the pages of
+    Fast DDS's shared-memory segment that large messages touch, which are not the node's to free)."""
     for line in pathlib.Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
+        if line.startswith("RssAnon:"):
             return int(line.split()[1]) / 1024.0
     return math.nan
 
@@ -117,7 +120,11 @@ class LiveNodes:
         from rbot_msgs_py.node_utils import LATCHED_QOS
 
         self.probe, self.scene, self.urdf = probe, scene, urdf
-        self.extra = {"icp_node": ["-p", "tracking:=false"], **(extra_args or {})}
+        # The nodes run in a namespace of their own, so that another session that happens to share the DDS
+        # domain cannot feed them (or us) its messages; /diagnostics and /tf stay absolute.
+        self.ns = f"/fuzz{os.getpid()}"
+        # point-to-plane converges in a few iterations from the drawn motions (point-to-point often needs > 50)
+        self.extra = {"icp_node": ["-p", "tracking:=false", "-p", "method:=point_to_plane"], **(extra_args or {})}
         self.procs: dict = {}
         self.model_seen_at: dict[str, float] = {}  # when wait_model last saw the node take its model
         from geometry_msgs.msg import PoseArray
@@ -125,11 +132,16 @@ class LiveNodes:
         from std_msgs.msg import String
 
         self.latched = {
-            "fk_node": (probe.publisher(String, "/robot_description", LATCHED_QOS), self.urdf_msg()),
-            "paired_registration_node": (probe.publisher(PoseArray, "/paired_registration_node/model", LATCHED_QOS),
-                                         self.model_poses()),
-            "icp_node": (probe.publisher(PointCloud2, "/icp_node/model", LATCHED_QOS), self.model_cloud()),
+            "fk_node": (probe.publisher(String, self.topic("/robot_description"), LATCHED_QOS), self.urdf_msg()),
+            "paired_registration_node": (probe.publisher(PoseArray, self.topic("/paired_registration_node/model"),
+                                                         LATCHED_QOS), self.model_poses()),
+            "icp_node": (probe.publisher(PointCloud2, self.topic("/icp_node/model"), LATCHED_QOS),
+                         self.model_cloud()),
         }
+
+    def topic(self, name: str) -> str:
+        """The name the nodes see for an absolute ``name`` of the un-namespaced layout."""
+        return name if name in ("/diagnostics", "/tf", "/tf_static") else self.ns + name
 
     def urdf_msg(self):
         from std_msgs.msg import String
@@ -155,7 +167,8 @@ class LiveNodes:
         must find it by itself)."""
         if relatch:
             self.relatch(node)
-        proc = start_node(node_argv(NODES[node], *self.extra.get(node, [])), timeout=timeout)
+        proc = start_node(node_argv(NODES[node], "-r", f"__ns:={self.ns}", *self.extra.get(node, [])),
+                          timeout=timeout)
         self.procs[node] = proc
         return proc
 
@@ -191,7 +204,9 @@ class NodeReport:
     good_unanswered: int = 0
     good_wrong: int = 0
     bad_as_good: int = 0
-    rss_start_mb: float = math.nan
+    rss_drawn_mb: float = math.nan  # after the drawn cases
+    rss_high_mb: float = math.nan  # after the first round of huge arrays (the high-water mark)
+    rss_start_mb: float = math.nan  # the same: growth is counted from here
     rss_end_mb: float = math.nan
     examples: list = field(default_factory=list)
 
@@ -206,7 +221,8 @@ class NodeReport:
     def summary(self) -> dict:
         return {"sent": self.sent, "good": self.good, "bad": self.bad, "crashes": self.crashes,
                 "good_unanswered": self.good_unanswered, "good_wrong": self.good_wrong,
-                "bad_as_good": self.bad_as_good, "rss_start_mb": round(self.rss_start_mb, 1),
+                "bad_as_good": self.bad_as_good, "rss_drawn_mb": round(self.rss_drawn_mb, 1),
+                "rss_high_water_mb": round(self.rss_high_mb, 1), "rss_start_mb": round(self.rss_start_mb, 1),
                 "rss_growth_mb": round(self.rss_growth_mb, 2), "examples": self.examples}
 
 
@@ -231,18 +247,19 @@ class Fuzzer:
         self.reports = {n: NodeReport() for n in NODES}
         self._seq = 0
         self.outputs = {
-            "fk_node": self.probe.collect(PoseStamped, RESULT_TOPICS["fk_node"], 2000),
-            "paired_registration_node": self.probe.collect(TransformStamped, RESULT_TOPICS["paired_registration_node"],
-                                                           2000),
-            "icp_node": self.probe.collect(TransformStamped, RESULT_TOPICS["icp_node"], 200),
+            "fk_node": self.probe.collect(PoseStamped, nodes.topic(RESULT_TOPICS["fk_node"]), 2000),
+            "paired_registration_node": self.probe.collect(
+                TransformStamped, nodes.topic(RESULT_TOPICS["paired_registration_node"]), 2000),
+            "icp_node": self.probe.collect(TransformStamped, nodes.topic(RESULT_TOPICS["icp_node"]), 200),
         }
         self.diags = self.probe.collect(DiagnosticArray, "/diagnostics", 5000)
         self._seen_out = {n: {} for n in NODES}  # stamp -> msg
-        self._seen_diag: dict[str, set[int]] = {n: set() for n in NODES}
+        self._seen_diag: dict[str, dict[int, str]] = {n: {} for n in NODES}  # stamp -> the last status message
         self._cursor = {n: 0 for n in NODES}
         self._diag_cursor = 0
         self.allowed: dict[str, set[int]] = {n: set() for n in NODES}  # good and unjudged stamps
         self.pending_bad: dict[str, set[int]] = {n: set() for n in NODES}
+        self.slow: list = []  # batches that took more than 5 s: (node, labels, seconds, unanswered labels)
 
     # ---- bookkeeping of what came back
     def _drain(self) -> None:
@@ -264,7 +281,7 @@ class Fuzzer:
             for s in arr.status:
                 node = s.name.split(":", 1)[0]
                 if node in self._seen_diag:
-                    self._seen_diag[node].add(_stamp(arr))
+                    self._seen_diag[node][_stamp(arr)] = s.message
 
     def _answered(self, case: Case) -> bool:
         return case.stamp_ns in self._seen_out[case.node] or case.stamp_ns in self._seen_diag[case.node]
@@ -292,7 +309,7 @@ class Fuzzer:
         rep = self.reports[node]
         for case in batch:
             self._stamp_case(case)
-            pub = self.probe.publisher(type(case.msg), case.topic, 1000)
+            pub = self.probe.publisher(type(case.msg), self.nodes.topic(case.topic), 1000)
             if pub.get_subscription_count() == 0:
                 self.probe.wait_matched(pub, 30.0)
             (self.allowed if case.kind != "bad" else self.pending_bad)[node].add(case.stamp_ns)
@@ -303,22 +320,43 @@ class Fuzzer:
             if node == "fk_node":
                 time.sleep(0.0005)  # ~2 kHz: a burst, within the node's queue
         waited = [c for c in batch if c.kind != "any"]
-        deadline = time.monotonic() + timeout
+        t0 = time.monotonic()
+        deadline = t0 + timeout
         while time.monotonic() < deadline:
             self._drain()
             if all(self._answered(c) for c in waited) or not self.nodes.alive(node):
                 break
             time.sleep(0.01)
+        if time.monotonic() - t0 > 5.0:
+            self.slow.append((node, [c.label for c in batch], round(time.monotonic() - t0, 1),
+                              [c.label for c in waited if not self._answered(c)]))
         self._check_alive(node)
         for c in batch:
             if c.kind == "good":
                 self._judge_good(rep, c)
 
+    def prime(self, case: Case, timeout: float = 60.0) -> None:
+        """Send one good case until it is answered (not counted): a best-effort subscription may miss the first
+        samples while discovery settles, which is not the node's fault."""
+        self._stamp_case(case)
+        self.allowed[case.node].add(case.stamp_ns)
+        pub = self.probe.publisher(type(case.msg), self.nodes.topic(case.topic), 1000)
+        self.probe.wait_matched(pub, 30.0)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            pub.publish(case.msg)
+            for _ in range(25):
+                self._drain()
+                if case.stamp_ns in self._seen_out[case.node]:
+                    return
+                time.sleep(0.02)
+        raise AssertionError(f"{case.node} never answered a good {case.label} within {timeout} s")
+
     def _judge_good(self, rep: NodeReport, c: Case) -> None:
         msg = self._seen_out[c.node].get(c.stamp_ns)
         if msg is None:
             rep.good_unanswered += 1
-            rep.note(f"good {c.label} unanswered (stamp {c.stamp_ns})")
+            rep.note(f"good {c.label} unanswered (stamp {c.stamp_ns}): {self._seen_diag[c.node].get(c.stamp_ns)}")
             return
         T = pose_matrix(msg.pose) if c.node == "fk_node" else tf_matrix(msg)
         dt, dr = _error(T, c.expect)
@@ -352,6 +390,9 @@ class Fuzzer:
         for node, rep in self.reports.items():
             setattr(rep, f"rss_{which}_mb", rss_mb(self.nodes.procs[node].pid))
 
+    def rss_line(self) -> str:
+        return ", ".join(f"{n} {rss_mb(p.pid):.1f} MB" for n, p in self.nodes.procs.items())
+
 
 # --------------------------------------------------------------------------------------------------- drawing
 def draw_cases(strategy, n: int, seed: int) -> list:
@@ -369,14 +410,15 @@ def draw_cases(strategy, n: int, seed: int) -> list:
     return out[:n]
 
 
-def huge_cases(scene: Scene) -> list[Case]:
-    """The huge-array cases: 10^5 unknown joint names, 3*10^5-point clouds, a 2^32-1 width claim."""
+def huge_cases(scene: Scene, round_: int = 0) -> list[Case]:
+    """The huge-array cases: 10^5 unknown joint names (new ones each round), 5*10^4 poses, 3*10^5-point clouds,
+    a 2^32-1 width claim, and (in :func:`run`) a 5 MB nested-XML robot_description."""
     from geometry_msgs.msg import Pose, PoseArray
     from sensor_msgs.msg import JointState
     from strategies import _xyz_cloud, raw_cloud
 
     cases = []
-    for k in range(3):
+    for k in range(3 * round_, 3 * round_ + 3):
         js = JointState(name=[f"u{k}_{i}" for i in range(100_000)], position=[0.0] * 100_000)
         cases.append(Case("fk_node", "/joint_states", js, "any", "100k_unknown_names"))
     pa = PoseArray(poses=[Pose() for _ in range(50_000)])
@@ -424,25 +466,44 @@ def run(nodes: LiveNodes, plan: FuzzPlan, log=print) -> dict[str, NodeReport]:
         "icp_node": draw_cases(scans(scene), plan.per_node, plan.seed + 3),
     }
     log(f"drew {sum(len(v) for v in draws.values())} cases")
-    warm = {n: good_only(v)[:10] for n, v in draws.items()}
+    for v in draws.values():
+        for topic in sorted({c.topic for c in v}):  # every topic: a new subscription match may miss samples
+            fz.prime(next(c for c in good_only(v) if c.topic == topic))
+    warm = {n: good_only(v)[1:11] for n, v in draws.items()}
     fz.send([c for v in warm.values() for c in v], answer_timeout=30.0)
     for node, cases in draws.items():
         t0 = time.monotonic()
         fz.send(cases)
         log(f"{node}: {fz.reports[node].sent} sent ({time.monotonic() - t0:.0f} s)")
-    fz.measure_rss("start")  # steady state: every code path has run once; growth is what the rest adds
+    fz.measure_rss("drawn")  # every code path has run once
+    log(f"RSS after the drawn cases: {fz.rss_line()}")
+    t0 = time.monotonic()
     _urdf_round(nodes, fz, draw_cases(urdfs(), plan.urdfs, plan.seed + 4))
+    log(f"hostile URDFs: {plan.urdfs} ({time.monotonic() - t0:.0f} s); RSS {fz.rss_line()}")
+    t0 = time.monotonic()
     tf_pub = {t: nodes.probe.publisher(TFMessage, t, 100) for t in ("/tf", "/tf_static")}
     for i, m in enumerate(draw_cases(tf_messages(), plan.tfs, plan.seed + 5)):
         tf_pub["/tf_static" if i % 3 == 0 else "/tf"].publish(m)
         time.sleep(0.001)
     big_tf = _many_frames(10_000)
     tf_pub["/tf"].publish(big_tf)
-    fz.send(huge_cases(scene), answer_timeout=60.0)
-    nodes.probe.publisher(String, "/robot_description", LATCHED_QOS).publish(String(data=_deep_xml(5_000_000)))
-    time.sleep(2.0)
-    nodes.relatch("fk_node")
-    time.sleep(1.0)
+    log(f"TF messages: {plan.tfs} + one of 10,000 frames ({time.monotonic() - t0:.0f} s); RSS {fz.rss_line()}")
+    t0 = time.monotonic()
+    # Two rounds of huge arrays: the first sets each process's high-water mark (reported), the second must not
+    # add to it (the target: a bounded process, with no per-name or per-message cache that keeps growing).
+    for round_ in range(2):
+        fz.send(huge_cases(scene, round_), answer_timeout=60.0)
+        nodes.probe.publisher(String, nodes.topic("/robot_description"), LATCHED_QOS).publish(
+            String(data=_deep_xml(5_000_000)))
+        time.sleep(2.0)
+        nodes.relatch("fk_node")
+        time.sleep(1.0)
+        log(f"huge arrays, round {round_ + 1} ({time.monotonic() - t0:.0f} s); RSS {fz.rss_line()}")
+        if round_ == 0:
+            fz.measure_rss("high")
+            fz.measure_rss("start")
+    for slow in fz.slow:
+        log(f"  slow batch: {slow}")
     final = {n: good_only(draw_cases(s, 60, plan.seed + 9 + i))[:20]
              for i, (n, s) in enumerate([("fk_node", joint_states(scene)),
                                          ("paired_registration_node", pose_arrays(scene)),
@@ -462,12 +523,12 @@ def _urdf_round(nodes: LiveNodes, fz: Fuzzer, docs: list[str]) -> None:
 
     from rbot_msgs_py.node_utils import LATCHED_QOS
 
-    pub = nodes.probe.publisher(String, "/robot_description", LATCHED_QOS)
+    pub = nodes.probe.publisher(String, nodes.topic("/robot_description"), LATCHED_QOS)
     for i, doc in enumerate(docs):
         pub.publish(String(data=doc))
         if i % 10 == 0:
             with contextlib.suppress(AssertionError):
-                nodes.probe.set_parameters("/fk_node", {"robot_description": doc}, timeout=5.0)
+                nodes.probe.set_parameters(nodes.ns + "/fk_node", {"robot_description": doc}, timeout=5.0)
         time.sleep(0.005)
         fz.reports["fk_node"].sent += 1
         fz.reports["fk_node"].bad += 1
@@ -516,12 +577,14 @@ def print_reports(reports: dict[str, NodeReport], out=sys.stdout) -> None:
     total = sum(r.sent for r in reports.values())
     print(f"fuzz: {total} messages across {len(reports)} live nodes", file=out)
     print(f"{'node':26} {'sent':>6} {'good':>6} {'bad':>6} {'crashes':>8} {'unanswered':>10} {'wrong':>6} "
-          f"{'bad_as_good':>11} {'rss MB':>7} {'growth MB':>9}", file=out)
+          f"{'bad_as_good':>11} {'RSS MB drawn/high':>17} {'growth MB':>9}", file=out)
     for n, r in reports.items():
         print(f"{n:26} {r.sent:6d} {r.good:6d} {r.bad:6d} {r.crashes:8d} {r.good_unanswered:10d} {r.good_wrong:6d} "
-              f"{r.bad_as_good:11d} {r.rss_start_mb:7.1f} {r.rss_growth_mb:9.2f}", file=out)
+              f"{r.bad_as_good:11d} {r.rss_drawn_mb:8.1f}/{r.rss_high_mb:8.1f} {r.rss_growth_mb:9.2f}", file=out)
         for e in r.examples:
             print(f"    {e[:300]}", file=out)
+    print("(RSS: private resident MB after the drawn cases / after the first round of huge arrays; growth: after a "
+          "second round and a last good round, from the first)", file=out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -529,13 +592,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--messages", type=int, default=10_000, help="drawn messages in total across the nodes")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=pathlib.Path, help="also write the reports here")
+    ap.add_argument("--urdfs", type=int, default=200, help="hostile robot_description strings")
+    ap.add_argument("--tfs", type=int, default=200, help="TFMessages")
     args = ap.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    import rbot_bag
     from rbot_msgs_py.data import data_dir as find_data_dir
 
+    # The huge-array cases are MBs: with Fast DDS's default 512 KiB shared-memory segment their fragments are
+    # lost on the nodes' best-effort subscriptions (see the profile's comment). Every process here uses it.
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(rbot_bag.LARGE_DATA_PROFILE))
+
     data_dir = find_data_dir()
-    per_node = max(10, (args.messages - 400) // 3)
-    plan = FuzzPlan(per_node=per_node, urdfs=200, tfs=200, seed=args.seed)
+    per_node = max(10, (args.messages - args.urdfs - args.tfs) // 3)
+    plan = FuzzPlan(per_node=per_node, urdfs=args.urdfs, tfs=args.tfs, seed=args.seed)
     import rclpy  # noqa: F401  (fail early without ROS)
 
     with live_nodes(data_dir) as nodes:

@@ -107,9 +107,9 @@ def _err(T: np.ndarray, expect: np.ndarray) -> tuple[float, float]:
 @pytest.mark.live
 def test_paired_node_survives_ids_beyond_int64_and_answers_the_next(nodes, probe) -> None:
     model = nodes.scene.fiducials
-    tfs = probe.collect(TransformStamped, "/paired_registration_node/transform")
+    tfs = probe.collect(TransformStamped, nodes.topic("/paired_registration_node/transform"))
     diags = probe.collect(DiagnosticArray, "/diagnostics")
-    pub = probe.publisher(PointCloud2, "/paired_registration_node/measured_cloud")
+    pub = probe.publisher(PointCloud2, nodes.topic("/paired_registration_node/measured_cloud"))
     probe.wait_matched(pub)
     rng = np.random.default_rng(3)
     T = _rigid(rng, 40.0, 0.5)
@@ -147,9 +147,9 @@ def test_icp_node_never_publishes_garbage_as_good_nor_tracks_from_it(nodes, prob
     """max_correspondence_distance = inf (fitness is always 1.0) and tracking on: each garbage scan is an ERROR
     with no transform, and the real scans after it still come out right."""
     model = nodes.scene.icp_model
-    tfs = probe.collect(TransformStamped, "/icp_node/transform")
+    tfs = probe.collect(TransformStamped, nodes.topic("/icp_node/transform"))
     diags = probe.collect(DiagnosticArray, "/diagnostics")
-    pub = probe.publisher(PointCloud2, "/icp_node/scan")
+    pub = probe.publisher(PointCloud2, nodes.topic("/icp_node/scan"))
     probe.wait_matched(pub)
     rng = np.random.default_rng(11)
     base = 1_910_000_000 * 10**9

@@ -32,10 +32,11 @@ LATCHED = {"fk_node": ("/robot_description", "std_msgs.msg/String"),
            "icp_node": ("/icp_node/model", "sensor_msgs.msg/PointCloud2")}
 
 
-def _latched_floor(node: str) -> float:
+def _latched_floor(nodes: LiveNodes, node: str) -> float:
     """Seconds from a bare process's ``ready`` to its receipt of ``node``'s latched input (same run)."""
+    topic, type_name = LATCHED[node]
     proc = NodeProcess([sys.executable, str(pathlib.Path(__file__).with_name("latched_floor.py")),
-                        *LATCHED[node]]).start()
+                        nodes.topic(topic), type_name]).start()
     try:
         proc.wait_for_output(r"\bready\b", 60.0)
         ready = time.monotonic()
@@ -72,8 +73,8 @@ def _stream(nodes: LiveNodes, node: str):
         def make(s):
             return JointState(name=list(names), position=[float(v) for v in q])
 
-        return (nodes.probe.publisher(JointState, "/joint_states", 1000), make,
-                ("/fk_node/ee_pose", PoseStamped), scene.fk_reference(names, q), 200.0)
+        return (nodes.probe.publisher(JointState, nodes.topic("/joint_states"), 1000), make,
+                (nodes.topic("/fk_node/ee_pose"), PoseStamped), scene.fk_reference(names, q), 200.0)
     if node == "paired_registration_node":
         measured = (scene.fiducials - T[:3, 3]) @ T[:3, :3]
 
@@ -87,11 +88,11 @@ def _stream(nodes: LiveNodes, node: str):
             m.poses = poses
             return m
 
-        return (nodes.probe.publisher(PoseArray, "/paired_registration_node/measured", 100), make,
-                ("/paired_registration_node/transform", TransformStamped), T, 50.0)
+        return (nodes.probe.publisher(PoseArray, nodes.topic("/paired_registration_node/measured"), 100), make,
+                (nodes.topic("/paired_registration_node/transform"), TransformStamped), T, 50.0)
     scan = (scene.icp_model[::3] - T[:3, 3]) @ T[:3, :3]
-    return (nodes.probe.publisher(PointCloud2, "/icp_node/scan", 10), lambda s: _xyz_cloud(scan),
-            ("/icp_node/transform", TransformStamped), T, 10.0)
+    return (nodes.probe.publisher(PointCloud2, nodes.topic("/icp_node/scan"), 10), lambda s: _xyz_cloud(scan),
+            (nodes.topic("/icp_node/transform"), TransformStamped), T, 10.0)
 
 
 class _Publisher(threading.Thread):
@@ -127,7 +128,7 @@ def test_kill_9_mid_stream_then_restart_answers_within_2_s(nodes, probe, node: s
     stream.start()
     try:
         probe.wait_for(lambda: len(got) >= 3, 30.0, f"{node} answering before the kill")
-        floor = _latched_floor(node)
+        floor = _latched_floor(nodes, node)
         nodes.kill9(node)
         killed_at = time.monotonic()
         with probe.lock:

@@ -272,6 +272,27 @@ class Diagnostics:
 
 
 # ------------------------------------------------------------------------------------------------------- main()
+_M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter (malloc.h)
+
+
+def _release_large_buffers_promptly() -> None:
+    """Serve every allocation above 128 KiB from its own mapping, so the OS gets it back when it is freed.
+
+    glibc raises that threshold after the first large free, and buffers up to the largest message seen are then
+    carved out of the heap, which keeps them after they are freed: one 5 MB cloud left a node ~10-30 MB larger
+    (issue 13's fuzz: RSS growth after the huge-array cases). A fixed threshold returns them at once. No-op
+    where the C library is not glibc.
+    """
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.mallopt(_M_MMAP_THRESHOLD, 128 * 1024)
+    except (OSError, AttributeError):
+        return
+
+
 def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | None = None,
              executor_factory: Callable[[], Executor] = SingleThreadedExecutor) -> int:
     """The standard ``main()``: init, build the node(s), spin, and always clean up. Returns the exit code.
@@ -282,6 +303,7 @@ def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | N
     """
     if answer_help(factory, args):
         return 0
+    _release_large_buffers_promptly()
     rclpy.init(args=args)
     nodes: list[Node] = []
     executor = None

@@ -91,10 +91,11 @@ def pair_by_id(model: np.ndarray, xyz: np.ndarray, ids: np.ndarray,
     if ids.size and int(ids.min()) < 0:  # a reader's bug must be an error here, never a negative index
         raise MismatchedPointsError(f"measurement has negative marker ids {ids[ids < 0].tolist()[:10]}")
     if ids.size and int(ids.max()) >= n:
-        raise MismatchedPointsError(f"measurement has marker ids {ids[ids >= n].tolist()}, but the model has only "
+        raise MismatchedPointsError(f"measurement has marker ids {ids[ids >= n].tolist()[:_MAX_LISTED]}, but the "
+                                    f"model has only "
                                     f"{n} markers (ids 0..{n - 1})")
     if np.unique(ids).size != ids.size:
-        raise MismatchedPointsError(f"measurement repeats marker ids: {ids.tolist()}")
+        raise MismatchedPointsError(f"measurement repeats marker ids: {ids.tolist()[:_MAX_LISTED]}")
     return model[ids], xyz
 
 
@@ -210,7 +211,8 @@ class PairedRegistrationNode(Node):
         try:
             m, q = pair_by_id(model, xyz, ids, n_entries)
             if q.shape[0] < p.value("min_points"):
-                raise TooFewPointsError(f"{q.shape[0]} of {model.shape[0]} fiducials seen (ids {ids.tolist()}); "
+                raise TooFewPointsError(f"{q.shape[0]} of {model.shape[0]} fiducials seen (ids "
+                                        f"{ids.tolist()[:_MAX_LISTED]}); "
                                         f"min_points is {p.value('min_points')}")
             bad_input = points_problems(q, MIN_POINTS, check_collinear=False)  # the core checks collinearity
             if bad_input:
