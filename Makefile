@@ -8,7 +8,7 @@ ROS_SETUP := $(wildcard /opt/ros/jazzy/setup.bash)
 RUN := $(if $(ROS_SETUP),set +u; source $(ROS_SETUP); set -u;) PATH="$(CURDIR)/$(VENV)/bin:$$PATH"
 PYTEST_ARGS ?=
 
-.PHONY: setup setup-test lint test test-fast demo bench build clean
+.PHONY: setup setup-test lint test test-fast demo bench fuzz soak build clean
 
 setup:
 	@bash tools/setup.sh runtime
@@ -34,6 +34,14 @@ demo: setup
 
 bench: setup-test
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(RUN) $(PY) $$b || exit 1; done
+
+# Issue 13's long runs: >= 10,000 drawn messages across the three live nodes, and a 10-minute soak
+# (FUZZ_ARGS="--messages 20000 --seed 3", SOAK_ARGS="--minutes 1"). Both print per-node figures.
+fuzz: setup-test
+	@$(RUN) $(PY) tests/fuzz/harness.py --messages 10000 $(FUZZ_ARGS)
+
+soak: setup-test
+	@$(RUN) $(PY) tools/soak.py --minutes 10 $(SOAK_ARGS)
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log ros2_ws.build.log
