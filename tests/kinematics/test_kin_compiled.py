@@ -12,7 +12,7 @@ from rbot_kinematics.urdf import model_from_urdf_file
 
 pytest.importorskip("numba")  # without numba only the numpy twins exist, and the other tests run them
 
-CHAIN_KERNELS = ("chain_fk", "chain_jacobian")
+CHAIN_KERNELS = ("chain_fk", "chain_jacobian", "chain_jacobian_body")
 
 
 @pytest.fixture(scope="module", params=["ur5e-yaml", "ur5e-urdf", "ur10-sub"])
@@ -38,11 +38,14 @@ def test_fk_and_jacobians_match_the_numpy_twins(model, monkeypatch):
     q1 = rng.uniform(-np.pi, np.pi, model.n_joints)
     qs = rng.uniform(-np.pi, np.pi, (3, 700, model.n_joints))  # > one numpy block of 256
     qd = rng.normal(size=model.n_joints)
-    got = [poe.fk_all(model, q1), poe.fk_all(model, qs), poe.jacobian_space(model, q1),
-           poe.jacobian_space(model, qs), poe.jacobian_body(model, qs), poe.ee_twists(model, q1, qd)[1]]
+    def every():
+        return [poe.fk_all(model, q1), poe.fk_all(model, qs), poe.jacobian_space(model, q1),
+                poe.jacobian_space(model, qs), poe.jacobian_body(model, q1), poe.jacobian_body(model, qs),
+                poe.ee_twists(model, q1, qd)[1]]
+
+    got = every()
     _numpy(monkeypatch)
-    ref = [poe.fk_all(model, q1), poe.fk_all(model, qs), poe.jacobian_space(model, q1),
-           poe.jacobian_space(model, qs), poe.jacobian_body(model, qs), poe.ee_twists(model, q1, qd)[1]]
+    ref = every()
     for a, b in zip(got, ref):
         assert a.shape == b.shape
         np.testing.assert_allclose(a, b, atol=1e-12, rtol=0)
@@ -53,7 +56,7 @@ def test_bad_joint_values_raise_on_both_paths(compiled, monkeypatch):
     model = load_model("ur5e")
     if not compiled:
         _numpy(monkeypatch)
-    for fn in (poe.fk_all, poe.jacobian_space):
+    for fn in (poe.fk_all, poe.jacobian_space, poe.jacobian_body):
         with pytest.raises(JointError, match="n = 6"):
             fn(model, np.zeros(5))
         with pytest.raises(JointError, match="NaN or inf"):

@@ -17,9 +17,9 @@ import math
 import numpy as np
 
 # Published by _load() at the first look-up of one of these (module __getattr__): numba and the compiled loops.
-_HELPERS = ("_start", "_advance", "_tree_walk")
-_COMPILED = _HELPERS + ("tree_fk", "tree_local", "chain_fk", "chain_jacobian")
-_start = _advance = _tree_walk = None  # helpers, compiled before the loops that call them
+_HELPERS = ("_start", "_advance", "_tree_walk", "_jacobian_walk")
+_COMPILED = _HELPERS + ("tree_fk", "tree_local", "chain_fk", "chain_jacobian", "chain_jacobian_body")
+_start = _advance = _tree_walk = _jacobian_walk = None  # helpers, compiled before the loops that call them
 
 
 #: Columns of a tree plan row (rbot_kinematics.tree._TreePlan.packed): parent, variable, multiplier, offset,
@@ -130,11 +130,12 @@ def chain_fk_loop(q, coefs, counts, homes, out):
     return bad
 
 
-def chain_jacobian_loop(q, coefs, S, out):
-    """Space Jacobian ``out[b, :, i] = Ad(e^{[S_1] q_1} ... e^{[S_{i-1}] q_{i-1}}) S_i`` (RBOT101 eq. 5.7.9).
+def _jacobian_walk_loop(q, coefs, S, M, body, out):
+    """Space Jacobian ``out[b, :, i] = Ad(e^{[S_1] q_1} ... e^{[S_{i-1}] q_{i-1}}) S_i`` (RBOT101 eq. 5.7.9), or,
+    when ``body``, the body Jacobian ``Ad(T⁻¹) J_s`` with ``T = e^{[S_1] q_1} ... e^{[S_n] q_n} M``.
 
-    For P = (R, p): ``ω' = R ω``, ``v' = R v + p × ω'``.  q (N, n); coefs (n, 3, 3, 4); S (6, n) ``[ω; v]``;
-    out (N, 6, n).  Returns the count of non-finite q.
+    For P = (R, p): ``ω' = R ω``, ``v' = R v + p × ω'``; for T = (R, p): ``Ad(T⁻¹) [ω; v] = [Rᵀ ω; Rᵀ (v - p × ω)]``.
+    q (N, n); coefs (n, 3, 3, 4); S (6, n) ``[ω; v]``; M (4, 4); out (N, 6, n).  Returns the count of non-finite q.
     """
     N, n = q.shape[0], q.shape[1]
     P, D = np.empty((3, 4)), np.empty((3, 4))
@@ -155,9 +156,33 @@ def chain_jacobian_loop(q, coefs, S, out):
             out[b, 3, i] = v0 + py * w2 - pz * w1
             out[b, 4, i] = v1 + pz * w0 - px * w2
             out[b, 5, i] = v2 + px * w1 - py * w0
-            if i + 1 < n:
+            if i + 1 < n or body:
                 _advance(P, D, coefs, i, q[b, i])
+        if not body:
+            continue
+        for r in range(3):  # D <- T = P @ M (top rows)
+            for c in range(4):
+                D[r, c] = P[r, 0] * M[0, c] + P[r, 1] * M[1, c] + P[r, 2] * M[2, c] + (P[r, 3] if c == 3 else 0.0)
+        px, py, pz = D[0, 3], D[1, 3], D[2, 3]
+        for i in range(n):
+            w0, w1, w2 = out[b, 0, i], out[b, 1, i], out[b, 2, i]
+            u0 = out[b, 3, i] - (py * w2 - pz * w1)
+            u1 = out[b, 4, i] - (pz * w0 - px * w2)
+            u2 = out[b, 5, i] - (px * w1 - py * w0)
+            for r in range(3):  # Rᵀ: column r of R
+                out[b, r, i] = D[0, r] * w0 + D[1, r] * w1 + D[2, r] * w2
+                out[b, 3 + r, i] = D[0, r] * u0 + D[1, r] * u1 + D[2, r] * u2
     return bad
+
+
+def chain_jacobian_loop(q, coefs, S, out):
+    """Space Jacobian (see :func:`_jacobian_walk_loop`).  q (N, n); S (6, n); out (N, 6, n)."""
+    return _jacobian_walk(q, coefs, S, S, False, out)
+
+
+def chain_jacobian_body_loop(q, coefs, S, M, out):
+    """Body Jacobian ``Ad(T⁻¹) J_s`` (see :func:`_jacobian_walk_loop`).  q (N, n); M (4, 4); out (N, 6, n)."""
+    return _jacobian_walk(q, coefs, S, M, True, out)
 
 
 def _load() -> None:

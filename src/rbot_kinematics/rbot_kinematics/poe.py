@@ -102,6 +102,7 @@ class _Plan:
         self.coefs = np.ascontiguousarray(basis[:, :, :3, :])
         self.counts64 = np.ascontiguousarray(self.counts, dtype=np.int64)
         self.k = len(self.counts_list)
+        self.M = np.ascontiguousarray(frames_home[-1])  # the tip's home pose (the last frame is the tip)
 
 
 _HAT_INDEX = np.array([0, 2, 1, 2, 0, 0, 1, 0, 0])
@@ -300,10 +301,8 @@ def jacobian_body(model_or_B, q) -> np.ndarray:
     if isinstance(model_or_B, RobotModel):
         plan = _plan_for(model_or_B)
         M = model_or_B.M
-        if _kernels.chain_jacobian is not None:
-            T = _compiled(_kernels.chain_fk, plan, q, (plan.k, 4, 4), plan.coefs, plan.counts64, plan.frames_home)
-            Js = _compiled(_kernels.chain_jacobian, plan, q, (6, plan.n), plan.coefs, plan.S)
-            return _inverse_adjoint_apply(T[..., -1, :, :], Js)
+        if _kernels.chain_jacobian_body is not None:
+            return _compiled(_kernels.chain_jacobian_body, plan, q, (6, plan.n), plan.coefs, plan.S, plan.M)
 
         def run(q):
             P = _cumulative(_exponentials(plan, q))

@@ -34,7 +34,7 @@ def warm_up() -> dict[str, int]:
         poe.jacobian_body(model, q)
         tree.fk_tree(t, q)
         tree.local_transforms(t, q)
-    names = ("chain_fk", "chain_jacobian", "tree_fk", "tree_local")
+    names = ("chain_fk", "chain_jacobian", "chain_jacobian_body", "tree_fk", "tree_local")
     return {name: len(getattr(_kernels, name).signatures) for name in names}
 
 
