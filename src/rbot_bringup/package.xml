@@ -13,13 +13,9 @@
   <exec_depend>rbot_kinematics</exec_depend>
   <exec_depend>rbot_msgs_py</exec_depend>
   <exec_depend>rbot_registration</exec_depend>
+  <exec_depend>rbot_sim</exec_depend>  <!-- bringup.launch.py sim:=true -->
   <!-- Python packages by rosdep key -->
   <exec_depend>python3-yaml</exec_depend>
-
-  <!-- the launch files (ros2 launch) -->
-  <exec_depend>launch</exec_depend>
-  <exec_depend>launch_ros</exec_depend>
-  <exec_depend>ros2launch</exec_depend>
 
   <!-- the launch files (ros2 launch) -->
   <exec_depend>launch</exec_depend>
