@@ -1,0 +1,214 @@
+"""Registration accuracy against the peers, on the same frames: against truth (simulated depth) and truth-free
+(cycle consistency on the real Kinect sequence). ``bench_registration.py`` calls :func:`accuracy_section`; run
+alone with
+
+    .venv/bin/python benchmarks/bench_accuracy.py [--frames 40]
+
+1. **Truth.** The simulated depth frames (rbot_sim: ray-cast table scene, Kinect noise model, docs/depth_sim.md):
+   the 19 frames of the fixture bag tests/fixtures/bags/depth_sim (read with rosbags, as recorded) and ``--frames``
+   more viewpoints rendered in this process around the scene. The model: the scene mesh sampled at 2.5 mm with
+   exact normals (rbot_sim.sim_depth). Every method starts each frame from the truth moved by 3° and 3 cm, with the
+   same correspondence distance (ours' derived default, 20 model spacings) and at most 50 iterations:
+   ours point-to-plane (exact normals), Open3D point-to-plane (the same normals), Open3D GICP, small_gicp
+   PLANE_ICP and GICP (their own normals / covariances from 20 neighbours; small_gicp takes no given normals).
+   Printed: the error ``|log(T_est T_true⁻¹)|`` p50 / p95 in degrees and mm, and, for ours, the covariance's
+   coverage (fraction of frames inside its 99 % χ² ellipsoid).
+2. **Cycle.** kinect_seq_0/1/2 at full resolution, point-to-plane, 5 cm correspondences, from identity:
+   ``T_0←2 · T_2←1 · T_1←0`` against the identity, and forward/backward ``T_1←0 · T_0←1``, in degrees and mm.
+   Ours and Open3D share the normals (rbot's k = 30 PCA); small_gicp estimates its own.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+
+os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp tbb workqueue")
+
+import numpy as np  # noqa: E402
+import open3d as o3d  # noqa: E402  (before numba, as in bench_registration)
+import small_gicp  # noqa: E402
+import trimesh  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from rbot_msgs_py.data import data_file  # noqa: E402
+from rbot_msgs_py.files import read_points, structured_to_xyz  # noqa: E402
+from rbot_registration.accuracy import (  # noqa: E402
+    angle_mm,
+    chi2_bound,
+    cycle_error,
+    forward_backward_error,
+    mahalanobis2,
+    pose_error,
+)
+from rbot_registration.icp import IcpSettings, icp, prepare_target  # noqa: E402
+from rbot_registration.normals import estimate_normals  # noqa: E402
+from rbot_registration.spacing import derived_max_correspondence_distance  # noqa: E402
+
+FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "bags"
+reg = o3d.pipelines.registration
+ITERATIONS = 50
+
+
+def _start(T: np.ndarray) -> np.ndarray:
+    S = np.eye(4)
+    S[:3, :3] = Rotation.from_rotvec(np.radians(3.0) * np.array([1.0, -2.0, 2.0]) / 3.0).as_matrix() @ T[:3, :3]
+    S[:3, 3] = T[:3, 3] + np.array([2.0, -2.0, 1.0]) / 100.0
+    return S
+
+
+def _bag_frames() -> tuple[list[tuple[np.ndarray, np.ndarray]], dict]:
+    """[(finite scan points, T_scene_camera)] of the fixture bag, and its truth's camera section."""
+    from rclpy.serialization import deserialize_message
+    from rosbags.highlevel import AnyReader
+    from sensor_msgs.msg import PointCloud2
+
+    from rbot_msgs_py.pointcloud2 import cloud_to_xyz
+
+    cam = json.loads((FIXTURES / "depth_sim.truth.json").read_text())["camera"]
+    truth = {f["stamp_ns"]: np.array(f["T_scene_camera"]) for f in cam["frames"]}
+    out = []
+    with AnyReader([FIXTURES / "depth_sim"]) as reader:
+        for _, _, raw in reader.messages():
+            msg = deserialize_message(bytes(raw), PointCloud2)
+            out.append((cloud_to_xyz(msg)[0], truth[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec]))
+    return out, cam
+
+
+def _rendered_frames(count: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    from rbot_sim.depth_camera import frame_rng
+    from rbot_sim.sim_depth import SimulatedDepth
+
+    sim = SimulatedDepth(seed=21, decimation=4)
+    out = []
+    for k in range(count):
+        T = sim.path.at(0.66 * k)
+        xyz = sim.camera.render(T, frame_rng(sim.seed, k)).points.reshape(-1, 3).astype(np.float64)
+        out.append((xyz[np.isfinite(xyz).all(axis=1)], T))
+    return out
+
+
+class _Peers:
+    """The peers, each ``register(source, init) -> T_target_source`` against one prepared target."""
+
+    def __init__(self, points: np.ndarray, normals: np.ndarray, gate: float) -> None:
+        self.gate = gate
+        self.o3d_target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+        self.o3d_target.normals = o3d.utility.Vector3dVector(normals)
+        self.o3d_target_cov = o3d.geometry.PointCloud(self.o3d_target)
+        self.o3d_target_cov.estimate_covariances(o3d.geometry.KDTreeSearchParamKNN(20))
+        self.sg_target = small_gicp.PointCloud(points)
+        small_gicp.estimate_normals_covariances(self.sg_target, num_neighbors=20)
+        self.sg_tree = small_gicp.KdTree(self.sg_target)
+        self.criteria = reg.ICPConvergenceCriteria(1e-9, 1e-9, ITERATIONS)
+
+    def open3d(self, source, init, gicp=False):
+        src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(source))
+        if gicp:
+            src.estimate_covariances(o3d.geometry.KDTreeSearchParamKNN(20))
+            return reg.registration_generalized_icp(src, self.o3d_target_cov, self.gate, init,
+                                                    reg.TransformationEstimationForGeneralizedICP(),
+                                                    self.criteria).transformation
+        return reg.registration_icp(src, self.o3d_target, self.gate, init, reg.TransformationEstimationPointToPlane(),
+                                    self.criteria).transformation
+
+    def small_gicp(self, source, init, kind="GICP"):
+        src = small_gicp.PointCloud(source)
+        small_gicp.estimate_normals_covariances(src, num_neighbors=20)
+        res = small_gicp.align(self.sg_target, src, self.sg_tree, init_T_target_source=init, registration_type=kind,
+                               max_correspondence_distance=self.gate, max_iterations=ITERATIONS,
+                               rotation_epsilon=1e-7, translation_epsilon=1e-7)
+        return res.T_target_source
+
+
+def _percentiles(errors) -> str:
+    e = np.asarray(errors)
+    p50, p95 = np.percentile(e, 50, axis=0), np.percentile(e, 95, axis=0)
+    return f"p50 {p50[0]:.4f}° {p50[1]:.3f} mm   p95 {p95[0]:.4f}° {p95[1]:.3f} mm"
+
+
+def truth_errors(frames, points, normals, label: str) -> dict:
+    """Per method, the frames' errors against truth; prints p50/p95 and ours' covariance coverage."""
+    settings = IcpSettings(method="point_to_plane", max_correspondence_distance=None, max_iterations=ITERATIONS)
+    target = prepare_target(points, normals, settings)
+    gate = derived_max_correspondence_distance(frames[0][0], target.points, target.tree)
+    peers = _Peers(points, normals, gate)
+    methods = {"ours point-to-plane": None, "Open3D point-to-plane": lambda s, i: peers.open3d(s, i),
+               "Open3D GICP": lambda s, i: peers.open3d(s, i, gicp=True),
+               "small_gicp PLANE_ICP": lambda s, i: peers.small_gicp(s, i, "PLANE_ICP"),
+               "small_gicp GICP": lambda s, i: peers.small_gicp(s, i, "GICP")}
+    errors = {name: [] for name in methods}
+    d2 = []
+    for source, T_true in frames:
+        init = _start(T_true)
+        for name, run in methods.items():
+            if run is None:
+                r = icp(source, target, settings, init)
+                T = r.T_target_source
+                d2.append(mahalanobis2(pose_error(T, T_true), r.covariance))
+            else:
+                T = run(source, init)
+            errors[name].append(angle_mm(np.asarray(T) @ np.linalg.inv(T_true)))
+    print(f"\ntruth errors, {label}: {len(frames)} frames, start 3°/3 cm off, correspondences {gate * 1e3:.1f} mm")
+    for name, e in errors.items():
+        print(f"  {name:<22} {_percentiles(e)}")
+    inside = float(np.mean(np.asarray(d2) <= chi2_bound(0.99)))
+    print(f"  ours' covariance: {inside:.1%} of frames inside its 99 % ellipsoid; median d² {np.median(d2):.2f} "
+          f"(χ²(6) median 5.35)")
+    return {name: np.percentile(np.asarray(e), [50, 95], axis=0) for name, e in errors.items()}
+
+
+def _kinect(name: str) -> np.ndarray:
+    return structured_to_xyz(read_points(data_file(name)))[0]
+
+
+def cycle_errors() -> dict:
+    """Cycle and forward/backward errors on kinect_seq_0/1/2 (full resolution, point-to-plane, 5 cm)."""
+    clouds = [_kinect(f"kinect_seq_{i}.pcd") for i in range(3)]
+    normals = [estimate_normals(c, k=30) for c in clouds]
+    settings = IcpSettings(method="point_to_plane", max_correspondence_distance=0.05, max_iterations=ITERATIONS)
+    targets = [prepare_target(c, n, settings) for c, n in zip(clouds, normals)]
+    peers = [_Peers(c, n, 0.05) for c, n in zip(clouds, normals)]
+    methods = {"ours": lambda s, t: np.asarray(icp(clouds[s], targets[t], settings).T_target_source),
+               "Open3D": lambda s, t: np.asarray(peers[t].open3d(clouds[s], np.eye(4))),
+               "small_gicp PLANE_ICP": lambda s, t: peers[t].small_gicp(clouds[s], np.eye(4), "PLANE_ICP"),
+               "small_gicp GICP": lambda s, t: peers[t].small_gicp(clouds[s], np.eye(4), "GICP")}
+    print(f"\ncycle consistency, kinect_seq_0/1/2 ({', '.join(str(c.shape[0]) for c in clouds)} points), "
+          "point-to-plane, 5 cm, from identity:")
+    out = {}
+    for name, reg_ in methods.items():
+        T10, T21, T02, T01 = reg_(0, 1), reg_(1, 2), reg_(2, 0), reg_(1, 0)
+        cyc, fb = cycle_error(T10, T21, T02), forward_backward_error(T10, T01)
+        out[name] = (cyc, fb)
+        print(f"  {name:<22} T0<-2·T2<-1·T1<-0: {cyc[0]:.4f}° {cyc[1]:.3f} mm   "
+              f"T1<-0·T0<-1: {fb[0]:.4f}° {fb[1]:.3f} mm")
+    return out
+
+
+def accuracy_section(frames: int = 40) -> dict:
+    """Both tables (module docstring); returns their figures."""
+    bag, cam = _bag_frames()
+    mesh = trimesh.load(FIXTURES / cam["mesh_file"])
+    from rbot_sim.scene import sample_model
+
+    points, normals = sample_model(mesh, cam["model_sampling"]["spacing_m"], cam["model_sampling"]["seed"])
+    out = {"bag": truth_errors(bag, points, normals, "fixture bag depth_sim")}
+    if frames:
+        out["rendered"] = truth_errors(_rendered_frames(frames), points, normals, "rendered viewpoints (seed 21)")
+    out["cycle"] = cycle_errors()
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--frames", type=int, default=40, help="rendered viewpoints beside the bag's frames")
+    args = p.parse_args(argv)
+    print(f"load average at start: {os.getloadavg()}; open3d {o3d.__version__}, small_gicp (pip 1.0.1)")
+    accuracy_section(args.frames)
+    print(f"load average at end: {os.getloadavg()}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
