@@ -12,6 +12,6 @@ def as_array(x, trailing: tuple[int, ...], name: str) -> np.ndarray:
     if a.ndim < len(trailing) or a.shape[a.ndim - len(trailing):] != trailing:
         want = "(..., " + ", ".join(map(str, trailing)) + ")"
         raise ShapeError(f"{name}: expected shape {want}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ShapeError(f"{name}: contains NaN or inf")
     return a

@@ -106,7 +106,7 @@ def quaternion_from_matrix(R) -> np.ndarray:
     m = as_array(R, (3, 3), "R")
     K = m.reshape(-1, 9) @ _SHEPPERD_A
     K += _SHEPPERD_C
-    k = np.argmax(K[:, _DIAG16], axis=-1)
+    k = K[:, _DIAG16].argmax(axis=-1)
     q = K.reshape(-1, 4, 4)[np.arange(K.shape[0]), k]
     q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
     return _canonical(q).reshape(m.shape[:-2] + (4,))
@@ -115,7 +115,7 @@ def quaternion_from_matrix(R) -> np.ndarray:
 def _canonical(q: np.ndarray) -> np.ndarray:
     """Flip q to -q where needed so that w > 0, or w == 0 and the first non-zero vector component > 0."""
     w = q[..., 0]
-    if np.all(np.abs(w) > 1e-15):
+    if (np.abs(w) > 1e-15).all():
         return q * np.sign(w)[..., None]
     lead = np.where(np.abs(w) > 1e-15, w, 0.0)
     first = np.take_along_axis(q[..., 1:], np.argmax(np.abs(q[..., 1:]) > 1e-15, axis=-1)[..., None], axis=-1)[..., 0]
