@@ -14,7 +14,7 @@
 
 Floors, from the same run: ``python -c pass`` (interpreter start) and ``python -c "import numpy"``. Each
 figure is the best of ``--repeats`` runs (a shared machine's load only ever adds time; ``uptime`` is printed),
-with the process's peak RSS (``ru_maxrss`` from ``wait4``) beside it. The numba cache is warm (one untimed
+with the process's peak RSS (``ru_maxrss``, see :func:`run_measured`) beside it. The numba cache is warm (one untimed
 run first, as ``python -m rbot_registration.warmup`` leaves it at setup).
 """
 from __future__ import annotations
@@ -25,6 +25,7 @@ import math
 import os
 import pathlib
 import re
+import resource
 import subprocess
 import sys
 import tempfile
@@ -48,29 +49,29 @@ print(json.dumps({"T_target_source": np.asarray(res.transformation).tolist(), "f
 """
 
 
+GNU_TIME = "/usr/bin/time"
+
+
 def run_measured(cmd: list[str], timeout: float = 300.0) -> tuple[float, float, str]:
-    """Wall time (s), peak RSS (MB, the child's own ``ru_maxrss`` from ``os.wait4``) and stdout of one process."""
-    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+    """Wall time (s), peak RSS (MB) and stdout of one process.
+
+    The peak RSS is the child's ``ru_maxrss``. Linux carries a process's high-water mark across ``exec``, so a
+    child started straight from this (numpy-sized) process would report at least this process's size: where
+    GNU time is installed it starts the command (from its own tiny process) and reports ``%M``; else
+    the largest ``ru_maxrss`` of the children so far (``RUSAGE_CHILDREN``), an upper bound."""
+    with tempfile.TemporaryDirectory() as tmp:
+        rss_file = pathlib.Path(tmp) / "rss"
+        full = [GNU_TIME, "-f", "%M", "-o", str(rss_file), *cmd] if os.path.exists(GNU_TIME) else cmd
         t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True)
-        deadline = t0 + timeout
-        while True:
-            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
-            if pid:
-                break
-            if time.perf_counter() > deadline:
-                proc.kill()
-                os.wait4(proc.pid, 0)
-                raise TimeoutError(f"{cmd} ran over {timeout} s")
-            time.sleep(0.002)
+        proc = subprocess.run(full, capture_output=True, text=True, timeout=timeout)
         wall = time.perf_counter() - t0
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        out.seek(0)
-        err.seek(0)
-        text, errors = out.read(), err.read()
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}: {errors.strip()[-400:]}")
-    return wall, usage.ru_maxrss / 1024.0, text
+        if proc.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}: {proc.stderr.strip()[-400:]}")
+        if rss_file.exists():
+            rss = int(rss_file.read_text().split()[-1]) / 1024.0
+        else:
+            rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    return wall, rss, proc.stdout
 
 
 def best(cmd: list[str], repeats: int, timeout: float = 300.0) -> tuple[float, float, str]:

@@ -24,7 +24,7 @@
      below 1e-7 rad / m; small_gicp: rotation and translation update below 1e-7; Open3D: relative fitness and
      RMSE change below 1e-9), at most 200 iterations. The time is each one's time to get there, and the row
      says whether the answers are at equal accuracy: within 0.01 deg and 0.1 mm of a tightly converged
-     Open3D reference (1e-14, up to 500 iterations) and of each other.
+     Open3D reference (1e-14, up to 500 iterations at 1 cm, 300 at full resolution) and of each other.
    - **small_gicp's point-to-plane is a different cost.** Its ``PointToPlaneICPFactor`` minimises
      ``Σ |n ∘ (q - T p)|²`` with an element-wise product (``plane_icp_factor.hpp``: ``err = normal.array() *
      residual.array()``), not ``Σ (n · (T p - q))²``; so it lands at another minimum (about 0.1 deg and 2 mm
@@ -138,7 +138,7 @@ def _ours(source, target, normals, method, regime):
     return run
 
 
-def _open3d(source, target, normals, method, regime):
+def _open3d(source, target, normals, method, regime, reference_iterations=500):
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -146,7 +146,7 @@ def _open3d(source, target, normals, method, regime):
         else reg.TransformationEstimationPointToPoint()
     criteria = {"fixed": reg.ICPConvergenceCriteria(0.0, 0.0, N_FIXED),
                 "converged": reg.ICPConvergenceCriteria(1e-9, 1e-9, 200),
-                "reference": reg.ICPConvergenceCriteria(1e-14, 1e-14, 500)}[regime]
+                "reference": reg.ICPConvergenceCriteria(1e-14, 1e-14, reference_iterations)}[regime]
 
     def run():
         src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(source))
@@ -197,7 +197,7 @@ def bench_icp(source, target, voxel, repeats, rows):
         plane = method == "point_to_plane"
         nrm = normals if plane else None
         sg_target = _sg_target_with_normals(target) if plane else target
-        ref, _ = _open3d(source, target, nrm, method, "reference")()
+        ref, _ = _open3d(source, target, nrm, method, "reference", 500 if voxel else 300)()
         for regime in ("fixed", "converged"):
             fns = {"ours": _ours(source, target, nrm, method, regime),
                    "Open3D": _open3d(source, target, nrm, method, regime),
@@ -381,6 +381,9 @@ def main(argv=None) -> int:
     bench_paired(args.repeats, rows)
     if not args.skip_memory:
         bench_memory(rows_mem)
+    from bench_accuracy import accuracy_section  # truth and cycle errors against the same peers (bench_accuracy.py)
+
+    accuracy_section()
     print(f"load average at end: {os.getloadavg()}; peak RSS of this process {_peak_mb():.0f} MB")
     print("\nsummary (ratio = ours / peer time; < 1 is faster):")
     for row in rows:

@@ -48,11 +48,6 @@ class Matches(NamedTuple):
     mse: float = math.nan  # mean-square residual of the method
     fitness: float = math.nan  # matches / source points
 
-    @property
-    def n(self) -> np.ndarray | None:
-        """(n, 3) target normals at the matches (point-to-plane), else None."""
-        return None if self.rows is None else self.rows[3:6].T
-
 
 def match(P: np.ndarray, tgt: Target, settings: IcpSettings, nearest: TrackedNearest | None = None,
           final: bool = False) -> Matches:
