@@ -19,6 +19,9 @@ from rbot_msgs_py.node_utils import TF_QOS, TF_STATIC_QOS
 __all__ = ["TfLookupError", "TfTree"]
 
 _MAX_DEPTH = 64  # a deeper chain is a loop in what was heard, not a robot
+#: Child frames kept; beyond it the one heard least recently is forgotten (a robot cell has a few hundred frames,
+#: and a publisher inventing new names must not grow the node without bound: issue 13).
+MAX_FRAMES = 4096
 
 
 class TfLookupError(ValueError):
@@ -43,7 +46,10 @@ class TfTree:
             except ValueError:  # a broken transform from someone else: not ours to report, just not used
                 continue
             with self._lock:
+                self._edges.pop(tf.child_frame_id, None)  # re-inserted last: the dict is in order of hearing
                 self._edges[tf.child_frame_id] = (tf.header.frame_id, T)
+                if len(self._edges) > MAX_FRAMES:
+                    del self._edges[next(iter(self._edges))]
 
     def _to_ancestors(self, frame: str) -> dict[str, np.ndarray]:
         """``{ancestor: T_ancestor_frame}`` from ``frame`` itself up to its root, nearest first."""
