@@ -1,6 +1,6 @@
 """Kinematics speed and memory, side by side with pinocchio (and modern_robotics) in one run.
 
-    .venv/bin/python benchmarks/bench_kinematics.py [--repeat 15]
+    .venv/bin/python benchmarks/bench_kinematics.py [--repeat 25]
 
 Cases (targets from issue 14 §3), each timed for rbot and its peer in the same process, same schedule:
   fk1    one FK call on the UR5e, all 8 frames                      target <= 5 us
@@ -11,10 +11,12 @@ Peers: pinocchio built from the same URDF (forwardKinematics + updateFramePlacem
 + updateFramePlacements + getFrameJacobian(WORLD) for the Jacobian), modern_robotics (FKinSpace, tip only;
 JacobianSpace).  Pinocchio has no batch API in Python, so its batch figure is a Python loop (as a user would
 write it).  rbot runs its compiled loops (numba) when numba is installed; the line "compiled" says which.
-Times are the median over ``--repeat`` timeit runs (the best run in brackets); ratio = rbot / peer (< 1: rbot
-is faster).  Peak RSS (ru_maxrss) is measured in two fresh processes, one per side, each importing its library
-(rbot_kinematics with numba, or pinocchio), building the same models and running every case once.
-The machine is shared: the load average is printed.
+Each case is ``--repeat`` short timeit runs (about 1 ms each on either side; 0.1 s for the batch), ours and
+pinocchio's alternating so both see the same load; the median and (in brackets) the best run are printed, and
+ratio = rbot / pinocchio (< 1: rbot is faster) of each.
+Peak RSS (ru_maxrss) is measured in two fresh processes, one per side, each importing its library (rbot_kinematics
+with numba, or pinocchio), building the same models and running every case once.  The machine is shared: the
+load average is printed, and on a loaded machine the best runs are the better estimate of the cost.
 """
 from __future__ import annotations
 
@@ -57,6 +59,25 @@ def median_us(fn, number: int, repeat: int) -> tuple[float, float]:
     """(median, best) time per call in µs over ``repeat`` runs of ``number`` calls."""
     runs = [r / number * 1e6 for r in timeit.Timer(fn).repeat(repeat=repeat, number=number)]
     return statistics.median(runs), min(runs)
+
+
+def _calls_for(fn, budget_s: float) -> int:
+    """How many calls of ``fn`` take about ``budget_s`` (runs that short are seldom preempted by other load)."""
+    per_call = min(timeit.repeat(fn, number=3, repeat=5)) / 3
+    return max(1, int(budget_s / max(per_call, 1e-9)))
+
+
+def paired_us(ours, peer, repeat: int, budget_s: float = 1e-3) -> tuple[float, float, float, float]:
+    """(median, best) per call of ``ours`` and of ``peer`` in µs, their runs alternating so both see one load.
+
+    Each run lasts about ``budget_s`` on either side, so that a slower side is not also preempted more often.
+    """
+    na, nb = _calls_for(ours, budget_s), _calls_for(peer, budget_s)
+    a, b = [], []
+    for _ in range(repeat):
+        a.append(timeit.timeit(ours, number=na) / na * 1e6)
+        b.append(timeit.timeit(peer, number=nb) / nb * 1e6)
+    return statistics.median(a), min(a), statistics.median(b), min(b)
 
 
 def peak_rss_mb() -> float:
@@ -172,7 +193,7 @@ def _rss_of(side: str) -> float:
 # ---------------------------------------------------------------------------------------------- main
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--repeat", type=int, default=15)
+    ap.add_argument("--repeat", type=int, default=25)
     ap.add_argument("--rss-of", choices=["rbot", "pinocchio"], help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.rss_of:
@@ -193,36 +214,39 @@ def main() -> None:
         fn()
     S, M = np.array(ours.model.screw_axes), np.array(ours.model.M)
     rows = [
-        ("fk1   UR5e FK, all 8 frames [us]", "fk1", 20000, 5.0,
-         [("modern_robotics FKinSpace (tip only)", median_us(lambda: mr.FKinSpace(M, S, q), 300, rep)[0])]),
-        ("batch UR5e FK x 10,000, per config [us]", "batch", 3, 0.5, []),
-        ("jac   UR5e space Jacobian [us]", "jac", 20000, 5.0,
-         [("modern_robotics JacobianSpace", median_us(lambda: mr.JacobianSpace(S, q), 300, rep)[0])]),
+        ("fk1   UR5e FK, all 8 frames [us]", "fk1", 5.0,
+         [("modern_robotics FKinSpace (tip only)", median_us(lambda: mr.FKinSpace(M, S, q), 100, rep)[0])]),
+        ("batch UR5e FK x 10,000, per config [us]", "batch", 0.5, []),
+        ("jac   UR5e space Jacobian [us]", "jac", 5.0,
+         [("modern_robotics JacobianSpace", median_us(lambda: mr.JacobianSpace(S, q), 100, rep)[0])]),
     ]
     for i, (label, _) in enumerate(TREES):
         t = ours.trees[i]
         big = t.n_frames >= BIG_TREE_FRAMES
-        rows.append((f"tree  {label}, {t.n_frames} links [us]", f"tree{i}", 5000, "2x" if big else None, []))
+        rows.append((f"tree  {label}, {t.n_frames} links [us]", f"tree{i}", "2x" if big else None, []))
 
-    print(f"rbot_kinematics benchmark, median of {rep} runs; load average (1 min) {os.getloadavg()[0]:.2f} "
-          f"on {os.cpu_count()} cores; compiled loops: {'numba' if ours.compiled else 'no (numpy)'}")
-    print("ratio = rbot / pinocchio (< 1: rbot is faster); times per call in us (best run in brackets)")
-    for title, key, number, target, extra in rows:
+    print(f"rbot_kinematics benchmark, {rep} alternating runs per case; load average (1 min) "
+          f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; compiled loops: "
+          f"{'numba' if ours.compiled else 'no (numpy)'}")
+    print("times per call in us: median [best run]; ratio = rbot / pinocchio of the medians [of the best runs]")
+    for title, key, target, extra in rows:
         scale = len(Q) if key == "batch" else 1
-        t, best = (v / scale for v in median_us(mine[key], number, rep))
-        tp = median_us(theirs[key], max(1, number // (len(Q) if key == "batch" else 1)), max(3, rep))[0] / scale
-        ratio = t / tp
+        t, best, tp, bestp = (v / scale for v in paired_us(mine[key], theirs[key], rep, 1e-3 * scale ** 0.5))
+        ratio, ratio_best = t / tp, best / bestp
         if target is None:
             verdict = "(no target: under 30 frames)"
         elif target == "2x":
-            verdict = "target <= 2x pinocchio: " + ("ok" if ratio <= 2.0 else "OVER")
+            verdict = "target <= 2x pinocchio: " + ("ok" if ratio <= 2.0 else
+                                                     "OVER" + (" (best runs ok)" if ratio_best <= 2.0 else ""))
         else:
-            verdict = f"target <= {target:g} us: " + ("ok" if t <= target else "OVER")
-        print(f"{title:<44} rbot {t:8.3f} [{best:7.3f}]  pinocchio {tp:8.3f}  ratio {ratio:6.2f}  {verdict}")
+            verdict = f"target <= {target:g} us: " + ("ok" if t <= target else
+                                                       "OVER" + (" (best run ok)" if best <= target else ""))
+        print(f"{title:<42} rbot {t:7.3f} [{best:6.3f}]  pinocchio {tp:7.3f} [{bestp:6.3f}]  "
+              f"ratio {ratio:5.2f} [{ratio_best:5.2f}]  {verdict}")
         for name, te in extra:
-            print(f"    {name:<40} {te:8.3f}  ratio rbot/peer {t / te:6.3f}")
+            print(f"    {name:<38} {te:8.3f}  ratio rbot/peer {t / te:6.3f}")
     print(f"{'jac_b UR5e body Jacobian [us]':<44} rbot "
-          f"{median_us(lambda: ours.poe.jacobian_body(ours.model, q), 5000, rep)[0]:8.3f}")
+          f"{median_us(lambda: ours.poe.jacobian_body(ours.model, q), 2000, rep)[0]:7.3f}")
     print(f"peak RSS (fresh process, all cases once): rbot {rss_r:.0f} MB, pinocchio {rss_p:.0f} MB, "
           f"ratio {rss_r / rss_p:.2f}; this process {peak_rss_mb():.0f} MB")
 
