@@ -6,6 +6,7 @@ Cases (targets from issue 14 §3), each timed for rbot and its peer in the same 
   fk1    one FK call on the UR5e, all 8 frames                      target <= 5 us
   batch  FK of all frames over 10,000 UR5e configurations, per config target <= 0.5 us
   jac    one UR5e space Jacobian                                     target <= 5 us
+  jac_b  one UR5e body Jacobian (pinocchio: getFrameJacobian LOCAL)   no target
   tree   one FK of every link of a URDF tree (example-robot-data)    target <= 2x pinocchio on a 30+-frame URDF
 Peers: pinocchio built from the same URDF (forwardKinematics + updateFramePlacements for FK; computeJointJacobians
 + updateFramePlacements + getFrameJacobian(WORLD) for the Jacobian), modern_robotics (FKinSpace, tip only;
@@ -100,7 +101,7 @@ class Rbot:
     def cases(self, q, Q, tree_qs):
         poe, tree, m = self.poe, self.tree, self.model
         out = {"fk1": lambda: poe.fk_all(m, q), "batch": lambda: poe.fk_all(m, Q),
-               "jac": lambda: poe.jacobian_space(m, q)}
+               "jac": lambda: poe.jacobian_space(m, q), "jac_b": lambda: poe.jacobian_body(m, q)}
         for i, (t, qt) in enumerate(zip(self.trees, tree_qs)):
             out[f"tree{i}"] = (lambda t=t, qt=qt: tree.fk_tree(t, qt))
         return out
@@ -136,7 +137,12 @@ class Pinocchio:
             pin.updateFramePlacements(m, d)
             return pin.getFrameJacobian(m, d, tip, pin.ReferenceFrame.WORLD)
 
-        out = {"fk1": fk, "batch": batch, "jac": jac}
+        def jac_b():
+            pin.computeJointJacobians(m, d, q)
+            pin.updateFramePlacements(m, d)
+            return pin.getFrameJacobian(m, d, tip, pin.ReferenceFrame.LOCAL)
+
+        out = {"fk1": fk, "batch": batch, "jac": jac, "jac_b": jac_b}
         for i, ((tm, td), qn) in enumerate(zip(self.trees, self.neutral)):
             out[f"tree{i}"] = (lambda tm=tm, td=td, qn=qn: fk(tm, td, qn))
         return out
@@ -166,6 +172,8 @@ def _check_agreement(ours: Rbot, peer: Pinocchio, q) -> None:
     assert np.allclose(ours.poe.fk_all(ours.model, q)[-1], peer.d.oMf[peer.tip].homogeneous, atol=1e-12)
     J = peer.cases(q, q[None], [])["jac"]()
     assert np.allclose(ours.poe.jacobian_space(ours.model, q), np.vstack([J[3:], J[:3]]), atol=1e-12)
+    Jb = peer.cases(q, q[None], [])["jac_b"]()
+    assert np.allclose(ours.poe.jacobian_body(ours.model, q), np.vstack([Jb[3:], Jb[:3]]), atol=1e-12)
     for t, (tm, td) in zip(ours.trees, peer.trees):
         qn = pin.neutral(tm)
         assert np.allclose(qn, 0.0), "a tree with continuous joints needs (cos, sin) in pinocchio"
@@ -219,6 +227,7 @@ def main() -> None:
         ("batch UR5e FK x 10,000, per config [us]", "batch", 0.5, []),
         ("jac   UR5e space Jacobian [us]", "jac", 5.0,
          [("modern_robotics JacobianSpace", median_us(lambda: mr.JacobianSpace(S, q), 100, rep)[0])]),
+        ("jac_b UR5e body Jacobian [us]", "jac_b", None, []),
     ]
     for i, (label, _) in enumerate(TREES):
         t = ours.trees[i]
@@ -234,7 +243,7 @@ def main() -> None:
         t, best, tp, bestp = (v / scale for v in paired_us(mine[key], theirs[key], rep, 1e-3 * scale ** 0.5))
         ratio, ratio_best = t / tp, best / bestp
         if target is None:
-            verdict = "(no target: under 30 frames)"
+            verdict = "(no target: under 30 frames)" if key.startswith("tree") else "(no target)"
         elif target == "2x":
             verdict = "target <= 2x pinocchio: " + ("ok" if ratio <= 2.0 else
                                                      "OVER" + (" (best runs ok)" if ratio_best <= 2.0 else ""))
@@ -245,8 +254,6 @@ def main() -> None:
               f"ratio {ratio:5.2f} [{ratio_best:5.2f}]  {verdict}")
         for name, te in extra:
             print(f"    {name:<38} {te:8.3f}  ratio rbot/peer {t / te:6.3f}")
-    print(f"{'jac_b UR5e body Jacobian [us]':<44} rbot "
-          f"{median_us(lambda: ours.poe.jacobian_body(ours.model, q), 2000, rep)[0]:7.3f}")
     print(f"peak RSS (fresh process, all cases once): rbot {rss_r:.0f} MB, pinocchio {rss_p:.0f} MB, "
           f"ratio {rss_r / rss_p:.2f}; this process {peak_rss_mb():.0f} MB")
 
