@@ -11,8 +11,11 @@ What it does, all over real DDS on this host (own ROS_DOMAIN_ID, localhost disco
      transform, FRE and expected TRE; ICP fitness, RMSE and error per frame; the arm's tool0 pose;
   4. replays tests/fixtures/bags/calibration through fk_node and handeye_node and reports the hand-eye
      calibration against its truth and its own 3σ bounds (tools/demo_calibration.py);
-  5. writes PNGs to OUT (default out/demo, git-ignored): fiducial_residuals.png, icp_error.png, tool0_path.png,
-     calibration.png.
+  5. replays tests/fixtures/bags/depth_sim (simulated depth with truth) into an icp_node and reports its error
+     against truth with the reported covariance's 3σ, and the real Kinect sequence's cycle consistency
+     (tools/demo_accuracy.py);
+  6. writes PNGs to OUT (default out/demo, git-ignored): fiducial_residuals.png, icp_error.png, tool0_path.png,
+     calibration.png, icp_truth.png.
      `--img-dir docs/img` writes them where the README shows them.
 Exits 0 when every stage produced its outputs; non-zero with the reason otherwise.
 """
@@ -49,6 +52,7 @@ from rbot_msgs_py.data import DataFileNotFoundError, data_file  # noqa: E402
 from rbot_msgs_py.geometry import pose_to_matrix, transform_to_matrix  # noqa: E402
 from rbot_msgs_py.time import time_to_ns  # noqa: E402
 
+from demo_accuracy import AccuracyDemoError, accuracy_section  # noqa: E402  (tools/, beside this file)
 from demo_calibration import CalibrationDemoError, calibration_section  # noqa: E402  (tools/, beside this file)
 
 PARAMS = """\
@@ -328,6 +332,14 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print("\n".join(cal_lines))
     files.append(cal_png)
+    print()
+    try:
+        acc_lines, acc_png = accuracy_section(args.out, args.img_dir or args.out)
+    except AccuracyDemoError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print("\n".join(acc_lines))
+    files.append(acc_png)
     print()
     print("plots: " + ", ".join(str(f.relative_to(REPO) if f.is_relative_to(REPO) else f) for f in files))
     print(f"demo finished in {time.monotonic() - t_start:.1f} s")
