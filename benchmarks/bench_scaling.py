@@ -39,6 +39,7 @@ class Curve:
     x: list[float]
     y: list[float]
     unit: str = "us"
+    xunit: str = "unit"  # what x counts (joint, point, fiducial, MB): the line's slope is per one of these
     ours: bool = True
     group: str = ""  # curves of one group are compared with each other (e.g. "chain", "tree")
     notes: list[str] = field(default_factory=list)
@@ -95,7 +96,7 @@ def fk_scaling(repeat: int = 7, sizes: tuple[int, ...] = FK_SIZES) -> list[Curve
     from rbot_kinematics import poe, tree
     from rbot_kinematics.urdf import model_from_urdf_string
 
-    curves = {(who, shape): Curve(f"{who} {shape}", [], [], ours=who == "rbot", group=shape)
+    curves = {(who, shape): Curve(f"{who} {shape}", [], [], xunit="joint", ours=who == "rbot", group=shape)
               for shape in ("chain", "tree") for who in ("rbot", "pinocchio")}
     for n in sizes:
         for shape in ("chain", "tree"):
@@ -130,7 +131,7 @@ def report(curves: list[Curve]) -> None:
         t0, slope = c.line()
         pts = "  ".join(f"{x:g}: {y:.3g}" for x, y in zip(c.x, c.y))
         print(f"  {c.name:<18} [{c.unit}]  {pts}")
-        print(f"  {'':<18} growth ~ n^{c.exponent():.2f}; line {t0:.3g} {c.unit} + {slope:.3g} {c.unit}/unit")
+        print(f"  {'':<18} growth ~ n^{c.exponent():.2f}; line {t0:.3g} {c.unit} + {slope:.3g} {c.unit}/{c.xunit}")
     for group in sorted({c.group for c in curves}):
         ours = [c for c in curves if c.group == group and c.ours]
         peers = [c for c in curves if c.group == group and not c.ours]
