@@ -210,7 +210,7 @@ def library_scan(open_file: Any, sources: list, file_key: int) -> Scan:
     sources.append(payload)  # filled below; bytearray slices are bytes-like, data() copies them out
     with open_file() as fh:
         try:
-            for record in StreamReader(fh, skip_magic=False, emit_chunks=False).records:
+            for record in StreamReader(fh, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
                 if isinstance(record, Message):
                     scan.counts[record.channel_id] = scan.counts.get(record.channel_id, 0) + 1
                     scan.entries.append(

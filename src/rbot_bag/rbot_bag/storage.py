@@ -240,8 +240,9 @@ def _scan_mcap(path: pathlib.Path, sources: list, key: int) -> _FileResult:
     scan = Scan(sources, key)
     try:
         scan.run(len(sources) - 1, len(MCAP_MAGIC), size)
-    except UnknownCompression:
+    except UnknownCompression as exc:
         scan = library_scan(_opener(path, buf), sources, key)
+        note = f"{path.name}: a chunk compression rbot-bag's scan does not read ({exc}); read with the mcap library"
     closed = scan.footer and not scan.stop_reason and bytes(buf[size - 8 : size]) == MCAP_MAGIC
     return _FileResult(scan, size, closed, note)
 
