@@ -3,7 +3,8 @@
 Read from the source with ``ast`` (nothing is imported), so a lazy import inside a function counts as much as one at
 the top of a module. The graph is drawn between *units*: a core package splits into its core (every module outside
 ``nodes/`` and ``cli.py``) and its app side (``nodes/``, ``cli.py``); rbot_msgs_py's ROS-free file readers
-(``files``, ``data``) are a unit of their own; every other package is one unit. The allowed arrows, written once:
+(``files``, ``csv_points``, ``data``) are a unit of their own; every other package is one unit. The allowed arrows,
+written once:
 
     nodes -> cores -> numpy
     rbot_kinematics:core, rbot_msgs_py:files          import no other rbot unit
@@ -45,7 +46,7 @@ APP_MODULES = {
     "rbot_calibration.bag_samples": "decodes the samples' ROS messages out of a bag for rbot-handeye",
 }
 #: rbot_msgs_py's file <-> numpy readers: no ROS import (checked), so a core may read scans through them.
-ROS_FREE_CONVERSIONS = {"rbot_msgs_py.files", "rbot_msgs_py.data"}
+ROS_FREE_CONVERSIONS = {"rbot_msgs_py.files", "rbot_msgs_py.csv_points", "rbot_msgs_py.data"}
 _APP = {"rbot_kinematics:core", "rbot_msgs_py", "rbot_msgs_py:files"}
 #: unit -> the other units it may import (a unit may always import itself).
 ALLOWED = {
