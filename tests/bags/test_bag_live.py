@@ -163,7 +163,15 @@ def test_player_skips_a_type_it_cannot_import(tmp_path: pathlib.Path) -> None:
     writer = StreamingWriter(bag)
     writer.open()
     fake = writer.add_connection("/fake", "nowhere_msgs/msg/Nope", msgdef="int32 x\n", rihs01="RIHS01_" + "1" * 64)
-    real = writer.add_connection("/real", "std_msgs/msg/String", typestore=get_typestore(Stores.ROS2_JAZZY))
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from rbot_bag.storage import qos_to_rosbags
+
+    # offered reliable: five best-effort samples sent the moment the reader matched can be lost on a loaded host
+    reliable = [qos_to_rosbags(QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))]
+    real = writer.add_connection(
+        "/real", "std_msgs/msg/String", typestore=get_typestore(Stores.ROS2_JAZZY), offered_qos_profiles=reliable
+    )
     from rclpy.serialization import serialize_message
 
     for i in range(5):
