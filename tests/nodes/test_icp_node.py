@@ -196,7 +196,7 @@ def test_bad_scan_is_rejected_and_the_node_answers_the_next(icp_proc, probe, sca
 
 
 def test_parameters_are_validated_on_set(icp_proc, probe) -> None:
-    bad = {"method": "point_to_line", "max_correspondence_distance": 0.0, "trim_fraction": 0.0,
+    bad = {"method": "point_to_line", "max_correspondence_distance": -1.0, "trim_fraction": 0.0,
            "max_iterations": 0, "kernel": "cauchy", "initial_guess": [0.0] * 5,
            "voxel_size": -0.01, "min_fitness": 2.0}
     bad16 = [2.0] + [0.0] * 4 + [1.0] + [0.0] * 4 + [1.0] + [0.0] * 4 + [1.0]  # not a rotation

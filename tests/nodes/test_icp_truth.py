@@ -82,9 +82,9 @@ def _covariance(status: DiagnosticStatus) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def replay(icp_proc, sim):
-    # A fifth of real time: every frame is registered even on a loaded 2-core machine.
+    # A tenth of real time: every frame is registered even on a loaded 2-core machine.
     got = play_and_collect(FIXTURES / "depth_sim", {TF: TransformStamped, "/diagnostics": DiagnosticArray},
-                           rate=0.2, timeout=180, settle=3.0)
+                           rate=0.1, timeout=240, settle=3.0)
     tfs = {stamp_ns(m): tf_matrix(m) for _, m in got[TF]}
     rows = []
     for s, T_true in sorted(sim["frames"].items()):
@@ -99,7 +99,9 @@ def test_every_frame_is_tracked_from_a_start_off_by_3_degrees_and_3_cm(replay, s
     start_deg, start_mm = angle_mm(_start(sim["first"]) @ np.linalg.inv(sim["first"]))
     assert start_deg > 2.9 and start_mm > 29
     # At most one frame may be lost to discovery at the start of playback.
-    assert len(rows) >= len(sim["frames"]) - 1, (len(rows), len(sim["frames"]), got.player_output)
+    missing = [(s, [st.message for st in diag_status(got["/diagnostics"], NODE, s)]) for s in sim["frames"]
+               if s not in {r[0] for r in rows}]
+    assert len(rows) >= len(sim["frames"]) - 1, (len(rows), len(sim["frames"]), missing, got.player_output)
     for s, T, T_true, _, values in rows:
         deg, mm = angle_mm(T @ np.linalg.inv(T_true))
         assert deg < 0.2 and mm < 2.0, (s, deg, mm)  # sanity: far inside the start's error

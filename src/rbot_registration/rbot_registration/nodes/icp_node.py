@@ -6,7 +6,8 @@ The story: declare parameters (defaults from :class:`~rbot_registration.icp.IcpS
 :func:`~rbot_registration.icp.icp`, and publish, stamped with the scan's stamp:
 
 - ``~/transform`` geometry_msgs/TransformStamped ``T_model_scan`` (header.frame_id = the model frame,
-  child_frame_id = the scan's frame), when the result is good: converged and ``fitness >= min_fitness``;
+  child_frame_id = the scan's frame), when the result is good: converged and locked on (``fitness >= min_fitness``
+  and inlier RMSE at most 0.2 of the correspondence distance, :func:`rbot_registration.spacing.lost_reasons`);
 - ``~/pose``      geometry_msgs/PoseWithCovarianceStamped, the same good result as a pose of the moving frame
   (the scan's frame, or ``base_frame``) in the model frame, with the covariance ICP computes converted to ROS's
   ``(x, y, z, rot x, rot y, rot z)`` order (:mod:`rbot_msgs_py.registration_output`);
@@ -53,6 +54,7 @@ from rbot_registration.icp import KERNELS, METHODS, IcpResult, IcpSettings, Targ
 from rbot_registration.models import load_target
 from rbot_registration.nodes.tf_output import RegistrationTf, TfLookupError
 from rbot_registration.sanity import icp_problems, points_problems, scene_bounds
+from rbot_registration.spacing import lost_reasons
 
 __all__ = ["IcpNode", "initial_guess_matrix", "main"]
 
@@ -89,9 +91,9 @@ class IcpNode(Node):
         p = self._params
         p.declare("method", d.method, "point_to_point (Besl-McKay) or point_to_plane (Chen-Medioni; model "
                   "normals estimated when absent).", choices=METHODS)
-        p.declare("max_correspondence_distance", d.max_correspondence_distance, "Metres: matches farther than "
-                  "this are ignored (inf keeps all).", floating_range=(0.0, math.inf),
-                  check=lambda v: None if v > 0 else f"must be > 0, got {v}")
+        p.declare("max_correspondence_distance", 0.0, "Metres: matches farther than this are ignored (inf keeps "
+                  "all). 0 = derived from the model: 20 median point spacings (rbot_registration.spacing), so that "
+                  "fitness tells a locked-on scan from a lost one.", floating_range=(0.0, math.inf))
         p.declare("max_iterations", d.max_iterations, "At most this many ICP updates per scan.",
                   integer_range=(1, 100000))
         p.declare("tolerance", d.tolerance, "m^2: stop when the mean-square residual changes by less (RBOT101's tau); "
@@ -114,8 +116,9 @@ class IcpNode(Node):
                   "(x y z roll pitch yaw, metres/radians, URDF rpy).",
                   check=lambda v: _reason(initial_guess_matrix, v))
         p.declare("tracking", True, "Start each scan from the last good result (else always from initial_guess).")
-        p.declare("min_fitness", 0.3, "A result is good when ICP converged and fitness (matched fraction) is at "
-                  "least this; only good results are published and used for tracking.", floating_range=(0.0, 1.0))
+        p.declare("min_fitness", 0.3, "A result is good when ICP converged, fitness (matched fraction) is at "
+                  "least this and the inlier RMSE at most 0.2 of the correspondence distance (a lost frame fails "
+                  "one of them); only good results are published and used for tracking.", floating_range=(0.0, 1.0))
         p.declare("publish_aligned", False, "Publish ~/aligned, the scan in the model frame.")
         p.declare("model_path", "", "Model file: .pcd/.ply point cloud or .stl/.ply/.obj mesh. Empty: the latched "
                   "~/model PointCloud2.")
@@ -162,6 +165,7 @@ class IcpNode(Node):
             "voxel_size", "downsample_target", "trim_fraction", "kernel", "kernel_scale", "normal_k",
             "normal_radius")}
         v["kernel_scale"] = v["kernel_scale"] or None
+        v["max_correspondence_distance"] = v["max_correspondence_distance"] or None  # 0: derived per scan
         v["normal_radius"] = v["normal_radius"] or None
         return dataclasses.replace(_DEFAULTS, **v)
 
@@ -270,13 +274,15 @@ class IcpNode(Node):
         # The output-quality rule (rbot_registration.sanity): a result the scene cannot vouch for is an ERROR,
         # never published as good and never a tracking seed, whatever fitness says (1.0 at an infinite distance).
         problems = bad_input or icp_problems(result, xyz, self._bounds, min_overlap=self._params.value("min_fitness"),
-                                             max_correspondence_distance=settings.max_correspondence_distance)
+                                             max_correspondence_distance=result.max_correspondence_distance)
         if problems:
             self._processed += 1
             self._diag.reject("scan", "result not vouched for: " + "; ".join(problems), msg.header.stamp,
                               dict(_values(result, 0.0, self._dropped, self._processed)) if result else None)
             return
-        good = result.converged and result.fitness >= self._params.value("min_fitness")
+        lost = lost_reasons(result.fitness, result.inlier_rmse, result.max_correspondence_distance,
+                            self._params.value("min_fitness"))
+        good = result.converged and not lost
         frame = self._params.value("model_frame_id") or self._model_frame
         T = result.T_target_source
         if good:
@@ -290,8 +296,7 @@ class IcpNode(Node):
         self._processed += 1
         latency_ms = (time.monotonic_ns() - received_ns) / 1e6
         level, message = (OK, "ok") if good else (WARN, (
-            f"not converged ({result.stop_reason})" if not result.converged else
-            f"fitness {result.fitness:.3f} < min_fitness {self._params.value('min_fitness')}") +
+            f"not converged ({result.stop_reason})" if not result.converged else "lost: " + "; ".join(lost)) +
             ": transform flagged, not published")
         self._diag.publish(level, message, _values(result, latency_ms, self._dropped, self._processed),
                            msg.header.stamp)
@@ -343,6 +348,8 @@ def _values(r: IcpResult, latency_ms: float, dropped: int, processed: int) -> li
         ("condition_number", r.degeneracy.condition_number),
         ("latency_ms", latency_ms), ("dropped_scans", dropped), ("processed_scans", processed),
         ("T_model_scan", r.T_target_source.ravel()),
+        ("covariance", r.covariance.ravel()),  # (6, 6) row-major, [ω; v] left perturbation (CONVENTIONS.md)
+        ("max_correspondence_distance", r.max_correspondence_distance),  # the gate used (derived when 0)
     ]
 
 
