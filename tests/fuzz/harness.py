@@ -246,6 +246,7 @@ class Fuzzer:
         self.nodes, self.probe = nodes, nodes.probe
         self.reports = {n: NodeReport() for n in NODES}
         self._seq = 0
+        self._stamp0 = STAMP0_NS + (os.getpid() % 10_000) * 10**13  # stamps of this run only
         self.outputs = {
             "fk_node": self.probe.collect(PoseStamped, nodes.topic(RESULT_TOPICS["fk_node"]), 2000),
             "paired_registration_node": self.probe.collect(
@@ -280,7 +281,7 @@ class Fuzzer:
         for _, arr in new_d:
             for s in arr.status:
                 node = s.name.split(":", 1)[0]
-                if node in self._seen_diag:
+                if node in self._seen_diag and s.hardware_id.startswith(self.nodes.ns + "/"):  # ours only
                     self._seen_diag[node][_stamp(arr)] = s.message
 
     def _answered(self, case: Case) -> bool:
@@ -288,7 +289,7 @@ class Fuzzer:
 
     def _stamp_case(self, case: Case) -> None:
         self._seq += 1
-        case.stamp_ns = STAMP0_NS + self._seq * 1_000_000
+        case.stamp_ns = self._stamp0 + self._seq * 1_000_000
         header = getattr(case.msg, "header", None)
         if header is not None:
             header.stamp.sec, header.stamp.nanosec = divmod(case.stamp_ns, 10**9)
