@@ -30,7 +30,7 @@ def _numpy(monkeypatch):
 
 
 def test_chain_kernels_are_compiled():
-    assert all(getattr(_kernels, name) is not None for name in CHAIN_KERNELS + ("tree_fk", "tree_local"))
+    assert all(getattr(_kernels, name) is not None for name in CHAIN_KERNELS + ("tree_fk", "tree_local", "tree_poses"))
 
 
 def test_fk_and_jacobians_match_the_numpy_twins(model, monkeypatch):

@@ -88,6 +88,29 @@ def test_local_transforms_are_pinocchios_parent_to_child(robot):
         np.testing.assert_allclose(local[i], np.linalg.inv(ref[t.parent[i]]) @ ref[i], atol=1e-9, rtol=0)
 
 
+def _same_rotation(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    """max over rows of min(|qa - qb|, |qa + qb|): q and -q are one rotation."""
+    return np.minimum(np.abs(qa - qb).max(axis=-1), np.abs(qa + qb).max(axis=-1)).max()
+
+
+def test_local_poses_are_the_local_transforms_as_quaternions(robot, monkeypatch):
+    _, t, _, _ = robot
+    qs = np.random.default_rng(13).uniform(-3.0, 3.0, size=(4, len(t.variables)))
+    local = tree.local_transforms(t, qs)
+    xyz, quat = tree.local_poses(t, qs)
+    assert xyz.shape == (4, t.n_frames, 3) and quat.shape == (4, t.n_frames, 4)
+    np.testing.assert_allclose(xyz, local[..., :3, 3], atol=1e-12, rtol=0)
+    ref = Rotation.from_matrix(local[..., :3, :3].reshape(-1, 3, 3)).as_quat(scalar_first=True).reshape(quat.shape)
+    assert _same_rotation(quat, ref) < 1e-12 and (quat[..., 0] >= 0).all()
+    np.testing.assert_allclose(np.linalg.norm(quat, axis=-1), 1.0, atol=1e-12)
+    single = tree.local_poses(t, qs[2])
+    np.testing.assert_allclose(single[1], quat[2], atol=1e-15)
+    monkeypatch.setattr(_kernels, "tree_poses", None)
+    twin = tree.local_poses(t, qs)
+    np.testing.assert_allclose(twin[0], xyz, atol=1e-12, rtol=0)
+    assert _same_rotation(twin[1], quat) < 1e-12
+
+
 def test_batched_shapes_and_the_numpy_twin(robot, monkeypatch):
     _, t, _, _ = robot
     qs = np.random.default_rng(9).uniform(-3.0, 3.0, size=(2, 3, len(t.variables)))
@@ -216,7 +239,8 @@ def test_bad_joint_values_raise(monkeypatch):
     for fk, local in ((_kernels.tree_fk, _kernels.tree_local), (None, None)):
         monkeypatch.setattr(_kernels, "tree_fk", fk)
         monkeypatch.setattr(_kernels, "tree_local", local)
-        for fn in (tree.fk_tree, tree.local_transforms):
+        monkeypatch.setattr(_kernels, "tree_poses", _kernels.tree_poses if fk is not None else None)
+        for fn in (tree.fk_tree, tree.local_transforms, tree.local_poses):
             with pytest.raises(JointError, match=r"expected shape \(\.\.\., 2\)"):
                 fn(t, np.zeros(3))
             with pytest.raises(JointError, match="NaN"):

@@ -51,6 +51,7 @@ __all__ = [
     "TreeModel",
     "tree_from_urdf",
     "local_transforms",
+    "local_poses",
     "fk_tree",
     "KinematicsError",
     "ShapeError",

@@ -18,7 +18,7 @@ import numpy as np
 
 # Published by _load() at the first look-up of one of these (module __getattr__): numba and the compiled loops.
 _HELPERS = ("_start", "_advance", "_tree_walk", "_jacobian_walk")
-_COMPILED = _HELPERS + ("tree_fk", "tree_local", "chain_fk", "chain_jacobian", "chain_jacobian_body")
+_COMPILED = _HELPERS + ("tree_fk", "tree_local", "tree_poses", "chain_fk", "chain_jacobian", "chain_jacobian_body")
 _start = _advance = _tree_walk = _jacobian_walk = None  # helpers, compiled before the loops that call them
 
 
@@ -76,6 +76,42 @@ def tree_fk_loop(q, packed, out):
     q (N, n); packed (F, 53) rows as described above; out (N, F, 4, 4).  Returns the count of non-finite q.
     """
     return _tree_walk(q, packed, out, True)
+
+
+#: Columns of a pose plan row (rbot_kinematics.tree._TreePlan.packed_pose): variable, multiplier, offset, kind,
+#: the origin's quaternion (w, x, y, z) and translation, and the joint's direction (see tree.local_poses).
+POSE_VAR, POSE_MULT, POSE_OFFSET, POSE_KIND, POSE_QUAT, POSE_XYZ, POSE_DIR = 0, 1, 2, 3, 4, 8, 11
+
+
+def tree_poses_loop(q, packed, xyz, quat):
+    """Every frame's ``T_parent_i`` as translation and quaternion (w >= 0): revolute ``q_origin ⊗ (cos θ/2,
+    sin θ/2 a)``, prismatic translation ``p_origin + (R_origin a) θ``.  q (N, n); packed (F, 14); xyz (N, F, 3);
+    quat (N, F, 4).  Returns the count of non-finite q."""
+    bad = 0
+    for b in range(xyz.shape[0]):
+        for k in range(q.shape[1]):
+            if not math.isfinite(q[b, k]):
+                bad += 1
+        for i in range(xyz.shape[1]):
+            kind = packed[i, POSE_KIND]
+            th = 0.0
+            if kind != 0.0:
+                th = packed[i, POSE_MULT] * q[b, int(packed[i, POSE_VAR])] + packed[i, POSE_OFFSET]
+            w, x = packed[i, POSE_QUAT], packed[i, POSE_QUAT + 1]
+            y, z = packed[i, POSE_QUAT + 2], packed[i, POSE_QUAT + 3]
+            dx, dy, dz = packed[i, POSE_DIR], packed[i, POSE_DIR + 1], packed[i, POSE_DIR + 2]
+            t = th if kind == 2.0 else 0.0
+            xyz[b, i, 0] = packed[i, POSE_XYZ] + t * dx
+            xyz[b, i, 1] = packed[i, POSE_XYZ + 1] + t * dy
+            xyz[b, i, 2] = packed[i, POSE_XYZ + 2] + t * dz
+            if kind == 1.0:
+                c, s = math.cos(0.5 * th), math.sin(0.5 * th)
+                jx, jy, jz = s * dx, s * dy, s * dz
+                w, x, y, z = (w * c - x * jx - y * jy - z * jz, w * jx + c * x + y * jz - z * jy,
+                              w * jy + c * y + z * jx - x * jz, w * jz + c * z + x * jy - y * jx)
+            sign = -1.0 if w < 0.0 else 1.0
+            quat[b, i, 0], quat[b, i, 1], quat[b, i, 2], quat[b, i, 3] = sign * w, sign * x, sign * y, sign * z
+    return bad
 
 
 def _advance_loop(P, D, coefs, j, theta):

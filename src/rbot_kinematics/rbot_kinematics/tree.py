@@ -27,11 +27,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _kernels, so3
+from . import _kernels, rotations, so3
 from .errors import JointError, UrdfError
 from .urdf import JOINT_KINDS, UrdfJoint, UrdfRobot, parse_urdf
 
-__all__ = ["TreeModel", "tree_from_urdf", "tree_from_robot", "local_transforms", "fk_tree"]
+__all__ = ["TreeModel", "tree_from_urdf", "tree_from_robot", "local_transforms", "local_poses", "fk_tree"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -210,6 +210,15 @@ class _TreePlan:
         self.q_shape, self.out_shape, self.out4_shape = (1, self.n), (F, 4, 4), (1, F, 4, 4)
         self.parent = [int(p) for p in tree.parent]
         self.var = np.where(tree.variable_of < 0, self.n, tree.variable_of)  # -1 -> an appended zero column
+        # local_poses: the origin as (quaternion, translation) and the direction the joint acts along (the axis in
+        # the joint frame for a revolute joint, in the parent frame for a prismatic one); columns: POSE_* of _kernels.
+        self.kind = kind
+        self.q_origin = rotations.quaternion_from_matrix(tree.origins[:, :3, :3])
+        self.direction = np.where((kind == 2.0)[:, None], np.einsum("fij,fj->fi", tree.origins[:, :3, :3], tree.axes),
+                                  tree.axes)
+        self.packed_pose = np.ascontiguousarray(np.column_stack(
+            [tree.variable_of, tree.multiplier, tree.offset, kind, self.q_origin, tree.origins[:, :3, 3],
+             self.direction]).astype(np.float64))
 
 
 def _plan(tree: TreeModel) -> _TreePlan:
@@ -284,3 +293,39 @@ def _run(tree: TreeModel, q, kernel, numpy_twin) -> np.ndarray:
     if bad:
         raise JointError("q: contains NaN or inf")
     return out
+
+
+def _poses_numpy(plan: _TreePlan, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    qq = np.concatenate([q, np.zeros(q.shape[:-1] + (1,))], axis=-1)
+    theta = qq[..., plan.var] * plan.scale[:, 0] + plan.scale[:, 1]  # (..., F)
+    half = np.where(plan.kind == 1.0, 0.5 * theta, 0.0)
+    c, s = np.cos(half), np.sin(half)
+    qw, qv = plan.q_origin[:, 0], plan.q_origin[:, 1:]
+    jv = s[..., None] * plan.direction  # the joint's rotation (c, jv); the identity where it does not rotate
+    w = qw * c - np.einsum("fi,...fi->...f", qv, jv)
+    v = qw[:, None] * jv + c[..., None] * qv + np.cross(qv, jv)
+    quat = np.concatenate([w[..., None], v], axis=-1)
+    quat = np.where(w[..., None] < 0.0, -quat, quat)
+    xyz = plan.O[:, :3, 3] + np.where(plan.kind == 2.0, theta, 0.0)[..., None] * plan.direction
+    return xyz, quat
+
+
+def local_poses(tree: TreeModel, q) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`local_transforms` as ``(translation (..., F, 3), quaternion (w, x, y, z) (..., F, 4))``, what a
+    TransformStamped holds, computed without a matrix -> quaternion step.
+
+    Revolute: ``q_parent_i = q_origin ⊗ (cos θ/2, sin θ/2 a)``, translation the origin's; prismatic: the origin's
+    rotation, translation ``p_origin + R_origin a θ``; fixed: the origin.  Quaternions have ``w >= 0``.
+    """
+    plan = _plan(tree)
+    qa = _joint_values(tree, q, plan)
+    kernel = _kernels.tree_poses
+    if kernel is None:
+        _check_finite(qa)
+        return _poses_numpy(plan, qa)
+    lead = qa.shape[:-1]
+    xyz, quat = np.empty(lead + (plan.F, 3)), np.empty(lead + (plan.F, 4))
+    flat = qa.reshape((math.prod(lead), plan.n))
+    if kernel(flat, plan.packed_pose, xyz.reshape((-1, plan.F, 3)), quat.reshape((-1, plan.F, 4))):
+        raise JointError("q: contains NaN or inf")
+    return xyz, quat

@@ -34,7 +34,8 @@ def warm_up() -> dict[str, int]:
         poe.jacobian_body(model, q)
         tree.fk_tree(t, q)
         tree.local_transforms(t, q)
-    names = ("chain_fk", "chain_jacobian", "chain_jacobian_body", "tree_fk", "tree_local")
+        tree.local_poses(t, q)
+    names = ("chain_fk", "chain_jacobian", "chain_jacobian_body", "tree_fk", "tree_local", "tree_poses")
     return {name: len(getattr(_kernels, name).signatures) for name in names}
 
 
