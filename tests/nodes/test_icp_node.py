@@ -214,7 +214,7 @@ def test_tf_both_ways_round_and_the_pose_with_covariance(icp_proc, probe, scan0)
     from node_probe import pose_matrix
     from tf2_msgs.msg import TFMessage
 
-    from rbot_msgs_py.node_utils import TF_QOS
+    from rbot_msgs_py.node_utils import TF_QOS, TF_STATIC_QOS
 
     tf_items = probe.collect(TFMessage, "/tf", TF_QOS)
     poses = probe.collect(PoseWithCovarianceStamped, f"/{NODE}/pose")
@@ -248,5 +248,26 @@ def test_tf_both_ways_round_and_the_pose_with_covariance(icp_proc, probe, scan0)
         assert (t_inv.header.frame_id, t_inv.child_frame_id) == ("cam", "model")
         dt, dr = _err(T_model_cam @ tf_matrix(t_inv))
         assert dt <= 1e-3 and dr <= 0.1
+        # base_frame, looked up by the worker thread: the camera on a base, from /tf_static
+        T_base_cam = np.eye(4)
+        T_base_cam[:3, :3] = Rotation.from_rotvec([0.0, 0.0, 0.3]).as_matrix()
+        T_base_cam[:3, 3] = [0.2, 0.0, 0.5]
+        static = probe.publisher(TFMessage, "/tf_static", TF_STATIC_QOS)
+        static.publish(TFMessage(transforms=[_transform_msg(T_base_cam, "cam_base", "cam")]))
+        t_base = on_tf({"invert_tf": False, "base_frame": "cam_base"})
+        assert (t_base.header.frame_id, t_base.child_frame_id) == ("model", "cam_base")
+        dt, dr = _err(tf_matrix(t_base) @ T_base_cam @ T)  # model -> cam_base -> cam is the scan's pose
+        assert dt <= 1e-3 and dr <= 0.1
     finally:
-        assert all(r.successful for r in probe.set_parameters(NODE, {"publish_tf": False, "invert_tf": False}))
+        assert all(r.successful for r in probe.set_parameters(
+            NODE, {"publish_tf": False, "invert_tf": False, "base_frame": ""}))
+
+
+def _transform_msg(T: np.ndarray, parent: str, child: str) -> TransformStamped:
+    """A TransformStamped written field by field with scipy's (x, y, z, w) quaternion (not rbot_msgs_py's)."""
+    t = TransformStamped()
+    t.header.frame_id, t.child_frame_id = parent, child
+    t.transform.translation.x, t.transform.translation.y, t.transform.translation.z = (float(v) for v in T[:3, 3])
+    x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+    t.transform.rotation.x, t.transform.rotation.y, t.transform.rotation.z, t.transform.rotation.w = x, y, z, w
+    return t
