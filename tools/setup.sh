@@ -111,6 +111,7 @@ VENV="$VENV" bash tools/build_interfaces.sh   # tf2_msgs, rosbag2_interfaces int
 packages
 workspace
 "$PY" -m rbot_registration.warmup || log "WARNING: numba cache warm-up failed; the first ICP run compiles instead"
+"$PY" -m rbot_kinematics.warmup || log "WARNING: numba cache warm-up failed; the first FK call compiles instead"
 [ "$MODE" = runtime ] && { log "ready (runtime)"; exit 0; }
 
 # --- test: what `make test` adds ---------------------------------------------------------------------------------
