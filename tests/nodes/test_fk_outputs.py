@@ -82,8 +82,8 @@ def test_tree_broadcast_sends_a_joints_frame_and_its_mimic():
         <mimic joint="j1" multiplier="2" offset="0.5"/></joint>
       <joint name="f" type="fixed"><parent link="b"/><child link="d"/><origin xyz="0 0 1"/></joint></robot>"""
     broadcast = TreeBroadcast(tree_from_urdf(urdf), "x/")
-    serialized, T = broadcast.moving(np.array([0.3]), (0,))
-    back = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(serialized.fill(T, Time(sec=1)),
+    serialized, xyz, quat = broadcast.moving(np.array([0.3]), (0,))
+    back = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(serialized.fill_poses(xyz, quat, Time(sec=1)),
                                                             "tf2_msgs/msg/TFMessage")
     pairs = {t.child_frame_id: t.header.frame_id for t in back.transforms}
     assert pairs == {"x/b": "x/a", "x/c": "x/a"}
@@ -106,8 +106,9 @@ def test_floating_and_planar_joints_are_on_neither_tf_topic():
     tree = tree_from_urdf(urdf)
     broadcast = TreeBroadcast(tree, "")
     assert tree.variables == ("j",)
-    serialized, T = broadcast.moving(np.array([0.2]), (0,))
-    back = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(serialized.fill(T, Time()), "tf2_msgs/msg/TFMessage")
+    serialized, xyz, quat = broadcast.moving(np.array([0.2]), (0,))
+    back = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(serialized.fill_poses(xyz, quat, Time()),
+                                                            "tf2_msgs/msg/TFMessage")
     assert [(t.header.frame_id, t.child_frame_id) for t in back.transforms] == [("body", "arm")]
     assert [(t.header.frame_id, t.child_frame_id) for t in broadcast.static_message(Time()).transforms] == \
         [("arm", "cam")]

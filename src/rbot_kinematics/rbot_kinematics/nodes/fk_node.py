@@ -340,13 +340,19 @@ class FkNode(Node):
         return q if want_velocity else None
 
     def _send(self, out: list, stamp: Time) -> None:
-        """Publish the queued (publisher, serialized template, poses) with one quaternion conversion for all."""
-        T = out[0][2] if len(out) == 1 else np.concatenate([poses for _, _, poses in out])
-        quats = rotations.quaternion_from_matrix(T[:, :3, :3])
+        """Publish the queued (publisher, serialized template, poses): chain poses are (k, 4, 4) matrices, turned
+        into quaternions in one conversion for all; /tf poses are (translation, quaternion) already."""
+        mats = [item[2] for item in out if len(item) == 3]
+        quats = rotations.quaternion_from_matrix(mats[0][:, :3, :3] if len(mats) == 1 else
+                                                 np.concatenate(mats)[:, :3, :3]) if mats else None
         k = 0
-        for pub, serialized, poses in out:
-            pub.publish(serialized.fill(poses, stamp, quats[k:k + len(poses)]))
-            k += len(poses)
+        for pub, serialized, *poses in out:
+            if len(poses) == 1:
+                T = poses[0]
+                pub.publish(serialized.fill_poses(T[:, :3, 3], quats[k:k + len(T)], stamp))
+                k += len(T)
+            else:
+                pub.publish(serialized.fill_poses(poses[0], poses[1], stamp))
 
     def _publish_velocity(self, chain: RobotModel, q: np.ndarray, qdot: np.ndarray, stamp: Time, want_jac: bool,
                           want_twist: bool) -> None:

@@ -3,10 +3,10 @@
 ``~/jacobian``, and the guard that refuses an oversized or deeply nested robot_description before it is parsed.
 
 Each moving frame has one ``TransformStamped`` (parent link <- child link, names with ``frame_prefix``), made
-when the model is set; a JointState only writes stamps, translations and rotations into them. The transforms come
-from the core (:func:`rbot_kinematics.tree.local_transforms`), the quaternions from
-:func:`rbot_kinematics.rotations.quaternion_from_matrix`; the core builds rotations from unit axes, so they are
-rigid by construction and no per-message rigidity check is made.
+when the model is set; a JointState only writes stamps, translations and rotations into them. The /tf poses come
+from the core as translation + quaternion (:func:`rbot_kinematics.tree.local_poses`); the chain's from
+:func:`rbot_kinematics.poe.fk_all` through :func:`rbot_kinematics.rotations.quaternion_from_matrix`. The cores
+build rotations from unit axes, so they are rigid by construction and no per-message rigidity check is made.
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from tf2_msgs.msg import TFMessage
 
 from rbot_kinematics import rotations
 from rbot_kinematics.errors import UrdfError
-from rbot_kinematics.tree import TreeModel, local_transforms
+from rbot_kinematics.tree import TreeModel, local_poses
 
 __all__ = ["DescriptionRefused", "check_description", "SerializedPoses", "TreeBroadcast", "fill_transforms",
            "chain_links", "ee_pose", "jacobian_msg", "MAX_DEPTH", "MAX_ELEMENTS"]
@@ -117,11 +117,13 @@ class SerializedPoses:
     def __len__(self) -> int:
         return self._k
 
-    def fill(self, T: np.ndarray, stamp: Time, q_wxyz: np.ndarray | None = None) -> bytes:
-        """The serialized message for poses ``T (k, 4, 4)`` (rigid), all stamped ``stamp``; ``q_wxyz (k, 4)`` are
-        their rotations' quaternions when the caller has them already."""
-        q = rotations.quaternion_from_matrix(T[:, :3, :3]) if q_wxyz is None else q_wxyz
-        self._f64[self._values] = np.concatenate([T[:, :3, 3], q[:, 1:], q[:, :1]], axis=1).ravel()
+    def fill(self, T: np.ndarray, stamp: Time) -> bytes:
+        """The serialized message for poses ``T (k, 4, 4)`` (rigid), all stamped ``stamp``."""
+        return self.fill_poses(T[:, :3, 3], rotations.quaternion_from_matrix(T[:, :3, :3]), stamp)
+
+    def fill_poses(self, xyz: np.ndarray, q_wxyz: np.ndarray, stamp: Time) -> bytes:
+        """The serialized message for translations ``xyz (k, 3)`` and unit quaternions ``q_wxyz (k, 4)``."""
+        self._f64[self._values] = np.concatenate([xyz, q_wxyz[:, 1:], q_wxyz[:, :1]], axis=1).ravel()
         self._u32[self._stamps] = (stamp.sec & 0xFFFFFFFF, stamp.nanosec)
         return bytes(self._buf)
 
@@ -172,10 +174,11 @@ class TreeBroadcast:
             fill_transforms(self._static, self.tree.origins[self._fixed], stamp)
         return TFMessage(transforms=self._static)
 
-    def moving(self, q: np.ndarray, variables: tuple[int, ...]) -> tuple[SerializedPoses, np.ndarray] | None:
-        """(the serialized TFMessage, its (k, 4, 4) transforms) of the frames that ``variables`` (indices into
-        ``tree.variables``) drive, mimic joints included, at joint values ``q`` (len(tree.variables),); None if
-        they drive no frame. ``SerializedPoses.fill`` gives the bytes to publish."""
+    def moving(self, q: np.ndarray, variables: tuple[int, ...]
+               ) -> tuple[SerializedPoses, np.ndarray, np.ndarray] | None:
+        """(the serialized TFMessage, translations (k, 3), quaternions (w, x, y, z) (k, 4)) of the frames that
+        ``variables`` (indices into ``tree.variables``) drive, mimic joints included, at joint values ``q``
+        (len(tree.variables),); None if they drive no frame. ``SerializedPoses.fill_poses`` gives the bytes."""
         hit = self._messages.get(variables)
         if hit is None:
             sel = np.unique(np.concatenate([self._by_variable[v] for v in variables])) if variables else []
@@ -186,7 +189,8 @@ class TreeBroadcast:
             template = TFMessage(transforms=[self._tf[int(i)] for i in sel])
             hit = self._messages[variables] = (sel, SerializedPoses(template))
         sel, serialized = hit
-        return serialized, local_transforms(self.tree, q)[sel]
+        xyz, quat = local_poses(self.tree, q)  # straight from the joints: no matrix -> quaternion step
+        return serialized, xyz[sel], quat[sel]
 
 
 def chain_links(base: str, frames: tuple[str, ...], prefix: str) -> SerializedPoses:

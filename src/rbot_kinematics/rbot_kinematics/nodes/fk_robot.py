@@ -18,7 +18,7 @@ from rbot_kinematics.nodes.fk_outputs import (
     ee_pose,
 )
 from rbot_kinematics.poe import fk_all, jacobian_body, jacobian_space
-from rbot_kinematics.tree import TreeModel, local_transforms, tree_from_urdf
+from rbot_kinematics.tree import TreeModel, local_poses, tree_from_urdf
 from rbot_kinematics.urdf import model_from_urdf_string, read_urdf_text
 
 __all__ = ["Robot", "build_robot"]
@@ -57,7 +57,7 @@ def _warm(tree: TreeModel | None, chain: RobotModel | None) -> None:
     """Run each core path once, so that compiling its loops (numba, the first call in a process, cached on disk
     after) happens while the model loads, not under the first JointStates."""
     if tree is not None and tree.variables:
-        local_transforms(tree, np.zeros(len(tree.variables)))
+        local_poses(tree, np.zeros(len(tree.variables)))
     if chain is not None:
         q = np.zeros(chain.n_joints)
         fk_all(chain, q)
