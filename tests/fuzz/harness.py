@@ -576,7 +576,8 @@ def live_nodes(data_dir: pathlib.Path, probe: Probe | None = None) -> Iterator[L
 
 def print_reports(reports: dict[str, NodeReport], out=sys.stdout) -> None:
     total = sum(r.sent for r in reports.values())
-    print(f"fuzz: {total} messages across {len(reports)} live nodes", file=out)
+    print(f"fuzz: {total} messages across {len(reports)} live nodes (judged per node below), plus the TFMessages "
+          "on /tf and /tf_static (judged by the nodes' survival and memory)", file=out)
     print(f"{'node':26} {'sent':>6} {'good':>6} {'bad':>6} {'crashes':>8} {'unanswered':>10} {'wrong':>6} "
           f"{'bad_as_good':>11} {'RSS MB drawn/high':>17} {'growth MB':>9}", file=out)
     for n, r in reports.items():
@@ -605,7 +606,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(rbot_bag.LARGE_DATA_PROFILE))
 
     data_dir = find_data_dir()
-    per_node = max(10, (args.messages - args.urdfs - args.tfs) // 3)
+    per_node = max(10, -(-(args.messages - args.urdfs) // 3))  # drawn + URDFs >= --messages; TF comes on top
     plan = FuzzPlan(per_node=per_node, urdfs=args.urdfs, tfs=args.tfs, seed=args.seed)
     import rclpy  # noqa: F401  (fail early without ROS)
 
