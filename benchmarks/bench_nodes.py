@@ -92,7 +92,7 @@ rec = []
 def cb(m, info):
     st = m.transforms[0].header.stamp
     rec.append((st.sec * 10**9 + st.nanosec, info.get("received_timestamp") or time.time_ns()))
-n.create_subscription(TFMessage, "/tf", cb, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+n.create_subscription(TFMessage, "/tf", cb, QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE))
 print("ready", flush=True)
 try:
     rclpy.spin(n)
