@@ -82,20 +82,22 @@ except BaseException:
 # receive time and prints them as JSON when stopped. Receiving /tf in the benchmark's own process would make its
 # single Python receiver the bottleneck (two outputs at 1 kHz against the relay's one).
 TF_LISTENER = """
-import json, signal, sys, time
+import json, time
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from tf2_msgs.msg import TFMessage
 rclpy.init()
 n = rclpy.create_node("bench_tf_listener")
-rec = []
+rec, last = [], [None]
 def cb(m, info):
     st = m.transforms[0].header.stamp
     rec.append((st.sec * 10**9 + st.nanosec, info.get("received_timestamp") or time.time_ns()))
+    last[0] = time.monotonic()
 n.create_subscription(TFMessage, "/tf", cb, QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE))
 print("ready", flush=True)
-try:
-    rclpy.spin(n)
+try:  # until 3 s without a message once they came (everything queued is taken), or a signal
+    while rclpy.ok() and (last[0] is None or time.monotonic() - last[0] < 3.0):
+        rclpy.spin_once(n, timeout_sec=0.1)
 except BaseException:
     pass
 print("RECORDS " + json.dumps(rec), flush=True)
@@ -205,6 +207,10 @@ def fk_run(rx: Receiver, pub, make, label: str, argv: list[str], topics: dict, s
     finally:
         proc.stop(10)
         if listener is not None:
+            try:
+                listener.wait(60.0)  # it exits once it has taken every queued /tf message
+            except Exception:
+                pass
             listener.stop(10)
     if listener is not None:
         line = [ln for ln in listener.stdout_text().splitlines() if ln.startswith("RECORDS ")]

@@ -107,8 +107,9 @@ class FkNode(Node):
                   "publish_frequency and the stamps say.")
         p.declare("twist_frame", "body", "Frame of ~/ee_twist and ~/jacobian: body (tip frame, V_b = J_b q̇) or "
                   "space (base frame, V_s = J_s q̇).", choices=TWIST_FRAMES)
-        p.declare("qos_depth", 1000, "Queue depth of joint_states (sensor QoS: best effort, volatile) and of the "
-                  "chain outputs: a burst of this many is absorbed.", read_only=True, integer_range=(1, 100000))
+        p.declare("qos_depth", 1000, "Queue depth of joint_states (sensor QoS: best effort, volatile), of /tf and "
+                  "of the chain outputs: a burst of this many is absorbed.", read_only=True,
+                  integer_range=(1, 100000))
         p.declare("max_description_bytes", 4 << 20, "Largest robot_description accepted (characters); a longer one "
                   "is refused before it is parsed.", read_only=True, integer_range=(1024, 256 << 20))
 
@@ -126,7 +127,11 @@ class FkNode(Node):
         # No QoS event handlers on the outputs: each is one more entity that rclpy's executor walks for every
         # JointState, and a subscriber with incompatible QoS is reported on its own side.
         quiet = {"event_callbacks": PublisherEventCallbacks(use_default_callbacks=False)}
-        self._pub_tf = self.create_publisher(TFMessage, "/tf", TF_QOS, **quiet)
+        # tf2's /tf QoS (reliable, volatile) with our outputs' depth instead of 100: a reliable writer whose queue
+        # is full of samples a slow listener has not acknowledged blocks in publish, and so would the node.
+        tf_qos = QoSProfile(history=TF_QOS.history, depth=depth, reliability=TF_QOS.reliability,
+                            durability=TF_QOS.durability)
+        self._pub_tf = self.create_publisher(TFMessage, "/tf", tf_qos, **quiet)
         self._pub_static = self.create_publisher(TFMessage, "/tf_static", TF_STATIC_PUB_QOS, **quiet)
         self._pub_desc = self.create_publisher(String, "robot_description", LATCHED_QOS, **quiet)
         self._pub_pose = self.create_publisher(PoseStamped, "~/ee_pose", depth, **quiet)
