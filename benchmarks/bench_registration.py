@@ -381,7 +381,7 @@ def main(argv=None) -> int:
     bench_paired(args.repeats, rows)
     if not args.skip_memory:
         bench_memory(rows_mem)
-    from bench_accuracy import accuracy_section  # truth and cycle errors against the same peers (bench_accuracy.py)
+    from registration_accuracy import accuracy_section  # truth and cycle errors against the same peers
 
     accuracy_section()
     print(f"load average at end: {os.getloadavg()}; peak RSS of this process {_peak_mb():.0f} MB")

@@ -121,7 +121,7 @@ def accuracy_section(out: pathlib.Path, img_dir: pathlib.Path) -> tuple[list[str
              f"inside the 99 % ellipsoid: {np.mean(d2 <= chi2_bound(0.99)):.0%}",
              "real Kinect sequence (kinect_seq_0/1/2, full resolution, point-to-plane, 5 cm):",
              f"  cycle T0<-2·T2<-1·T1<-0: {cyc[0]:.4f}° / {cyc[1]:.3f} mm; forward/backward T1<-0·T0<-1: "
-             f"{fb[0]:.4f}° / {fb[1]:.3f} mm (the peers' figures: benchmarks/bench_accuracy.py)"]
+             f"{fb[0]:.4f}° / {fb[1]:.3f} mm (the peers' figures: benchmarks/registration_accuracy.py)"]
     return lines, _plot(img_dir, rows, rot_deg, trans_mm, sigma, cyc, fb)
 
 

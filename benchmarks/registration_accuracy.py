@@ -1,8 +1,8 @@
 """Registration accuracy against the peers, on the same frames: against truth (simulated depth) and truth-free
-(cycle consistency on the real Kinect sequence). ``bench_registration.py`` calls :func:`accuracy_section`; run
-alone with
+(cycle consistency on the real Kinect sequence). ``bench_registration.py`` calls :func:`accuracy_section` (the
+file is not named ``bench_*`` so that ``make bench`` runs it once, there); run alone with
 
-    .venv/bin/python benchmarks/bench_accuracy.py [--frames 40]
+    .venv/bin/python benchmarks/registration_accuracy.py [--frames 40]
 
 1. **Truth.** The simulated depth frames (rbot_sim: ray-cast table scene, Kinect noise model, docs/depth_sim.md):
    the 19 frames of the fixture bag tests/fixtures/bags/depth_sim (read with rosbags, as recorded) and ``--frames``
