@@ -67,7 +67,7 @@ def _replay(cam: dict, model: pathlib.Path) -> dict:
     try:
         node.wait_for_output(r"model prepared", 60)
         return play_and_collect(BAGS / "depth_sim", {"/icp_node/transform": TransformStamped,
-                                                     "/diagnostics": DiagnosticArray}, rate=0.2, timeout=180,
+                                                     "/diagnostics": DiagnosticArray}, rate=0.1, timeout=240,
                                 settle=3.0)
     finally:
         node.stop(10.0)
