@@ -235,6 +235,8 @@ class IcpNode(Node):
                 try:
                     self._process(item[0], item[1], settings, target, init)
                 except Exception as exc:  # last line of defence: the worker must survive any bad scan
+                    if not self.context.ok():  # shutting down mid-scan: the publishers went with the context
+                        return
                     self._diag.reject("scan", exc, item[0].header.stamp)
 
     def _prepare(self, settings: IcpSettings, points: np.ndarray | None) -> None:
