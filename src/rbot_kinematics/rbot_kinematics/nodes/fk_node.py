@@ -82,6 +82,7 @@ TF_STATIC_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliabi
 UNKNOWN_NAMES_KEPT = 1024  # unknown joint names remembered (warned about once each); beyond, warnings still throttled
 UNKNOWN_WARN_PERIOD_S = 1.0
 UNKNOWN_SHOWN = 8  # names listed in one warning line
+DRAIN_MAX = 100  # queued JointStates handled in one executor callback
 LISTENERS_PERIOD_NS = 20_000_000  # an output's subscribers are counted at most every 20 ms
 
 
@@ -147,7 +148,7 @@ class FkNode(Node):
             self._set_robot(self._build({}))
         except (KinematicsError, OSError) as exc:
             raise NodeConfigError(f"fk_node cannot load its robot model: {exc}") from None
-        self._sub_js = self.create_subscription(JointState, "joint_states", self._on_joint_state, sensor_qos(depth))
+        self._sub_js = self.create_subscription(JointState, "joint_states", self._on_joint_states, sensor_qos(depth))
         self._sub_desc = self.create_subscription(String, "robot_description", self._on_description, LATCHED_QOS)
         if self._robot is None:
             self.get_logger().info("no robot_description or model_path parameter: waiting for the "
@@ -221,6 +222,18 @@ class FkNode(Node):
             return
         self._topic_urdf = msg.data
         self._set_robot(robot)
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        """This JointState, then those already queued behind it (up to DRAIN_MAX): when the node falls behind, it
+        catches up without one pass of rclpy's executor (which rebuilds its wait set) per message."""
+        self._on_joint_state(msg)
+        sub = self._sub_js.handle
+        for _ in range(DRAIN_MAX):
+            with sub:
+                taken = sub.take_message(JointState, False)
+            if taken is None:
+                return
+            self._on_joint_state(taken[0])
 
     def _on_joint_state(self, msg: JointState) -> None:
         with self._lock:
