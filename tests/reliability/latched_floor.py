@@ -1,10 +1,12 @@
 """The floor of a restart: a bare rclpy process that subscribes to one latched topic, prints ``ready``, and
 exits when the latched sample arrives (``python latched_floor.py TOPIC pkg.msg/Type``). The time between the two
-is what DDS discovery and the transient-local hand-over alone cost on this machine, in this run."""
+is what DDS discovery and the transient-local hand-over alone cost on this machine, in this run. Both lines carry
+``time.monotonic()`` (CLOCK_MONOTONIC, comparable across processes)."""
 from __future__ import annotations
 
 import importlib
 import sys
+import time
 
 import rclpy
 
@@ -19,11 +21,11 @@ def main() -> int:
     node = rclpy.create_node("latched_floor")
     got = []
     node.create_subscription(msg_type, topic, got.append, LATCHED_QOS)
-    print("ready", flush=True)
+    print(f"ready {time.monotonic():.6f}", flush=True)
     try:
         while not got:
             rclpy.spin_once(node, timeout_sec=0.05)
-        print("got", flush=True)
+        print(f"got {time.monotonic():.6f}", flush=True)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -32,16 +32,19 @@ LATCHED = {"fk_node": ("/robot_description", "std_msgs.msg/String"),
            "icp_node": ("/icp_node/model", "sensor_msgs.msg/PointCloud2")}
 
 
-def _latched_floor(nodes: LiveNodes, node: str) -> float:
-    """Seconds from a bare process's ``ready`` to its receipt of ``node``'s latched input (same run)."""
+def _start_floor(nodes: LiveNodes, node: str) -> NodeProcess:
+    """A bare process that takes ``node``'s latched input, started beside the restarted node (same moment, same
+    discovery conditions)."""
     topic, type_name = LATCHED[node]
-    proc = NodeProcess([sys.executable, str(pathlib.Path(__file__).with_name("latched_floor.py")),
+    return NodeProcess([sys.executable, str(pathlib.Path(__file__).with_name("latched_floor.py")),
                         nodes.topic(topic), type_name]).start()
+
+
+def _floor_seconds(proc: NodeProcess) -> float:
+    """Seconds from the bare process's ``ready`` to its receipt of the latched sample."""
     try:
-        proc.wait_for_output(r"\bready\b", 60.0)
-        ready = time.monotonic()
-        proc.wait_for_output(r"\bgot\b", 60.0)
-        return time.monotonic() - ready
+        got = float(proc.wait_for_output(r"\bgot ([0-9.]+)", 60.0).group(1))
+        return got - float(proc.wait_for_output(r"\bready ([0-9.]+)", 1.0).group(1))
     finally:
         proc.stop(5.0)
 
@@ -128,13 +131,14 @@ def test_kill_9_mid_stream_then_restart_answers_within_2_s(nodes, probe, node: s
     stream.start()
     try:
         probe.wait_for(lambda: len(got) >= 3, 30.0, f"{node} answering before the kill")
-        floor = _latched_floor(nodes, node)
         nodes.kill9(node)
         killed_at = time.monotonic()
         with probe.lock:
             got.clear()
+        floor_proc = _start_floor(nodes, node)
         nodes.start(node, relatch=False)  # nothing re-published: the latched sample from before the kill
         ready_at = time.monotonic()
+        floor = _floor_seconds(floor_proc)
         first = probe.wait_for(lambda: [m for _, m in got if stream.sent.get(stamp_ns(m), 0) > ready_at], 30.0,
                                f"{node}'s first answer after the restart")[0]
         answered_in = time.monotonic() - ready_at
