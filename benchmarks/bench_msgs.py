@@ -30,7 +30,7 @@ from sensor_msgs.msg import PointField
 
 from rbot_msgs_py.data import DataFileNotFoundError, data_file
 from rbot_msgs_py.files import read_pcd
-from rbot_msgs_py.pointcloud2 import create_cloud, cloud_to_xyz
+from rbot_msgs_py.pointcloud2 import cloud_to_xyz, create_cloud
 
 KINECT = "kinect_seq_0.pcd"
 

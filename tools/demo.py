@@ -40,20 +40,19 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from demo_accuracy import AccuracyDemoError, accuracy_section  # noqa: E402  (tools/, beside this file)
+from demo_calibration import CalibrationDemoError, calibration_section  # noqa: E402  (tools/, beside this file)
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseStamped, TransformStamped  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
+from rbot_bag.testing import NodeProcess, play_and_collect  # noqa: E402
 from rbot_kinematics.poe import fk_all  # noqa: E402
 from rbot_kinematics.urdf import model_from_urdf_string  # noqa: E402
-from rbot_bag.testing import NodeProcess, play_and_collect  # noqa: E402
 from rbot_msgs_py.data import DataFileNotFoundError, data_file  # noqa: E402
 from rbot_msgs_py.geometry import pose_to_matrix, transform_to_matrix  # noqa: E402
 from rbot_msgs_py.time import time_to_ns  # noqa: E402
-
-from demo_accuracy import AccuracyDemoError, accuracy_section  # noqa: E402  (tools/, beside this file)
-from demo_calibration import CalibrationDemoError, calibration_section  # noqa: E402  (tools/, beside this file)
 
 PARAMS = """\
 # Written by tools/demo.py: the demo's rbot-bringup parameters (standard ROS 2 params file).

@@ -6,10 +6,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
-from rbot_kinematics.errors import KinematicsError, NotRigidError
 from scipy.spatial.transform import Rotation
 
 from rbot_kinematics import rotations, se3
+from rbot_kinematics.errors import KinematicsError, NotRigidError
 
 
 def _rigid(seed: int, n: int | None = None) -> np.ndarray:

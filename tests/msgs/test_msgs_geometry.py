@@ -11,10 +11,21 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
-from rbot_msgs_py.geometry import (PoseError, fiducials_from_pose_array, matrices_to_poses, matrix_to_pose,
-                                   matrix_to_pose_stamped, matrix_to_transform, matrix_to_transform_stamped,
-                                   numpy_to_pose_array, pose_array_to_numpy, pose_stamped_to_matrix, pose_to_matrix,
-                                   transform_stamped_to_matrix, transform_to_matrix)
+from rbot_msgs_py.geometry import (
+    PoseError,
+    fiducials_from_pose_array,
+    matrices_to_poses,
+    matrix_to_pose,
+    matrix_to_pose_stamped,
+    matrix_to_transform,
+    matrix_to_transform_stamped,
+    numpy_to_pose_array,
+    pose_array_to_numpy,
+    pose_stamped_to_matrix,
+    pose_to_matrix,
+    transform_stamped_to_matrix,
+    transform_to_matrix,
+)
 
 finite = st.floats(-1e3, 1e3, allow_nan=False)
 quat_xyzw = st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4).filter(
