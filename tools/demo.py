@@ -128,8 +128,8 @@ def tracker_report(got, truth: dict) -> dict:
     print("   last frame T_model_tracker, estimated vs truth:")
     print("     translation [m]  est %s" % np.array2string(T_est[:3, 3], precision=5))
     print("                      true %s" % np.array2string(T_true[:3, 3], precision=5))
-    print("     rotation vector  est %s" % np.array2string(Rotation.from_matrix(T_est[:3, :3]).as_rotvec(), precision=5))
-    print("                      true %s" % np.array2string(Rotation.from_matrix(T_true[:3, :3]).as_rotvec(), precision=5))
+    for label, T in (("     rotation vector  est", T_est), ("                      true", T_true)):
+        print(f"{label} %s" % np.array2string(Rotation.from_matrix(T[:3, :3]).as_rotvec(), precision=5))
     print("     (the translation is the tracker's origin seen from the model, ~1.5 m from the fiducials: a rotation")
     print("      error of a few tenths of a degree moves it by millimetres; the fiducials themselves are far closer)")
     print(f"   error at the fiducial centroid: RMS {math.sqrt(np.mean(np.square(t_err))) * 1e3:.3f} mm, "

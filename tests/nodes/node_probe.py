@@ -1,5 +1,6 @@
-"""Helpers for the topic-level node tests (imported by the test modules; the fixtures are in conftest.py): each node runs as its own process (started once per module), and
-the test talks to it over real DDS through a :class:`Probe` (its own rclpy context, spun in a thread).
+"""Helpers for the topic-level node tests (imported by the test modules; the fixtures are in conftest.py): each
+node runs as its own process (started once per module), and the test talks to it over real DDS through a
+:class:`Probe` (its own rclpy context, spun in a thread).
 
 Every wait is bounded; every child is stopped (SIGINT, then SIGKILL) by the fixture that started it.
 """

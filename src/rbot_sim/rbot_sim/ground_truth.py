@@ -41,7 +41,8 @@ class RigidTrajectory:
 
     def at(self, t: float) -> np.ndarray:
         """(4, 4) float64 transform at time ``t`` seconds."""
-        c, a, f, p = (np.asarray(v, dtype=np.float64) for v in (self.center, self.amplitude, self.frequency_hz, self.phase))
+        c, a, f, p = (np.asarray(v, dtype=np.float64)
+                      for v in (self.center, self.amplitude, self.frequency_hz, self.phase))
         T = np.eye(4)
         T[:3, 3] = c + a * np.sin(2 * np.pi * f * t + p)
         wobble = np.asarray(self.rotvec_amplitude) * np.sin(2 * np.pi * self.rot_frequency_hz * t)
@@ -84,7 +85,8 @@ class ArmTrajectory:
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """((n,) positions rad, (n,) velocities rad/s) at ``t`` seconds, in ``names`` order."""
-        q0, a, f, p = (np.asarray(v, dtype=np.float64) for v in (self.q0, self.amplitude, self.frequency_hz, self.phase))
+        q0, a, f, p = (np.asarray(v, dtype=np.float64)
+                       for v in (self.q0, self.amplitude, self.frequency_hz, self.phase))
         w = 2 * np.pi * f
         return q0 + a * np.sin(w * t + p), a * w * np.cos(w * t + p)
 

@@ -3,13 +3,14 @@
 Topics (all stamps from this node's clock; sensors are offered *reliable* volatile, which matches both
 reliable and best-effort subscribers, so any consumer can connect):
 
-| topic | type | rate | what |
-|---|---|---|---|
-| ``/tracker/fiducials`` | geometry_msgs/PoseArray | 60 Hz | measured markers: ``T_tracker_model(t) @ model`` + N(0, σ²) per axis, some frames dropped |
-| ``/tracker/model_fiducials`` | geometry_msgs/PoseArray | latched | the model markers (frame ``model``), same order |
-| ``/camera/depth/points`` | sensor_msgs/PointCloud2 | 10 Hz | a real Kinect scan (organized, NaNs kept, decimated), moved by ``T_camera_scan(t)`` |
-| ``/joint_states`` | sensor_msgs/JointState | 500 Hz | UR5e joints on a smooth trajectory, non-alphabetical order, 1 in 50 lacks a joint |
-| ``/robot_description`` | std_msgs/String | latched | the UR5e URDF (rbot_kinematics/data/ur5e.urdf) |
+- ``/tracker/fiducials`` (geometry_msgs/PoseArray, 60 Hz): measured markers, ``T_tracker_model(t) @ model`` +
+  N(0, σ²) per axis, some frames dropped;
+- ``/tracker/model_fiducials`` (geometry_msgs/PoseArray, latched): the model markers (frame ``model``), same order;
+- ``/camera/depth/points`` (sensor_msgs/PointCloud2, 10 Hz): a real Kinect scan (organized, NaNs kept,
+  decimated), moved by ``T_camera_scan(t)``;
+- ``/joint_states`` (sensor_msgs/JointState, 500 Hz): UR5e joints on a smooth trajectory, non-alphabetical
+  order, 1 in 50 lacks a joint;
+- ``/robot_description`` (std_msgs/String, latched): the UR5e URDF (rbot_kinematics/data/ur5e.urdf).
 
 With ``camera_source:=simulated`` the depth frames are instead ray-cast from a table scene by a Kinect-like camera
 (:mod:`rbot_sim.sim_depth`, noise model in docs/depth_sim.md), with ``T_scene_camera`` as each frame's truth and
