@@ -115,6 +115,9 @@ def test_paired_node_survives_ids_beyond_int64_and_answers_the_next(nodes, probe
     T = _rigid(rng, 40.0, 0.5)
     measured = (model - T[:3, 3]) @ T[:3, :3]  # model = R measured + t
     base = 1_900_000_000 * 10**9
+    prime = _stamped(_xyz_cloud(measured, ("id", np.arange(model.shape[0], dtype=np.float64))), base - 1)
+    probe.publish_until(pub, prime, lambda: any(stamp_ns(m) == base - 1 for _, m in tfs), 20.0,
+                        "a first answer (the subscription matched both ways)")
     for k in range(10):  # the 10 of 10 crashes
         ids = np.arange(model.shape[0], dtype=np.float64)
         ids[k % model.shape[0]] = 2.0**63
