@@ -4,8 +4,8 @@
 
 Each part is a function ``part(repeat) -> list[Curve]`` registered in ``PARTS``; ``main`` runs the chosen parts,
 prints every point, each curve's fitted growth and where a peer overtakes us, and writes the part's PNG.
-Add a part (ICP against points, paired registration against fiducials, bag throughput against size) by writing
-one such function and adding it to ``PARTS`` with its PNG name.
+The ICP (time and peak memory), paired-registration and bag-throughput parts are in scaling_parts.py (its
+docstring says what each measures); add a part by writing one such function and adding it to ``PARTS``.
 
 fk: FK time per call against the number of joints (6 to 60), for serial chains and for trees, for us
 (``poe.fk_all`` on the chain, ``tree.fk_tree`` on the tree, every frame) and pinocchio (forwardKinematics +
@@ -42,6 +42,7 @@ class Curve:
     xunit: str = "unit"  # what x counts (joint, point, fiducial, MB): the line's slope is per one of these
     ours: bool = True
     group: str = ""  # curves of one group are compared with each other (e.g. "chain", "tree")
+    higher_is_better: bool = False  # throughputs (MB/s); times and memory are better lower
     notes: list[str] = field(default_factory=list)
 
     def exponent(self) -> float:
@@ -121,7 +122,22 @@ def fk_scaling(repeat: int = 7, sizes: tuple[int, ...] = FK_SIZES) -> list[Curve
     return list(curves.values())
 
 
-PARTS = {"fk": (fk_scaling, "scaling_fk.png", "FK per call against joints (every frame)", "joints")}
+def _part(name: str):
+    """A part defined in scaling_parts.py, imported when it runs (it imports this module's Curve)."""
+    def run(repeat: int) -> list[Curve]:
+        import scaling_parts
+
+        return getattr(scaling_parts, name)(repeat)
+    return run
+
+
+PARTS = {
+    "fk": (fk_scaling, "scaling_fk.png", "FK per call against joints (every frame)", "joints"),
+    "icp": (_part("icp_time"), "scaling_icp.png", "point-to-plane ICP (tree, normals, 10 iterations)", "points"),
+    "icp_memory": (_part("icp_memory"), "scaling_icp_memory.png", "peak RSS of that ICP's process", "points"),
+    "paired": (_part("paired_scaling"), "scaling_paired.png", "one Kabsch problem against fiducials", "fiducials"),
+    "bag": (_part("bag_scaling"), "scaling_bag.png", "reading every message of a bag (raw)", "bag size [MB]"),
+}
 
 
 # ---------------------------------------------------------------------------------------------- report
@@ -137,7 +153,7 @@ def report(curves: list[Curve]) -> None:
         peers = [c for c in curves if c.group == group and not c.ours]
         for a in ours:
             for b in peers:
-                ratio = [ya / yb for ya, yb in zip(a.y, b.y)]
+                ratio = [(yb / ya) if a.higher_is_better else (ya / yb) for ya, yb in zip(a.y, b.y)]
                 faster = [f"{x:g}" for x, r in zip(a.x, ratio) if r < 1.0]
                 if not faster:
                     where = f"{b.name} faster at every size"
@@ -146,7 +162,8 @@ def report(curves: list[Curve]) -> None:
                 else:
                     where = f"rbot faster at {', '.join(faster)} only"
                 ratios = ", ".join(f"{x:g}: {r:.2f}" for x, r in zip(a.x, ratio))
-                print(f"  {group}: {a.name} / {b.name} = {ratios}  ({where}; {_crossing(a, b)})")
+                kind = "cost ratio (< 1: rbot better)"
+                print(f"  {group}: {a.name} / {b.name} {kind} = {ratios}  ({where}; {_crossing(a, b)})")
 
 
 def _crossing(a: Curve, b: Curve) -> str:
@@ -175,7 +192,7 @@ def plot(curves: list[Curve], path: pathlib.Path, title: str, xlabel: str) -> No
         axis.set_major_formatter(ScalarFormatter())
         axis.set_minor_formatter(NullFormatter())
     ax.set_xlabel(xlabel)
-    ax.set_ylabel(f"time per call [{curves[0].unit}]")
+    ax.set_ylabel(f"{'throughput' if curves[0].higher_is_better else 'cost'} [{curves[0].unit}]")
     ax.set_title(f"{title}; load {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
@@ -187,7 +204,7 @@ def plot(curves: list[Curve], path: pathlib.Path, title: str, xlabel: str) -> No
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--parts", nargs="+", choices=sorted(PARTS), default=sorted(PARTS))
+    ap.add_argument("--parts", nargs="+", choices=list(PARTS), default=list(PARTS))
     ap.add_argument("--repeat", type=int, default=25)
     ap.add_argument("--no-plot", action="store_true", help="print the figures only")
     args = ap.parse_args()
