@@ -291,9 +291,21 @@ except KeyboardInterrupt:
 """
 
 
-def test_corrupted_zstd_chunks_with_crcs_recover_an_exact_prefix(tmp_path) -> None:
-    """Damage inside compressed chunks: a chunk that does not decompress, or whose CRC32 does not match, ends the
-    read there; what was read is exactly the first messages of the undamaged file."""
+def _chunk_messages(path: pathlib.Path, full: list) -> list[tuple[int, int, set]]:
+    """``(start, end, messages)`` per chunk of a clean file: its byte range and the messages it holds, read with
+    the mcap library (the reference), the messages matched by log time."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        chunks = make_reader(fh).get_summary().chunk_indexes
+    return [(c.chunk_start_offset, c.chunk_start_offset + c.chunk_length,
+             {m for m in full if c.message_start_time <= m[1] <= c.message_end_time}) for c in chunks]
+
+
+def test_corrupted_zstd_chunks_with_crcs_keep_every_message_before_the_damage(tmp_path) -> None:
+    """Damage inside compressed chunks: a chunk that does not decompress, or whose CRC32 does not match, is left
+    out. Every message of the chunks before the damage is read, and what is read is in order and unaltered
+    (chunks after the damage may be read too, or not, depending on whether the damage lets the scan go on)."""
     from bag_makers import mcap_library_bag
     from mcap.writer import CompressionType
 
@@ -302,10 +314,12 @@ def test_corrupted_zstd_chunks_with_crcs_recover_an_exact_prefix(tmp_path) -> No
     data = clean.read_bytes()
     with open_bag(clean) as bag:
         full = [(m.topic, m.log_time, m.data) for m in bag.messages()]
+    chunks = _chunk_messages(clean, full)
+    assert len(chunks) > 20 and sum(len(c[2]) for c in chunks) == len(full)
     rng = np.random.default_rng(7)
-    bad = []
+    bad, checked = [], 0
     for k in range(120):
-        damaged, _at, what = _corrupt(rng, data, k)
+        damaged, at, what = _corrupt(rng, data, k)
         path = tmp_path / f"z{k}.mcap"
         path.write_bytes(damaged)
         try:
@@ -314,10 +328,15 @@ def test_corrupted_zstd_chunks_with_crcs_recover_an_exact_prefix(tmp_path) -> No
         except ValueError:
             got = []
         # A flipped opcode can turn an index record into a (garbage) top-level message, which is valid MCAP and
-        # cannot be told from a real one: allow one such stranger per damage, never a lost or altered real one.
+        # cannot be told from a real one: allow one such stranger per damage, never an altered real one.
         known = set(full)
         real = [m for m in got if m in known]
-        if real != full[: len(real)] or len(got) - len(real) > 1:
-            bad.append(what)
+        in_order = real == [m for m in full if m in set(real)]
+        before = set().union(*[msgs for _start, end, msgs in chunks if end <= at])
+        checked += len(before)
+        lost = before - set(real)
+        if not in_order or lost or len(got) - len(real) > 1:
+            bad.append(f"{what}: {len(lost)} lost from the chunks before it, in order {in_order}")
         path.unlink()
     assert bad == []
+    assert checked > 120 * len(full) // 4  # the damage falls all over the file: most cases have chunks before it
