@@ -286,81 +286,90 @@ def play_and_collect(
         NodeProcessError: the player failed (its stderr is in the message).
         TimeoutError: the player did not finish within ``timeout`` (it is killed; its output is in the message).
     """
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-
     deadline = time.monotonic() + timeout
     out = Collected({topic: [] for topic in collect})
-    context = Context()
-    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    node = rclpy.create_node("rbot_bag_collector", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    subscribed: dict[str, Any] = {}
-
-    def subscribe_new() -> None:
-        # Subscribe once a topic has publishers, with a QoS that matches all of them (reliable / transient
-        # local only if every publisher is), so latched outputs are received too.
-        for topic, cls in collect.items():
-            if topic in subscribed:
-                continue
-            infos = node.get_publishers_info_by_topic(topic)
-            if not infos and qos is None:
-                continue
-
-            def callback(msg: Any, info: dict, topic: str = topic) -> None:
-                out[topic].append((info.get("received_timestamp") or time.time_ns(), msg))
-
-            profile = qos if qos is not None else subscription_qos([i.qos_profile for i in infos], min_depth=100_000)
-            subscribed[topic] = node.create_subscription(cls, topic, callback, profile)
-
+    collector = _Collector(collect, qos, out)
     try:
-        wait_end = min(deadline, time.monotonic() + wait_for_publishers)
-        subscribe_new()
-        while time.monotonic() < wait_end and len(subscribed) < len(collect):
-            executor.spin_once(timeout_sec=0.05)
-            subscribe_new()
-        # A publisher in the graph is not yet a matched one: DDS matching of a new subscription takes a while,
-        # and outputs published before it completes never arrive. Wait for the match, then a short grace for
-        # the writer side (matching is not simultaneous on both ends).
-        while time.monotonic() < wait_end and not all(sub.get_publisher_count() > 0 for sub in subscribed.values()):
-            executor.spin_once(timeout_sec=0.05)
-        grace_end = min(wait_end, time.monotonic() + 0.3)
-        while time.monotonic() < grace_end:
-            executor.spin_once(timeout_sec=0.05)
-        argv = play_args(
-            bag,
-            rate=rate,
-            wait_for_subscribers=wait_for_subscribers,
-            wait_timeout=max(1.0, deadline - time.monotonic()),
-            remap=remap,
-            topics=topics,
-            start_offset=start_offset,
-            clock_hz=clock_hz,
-            as_fast_as_possible=as_fast_as_possible,
-        )
+        collector.wait_for_publishers(min(deadline, time.monotonic() + wait_for_publishers))
+        argv = play_args(bag, rate=rate, wait_for_subscribers=wait_for_subscribers,
+                         wait_timeout=max(1.0, deadline - time.monotonic()), remap=remap, topics=topics,
+                         start_offset=start_offset, clock_hz=clock_hz, as_fast_as_possible=as_fast_as_possible)
         player = NodeProcess(argv, env=env, name="rbot-bag play").start()
         try:
             while player.poll() is None:
                 if time.monotonic() > deadline:
                     player.stop(5.0)
                     raise TimeoutError(f"playing {bag} took longer than {timeout} s:\n{player.describe()}")
-                executor.spin_once(timeout_sec=0.02)
-                subscribe_new()
+                collector.spin(0.02)
             if player.poll() != 0:
                 raise NodeProcessError(f"rbot-bag play failed:\n{player.describe()}")
-            settle_end = time.monotonic() + settle
-            while time.monotonic() < settle_end:
-                executor.spin_once(timeout_sec=0.02)
+            collector.spin_for(settle)
             out.player_output = player.stdout_text()
         finally:
             player.stop(5.0)
     finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        collector.close()
     return out
+
+
+class _Collector:
+    """play_and_collect's subscriber: its own rclpy context, one subscription per collected topic, made once the
+    topic has publishers, with a QoS that matches all of them (reliable / transient local only if every
+    publisher is, so latched outputs are received too)."""
+
+    def __init__(self, collect: Mapping[str, type], qos: Any, out: Collected) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self._rclpy, self.collect, self.qos, self.out = rclpy, collect, qos, out
+        self.context = Context()
+        rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("rbot_bag_collector", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.subscribed: dict[str, Any] = {}
+
+    def subscribe_new(self) -> None:
+        for topic, cls in self.collect.items():
+            if topic in self.subscribed:
+                continue
+            infos = self.node.get_publishers_info_by_topic(topic)
+            if not infos and self.qos is None:
+                continue
+
+            def callback(msg: Any, info: dict, topic: str = topic) -> None:
+                self.out[topic].append((info.get("received_timestamp") or time.time_ns(), msg))
+
+            profile = self.qos if self.qos is not None else subscription_qos([i.qos_profile for i in infos],
+                                                                             min_depth=100_000)
+            self.subscribed[topic] = self.node.create_subscription(cls, topic, callback, profile)
+
+    def spin(self, timeout_sec: float) -> None:
+        self.executor.spin_once(timeout_sec=timeout_sec)
+        self.subscribe_new()
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def wait_for_publishers(self, end: float) -> None:
+        """Until ``end``: every collected topic subscribed and matched to its publishers, then a short grace.
+
+        A publisher in the graph is not yet a matched one: DDS matching of a new subscription takes a while, and
+        outputs published before it completes never arrive; matching is not simultaneous on both ends."""
+        self.subscribe_new()
+        while time.monotonic() < end and len(self.subscribed) < len(self.collect):
+            self.spin(0.05)
+        while time.monotonic() < end and not all(s.get_publisher_count() > 0 for s in self.subscribed.values()):
+            self.executor.spin_once(timeout_sec=0.05)
+        self.spin_for(max(0.0, min(end - time.monotonic(), 0.3)))
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
 
 
 def receive_times_ns(items: Sequence[tuple[int, Any]]) -> np.ndarray:

@@ -85,6 +85,27 @@ def _traj_dict(traj: Any) -> dict:
 class SimNode(Node):
     def __init__(self) -> None:
         super().__init__("rbot_sim")
+        rates, scan_dir, scans, urdf_path = self._declare()
+        self.rng = np.random.default_rng(self.seed)
+        self.t0_ns: int | None = None
+        self.sensor_pubs: list[Any] = []
+        self.truth: dict[str, Any] = {
+            "description": "rbot-sim ground truth. Transforms are T_target_source (maps source points into the "
+                           "target frame), 4x4 row-major, metres; stamps are ns since the epoch; t is seconds "
+                           "since the simulation started (start_ns).",
+            "seed": self.seed,
+        }
+        if self.use_tracker:
+            self._start_tracker(rates["tracker"])
+        if self.use_camera:
+            self._start_camera(rates["camera"], scan_dir, scans)
+        if self.use_arm:
+            self._start_arm(rates["arm"], urdf_path)
+        self.create_timer(0.02, self._start_and_stop)
+        self.get_logger().info(f"rbot-sim ready (seed {self.seed}); waiting for {self.wait_subs} subscriber(s)")
+
+    def _declare(self) -> tuple[dict[str, float], str, str, str]:
+        """Declare every parameter; returns the rates, the scan folder and names, and the URDF path."""
         p = Parameters(self)
         self.seed = p.declare("seed", 7, "seed of the model, trajectories and noise", read_only=True,
                               integer_range=(0, 2**31 - 1))
@@ -122,32 +143,26 @@ class SimNode(Node):
         urdf_path = p.declare("robot_description_path", _default_urdf(), "URDF published on /robot_description",
                               read_only=True)
         p.ready()
+        return {"tracker": tracker_rate, "camera": camera_rate, "arm": arm_rate}, scan_dir, scans, urdf_path
 
-        self.rng = np.random.default_rng(self.seed)
-        self.t0_ns: int | None = None
-        self.sensor_pubs: list[Any] = []
-        self.truth: dict[str, Any] = {
-            "description": "rbot-sim ground truth. Transforms are T_target_source (maps source points into the "
-                           "target frame), 4x4 row-major, metres; stamps are ns since the epoch; t is seconds "
-                           "since the simulation started (start_ns).",
-            "seed": self.seed,
+    def _start_tracker(self, tracker_rate: float) -> None:
+        self.model = gt.model_fiducials(self.n_fid, self.seed)
+        self.T_tracker_model = gt.tracker_trajectory(self.seed)
+        self.fid_pub = self.create_publisher(PoseArray, "/tracker/fiducials", _sensor_qos(10))
+        self.model_pub = self.create_publisher(PoseArray, "/tracker/model_fiducials", LATCHED_QOS)
+        self.model_pub.publish(numpy_to_pose_array(self.model, None, "model", self.get_clock().now().nanoseconds))
+        self.sensor_pubs.append(self.fid_pub)
+        self.truth["tracker"] = {
+            "topic": "/tracker/fiducials", "model_topic": "/tracker/model_fiducials", "frame_id": "tracker",
+            "model_frame_id": "model", "rate_hz": tracker_rate, "noise_sigma_per_axis_m": self.noise,
+            "drop_probability": self.drop_p, "model_fiducials": self.model.tolist(),
+            "correspondence": "pose i of each PoseArray is model fiducial i",
+            "trajectory_T_tracker_model": _traj_dict(self.T_tracker_model), "frames": [],
         }
-        if self.use_tracker:
-            self.model = gt.model_fiducials(self.n_fid, self.seed)
-            self.T_tracker_model = gt.tracker_trajectory(self.seed)
-            self.fid_pub = self.create_publisher(PoseArray, "/tracker/fiducials", _sensor_qos(10))
-            self.model_pub = self.create_publisher(PoseArray, "/tracker/model_fiducials", LATCHED_QOS)
-            self.model_pub.publish(numpy_to_pose_array(self.model, None, "model", self.get_clock().now().nanoseconds))
-            self.sensor_pubs.append(self.fid_pub)
-            self.truth["tracker"] = {
-                "topic": "/tracker/fiducials", "model_topic": "/tracker/model_fiducials", "frame_id": "tracker",
-                "model_frame_id": "model", "rate_hz": tracker_rate, "noise_sigma_per_axis_m": self.noise,
-                "drop_probability": self.drop_p, "model_fiducials": self.model.tolist(),
-                "correspondence": "pose i of each PoseArray is model fiducial i",
-                "trajectory_T_tracker_model": _traj_dict(self.T_tracker_model), "frames": [],
-            }
-            self.create_timer(1.0 / tracker_rate, self._tracker_tick)
-        if self.use_camera and self.camera_source == "simulated":
+        self.create_timer(1.0 / tracker_rate, self._tracker_tick)
+
+    def _start_camera(self, camera_rate: float, scan_dir: str, scans: str) -> None:
+        if self.camera_source == "simulated":
             self.sim_depth = SimulatedDepth(self.seed, self.decimation)
             self.cloud_pub = self.create_publisher(PointCloud2, "/camera/depth/points", _sensor_qos(20))
             self.sensor_pubs.append(self.cloud_pub)
@@ -155,7 +170,7 @@ class SimNode(Node):
             self.truth["camera"] = {"topic": "/camera/depth/points", "rate_hz": camera_rate,
                                     "decimation": self.decimation, **self.sim_depth.truth_header(mesh_name)}
             self.create_timer(1.0 / camera_rate, self._sim_camera_tick)
-        elif self.use_camera:
+        else:
             scan_path = _scan_folder(scan_dir)
             self._load_scans(scan_path, [s.strip() for s in scans.split(",") if s.strip()])
             self.T_camera_scan = gt.camera_trajectory(self.seed)
@@ -169,35 +184,34 @@ class SimNode(Node):
                 "trajectory_T_camera_scan": _traj_dict(self.T_camera_scan), "frames": [],
             }
             self.create_timer(1.0 / camera_rate, self._camera_tick)
-        if self.use_arm:
-            self.arm = gt.arm_trajectory(self.seed)
-            self.js_pub = self.create_publisher(JointState, "/joint_states", _sensor_qos(1000))
-            self.sensor_pubs.append(self.js_pub)
-            self.arm_count = 0
-            self.truth["arm"] = {
-                "topic": "/joint_states", "rate_hz": arm_rate, "names": list(self.arm.names),
-                "missing_every": self.missing_every,
-                "missing_rule": "message k (0-based) with (k+1) % missing_every == 0 lacks joint "
-                                "names[(k // missing_every) % 6]",
-                "trajectory": _traj_dict(self.arm), "messages": [],
-            }
-            if urdf_path:
-                path = pathlib.Path(urdf_path)
-                if not path.is_file():
-                    raise NodeConfigError(f"robot_description_path {urdf_path!r} is not a file")
-                urdf = path.read_text()
-                self.desc_pub = self.create_publisher(String, "/robot_description", LATCHED_QOS)
-                self.desc_pub.publish(String(data=urdf))
-                self.truth["robot_description"] = {"topic": "/robot_description", "path": repo_relative(path),
-                                                   "sha256": hashlib.sha256(urdf.encode()).hexdigest()}
-            # A paced thread rather than an rclpy timer: a 500 Hz timer in a Python executor that also builds
-            # point clouds misses ticks; this keeps the period (the stamps are still the real send times).
-            self._arm_period_ns = int(1e9 / arm_rate)
-            self._arm_stop = threading.Event()
-            self._arm_thread = threading.Thread(target=self._arm_loop, name="rbot-sim-arm", daemon=True)
-            self._arm_thread.start()
-        self.create_timer(0.02, self._start_and_stop)
-        self.get_logger().info(f"rbot-sim ready (seed {self.seed}); waiting for {self.wait_subs} subscriber(s)")
+
+    def _start_arm(self, arm_rate: float, urdf_path: str) -> None:
+        self.arm = gt.arm_trajectory(self.seed)
+        self.js_pub = self.create_publisher(JointState, "/joint_states", _sensor_qos(1000))
+        self.sensor_pubs.append(self.js_pub)
+        self.arm_count = 0
+        self.truth["arm"] = {
+            "topic": "/joint_states", "rate_hz": arm_rate, "names": list(self.arm.names),
+            "missing_every": self.missing_every,
+            "missing_rule": "message k (0-based) with (k+1) % missing_every == 0 lacks joint "
+                            "names[(k // missing_every) % 6]",
+            "trajectory": _traj_dict(self.arm), "messages": [],
+        }
+        if urdf_path:
+            path = pathlib.Path(urdf_path)
+            if not path.is_file():
+                raise NodeConfigError(f"robot_description_path {urdf_path!r} is not a file")
+            urdf = path.read_text()
+            self.desc_pub = self.create_publisher(String, "/robot_description", LATCHED_QOS)
+            self.desc_pub.publish(String(data=urdf))
+            self.truth["robot_description"] = {"topic": "/robot_description", "path": repo_relative(path),
+                                               "sha256": hashlib.sha256(urdf.encode()).hexdigest()}
+        # A paced thread rather than an rclpy timer: a 500 Hz timer in a Python executor that also builds
+        # point clouds misses ticks; this keeps the period (the stamps are still the real send times).
+        self._arm_period_ns = int(1e9 / arm_rate)
+        self._arm_stop = threading.Event()
+        self._arm_thread = threading.Thread(target=self._arm_loop, name="rbot-sim-arm", daemon=True)
+        self._arm_thread.start()
 
     def _load_scans(self, scan_dir: pathlib.Path, names: list[str]) -> None:
         self.scan_names, self.scan_xyz, self.scan_template, self.scan_wire = names, [], [], []
