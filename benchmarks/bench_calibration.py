@@ -22,7 +22,7 @@ from scipy.stats import chi2
 
 from rbot_calibration import calibrate
 from rbot_calibration import closed_form as cf
-from rbot_kinematics import se3
+from rbot_geometry import se3
 from rbot_registration.paired import register_paired
 from rbot_sim.calibration_scenario import make_scenario
 

@@ -7,13 +7,15 @@ the top of a module. The graph is drawn between *units*: a core package splits i
 written once:
 
     nodes -> cores -> numpy
-    rbot_kinematics:core, rbot_msgs_py:files          import no other rbot unit
-    rbot_registration:core, rbot_calibration:core     -> rbot_kinematics:core (+ rbot_msgs_py:files, to read scans)
-    rbot_msgs_py (the message conversions)            -> rbot_kinematics:core (the one rigid-body verb set)
-    <pkg>:app (nodes, CLIs)                           -> its own core, rbot_kinematics:core, rbot_msgs_py
-    rbot_calibration:app                              -> also rbot_registration:core, rbot_bag (samples in bags)
+    rbot_geometry, rbot_msgs_py:files                 import no other rbot unit (the bottom)
+    rbot_kinematics:core                              -> rbot_geometry
+    rbot_registration:core, rbot_calibration:core     -> rbot_geometry (+ rbot_msgs_py:files, to read scans)
+    rbot_msgs_py (the message conversions)            -> rbot_geometry (the one rigid-body verb set)
+    <pkg>:app (nodes, CLIs)                           -> its own core, rbot_geometry, rbot_msgs_py
+    rbot_calibration:app                              -> also rbot_registration:core, rbot_kinematics:core,
+                                                         rbot_bag (samples and robot models in bags)
     rbot_bag                                          -> rbot_msgs_py
-    rbot_sim                                          -> rbot_msgs_py, rbot_kinematics:core
+    rbot_sim                                          -> rbot_msgs_py, rbot_geometry, rbot_kinematics:core
     rbot_bringup                                      -> everything
 
 A core imports no ROS package (rclpy, messages, interfaces), and only rbot_bringup imports another package's nodes.
@@ -21,8 +23,11 @@ A core imports no ROS package (rclpy, messages, interfaces), and only rbot_bring
 Declared: each ``rbot_*`` package a package imports is an ``exec_depend`` in its package.xml and in its setup.py
 ``install_requires``; each ROS package it imports is an ``exec_depend``; each other third-party import is in
 ``install_requires`` (by its distribution name) and in package.xml as its rosdep key, or, when rosdep has none,
-named in a package.xml comment ``<!-- pip-only (no rosdep key): NAME ... -->``. The declared package graph has no
-cycle, because colcon refuses to order one ("Unable to order packages topologically").
+named in a package.xml comment ``<!-- pip-only (no rosdep key): NAME ... -->``, with no exception. The declared
+package graph has no cycle, because colcon refuses to order one ("Unable to order packages topologically").
+
+Inside a package the modules import one way too: the graph of which module imports which (relative imports
+resolved, lazy ones included) has no cycle, in ``src/`` and in ``benchmarks/`` and ``tools/``.
 """
 from __future__ import annotations
 
@@ -47,26 +52,23 @@ APP_MODULES = {
 }
 #: rbot_msgs_py's file <-> numpy readers: no ROS import (checked), so a core may read scans through them.
 ROS_FREE_CONVERSIONS = {"rbot_msgs_py.files", "rbot_msgs_py.csv_points", "rbot_msgs_py.data"}
-_APP = {"rbot_kinematics:core", "rbot_msgs_py", "rbot_msgs_py:files"}
+_APP = {"rbot_geometry", "rbot_msgs_py", "rbot_msgs_py:files"}
 #: unit -> the other units it may import (a unit may always import itself).
 ALLOWED = {
+    "rbot_geometry": set(),
     "rbot_msgs_py:files": set(),
-    "rbot_msgs_py": {"rbot_msgs_py:files", "rbot_kinematics:core"},
-    "rbot_kinematics:core": set(),
-    "rbot_kinematics:app": {"rbot_kinematics:core", "rbot_msgs_py", "rbot_msgs_py:files"},
-    "rbot_registration:core": {"rbot_kinematics:core", "rbot_msgs_py:files"},
+    "rbot_msgs_py": {"rbot_msgs_py:files", "rbot_geometry"},
+    "rbot_kinematics:core": {"rbot_geometry"},
+    "rbot_kinematics:app": {"rbot_kinematics:core"} | _APP,
+    "rbot_registration:core": {"rbot_geometry", "rbot_msgs_py:files"},
     "rbot_registration:app": {"rbot_registration:core"} | _APP,
-    "rbot_calibration:core": {"rbot_kinematics:core", "rbot_msgs_py:files"},
-    "rbot_calibration:app": {"rbot_calibration:core", "rbot_registration:core", "rbot_bag"} | _APP,
+    "rbot_calibration:core": {"rbot_geometry", "rbot_msgs_py:files"},
+    "rbot_calibration:app": {"rbot_calibration:core", "rbot_registration:core", "rbot_kinematics:core",
+                             "rbot_bag"} | _APP,
     "rbot_bag": {"rbot_msgs_py", "rbot_msgs_py:files"},
-    "rbot_sim": {"rbot_msgs_py", "rbot_msgs_py:files", "rbot_kinematics:core"},
+    "rbot_sim": {"rbot_msgs_py", "rbot_msgs_py:files", "rbot_kinematics:core", "rbot_geometry"},
 }
 ALLOWED["rbot_bringup"] = set(ALLOWED)
-#: Package dependencies that cannot be declared, each with its reason. Nothing else may be left out.
-UNDECLARED = {
-    ("rbot_msgs_py", "rbot_kinematics"): "rbot_kinematics declares rbot_msgs_py (fk_node's conversions), and colcon "
-                                         "refuses the cycle; declaring it needs fk_node in a package of its own",
-}
 #: ROS Python packages that are not named *_msgs / *_srvs / *_interfaces.
 ROS_MODULES = {"rclpy", "rosidl_runtime_py", "tf2_ros", "tf2_py", "message_filters", "launch", "launch_ros",
                "ament_index_python", "rosbag2_py", "rpyutils"}
@@ -163,7 +165,7 @@ def arrow_violations(src: pathlib.Path, allowed: dict[str, set[str]]) -> list[st
                 bad[(unit, "graph")] = (f"{unit} ({path.relative_to(src)}) is not in the allowed graph "
                                         "(tests/test_package_graph.py ALLOWED): say what it may import")
                 continue
-            ros_free = unit.endswith(":core") or unit == "rbot_msgs_py:files"
+            ros_free = unit.endswith(":core") or unit in ("rbot_msgs_py:files", "rbot_geometry")
             for imp in imports_of(path):
                 where, target = f"{path.relative_to(src)}:{imp.line}", unit_of(src, imp.module)
                 if target is not None and target != unit and target not in allowed[unit]:
@@ -206,6 +208,48 @@ def imported_packages(src: pathlib.Path, pkg: str) -> dict[str, Import]:
     return out
 
 
+def _longest_known(name: str, known: set[str]) -> str | None:
+    parts = name.split(".")
+    for n in range(len(parts), 0, -1):
+        if ".".join(parts[:n]) in known:
+            return ".".join(parts[:n])
+    return None
+
+
+def module_edges(path: pathlib.Path, name: str, known: set[str]) -> set[str]:
+    """The modules in ``known`` that module ``name`` (file ``path``) imports: absolute and relative imports, at the
+    top or inside a function. ``from a import b`` is an edge to module ``a.b`` when that is a module, else to ``a``."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                up = package.split(".")[:len(package.split(".")) - node.level + 1] if package else []
+                base = ".".join(up + ([base] if base else []))
+            targets = [f"{base}.{a.name}" if base else a.name for a in node.names]
+        else:
+            continue
+        out |= {m for m in (_longest_known(x, known) for x in targets) if m is not None and m != name}
+    return out
+
+
+def module_graph(files: dict[str, pathlib.Path]) -> dict[str, set[str]]:
+    """module name -> the modules of the same set it imports."""
+    return {name: module_edges(path, name, set(files)) for name, path in files.items()}
+
+
+def package_modules(src: pathlib.Path, pkg: str) -> dict[str, pathlib.Path]:
+    return {dotted(src, path): path for path in modules(src, pkg)}
+
+
+def folder_modules(folder: pathlib.Path) -> dict[str, pathlib.Path]:
+    """A folder of scripts that import each other by bare name (``benchmarks/``, ``tools/``)."""
+    return {path.stem: path for path in sorted(folder.glob("*.py"))}
+
+
 # --- the arrows --------------------------------------------------------------------------------------------------
 
 def test_the_allowed_graph_is_acyclic():
@@ -226,8 +270,10 @@ def _plant(src: pathlib.Path, pkg: str, rel: str, code: str) -> None:
 
 
 @pytest.mark.parametrize("pkg,rel,code,expect", [
-    ("rbot_kinematics", "so3.py", "def f():\n    from rbot_msgs_py import geometry\n", "rbot_kinematics:core imports"),
-    ("rbot_kinematics", "so3.py", "import rclpy\n", "free of ROS"),
+    ("rbot_geometry", "so3.py", "def f():\n    from rbot_msgs_py import geometry\n", "rbot_geometry imports"),
+    ("rbot_geometry", "so3.py", "import rclpy\n", "free of ROS"),
+    ("rbot_geometry", "se3.py", "from rbot_kinematics.poe import fk_all\n", "rbot_geometry imports"),
+    ("rbot_kinematics", "poe.py", "from rbot_msgs_py import geometry\n", "rbot_kinematics:core imports"),
     ("rbot_kinematics", "model.py", "from sensor_msgs.msg import JointState\n", "free of ROS"),
     ("rbot_registration", "icp.py", "from rbot_msgs_py.geometry import pose_to_matrix\n",
      "imports rbot_msgs_py.geometry (rbot_msgs_py)"),
@@ -241,9 +287,10 @@ def test_a_planted_back_pointing_import_is_caught(tmp_path, pkg, rel, code, expe
     _plant(tmp_path, "rbot_kinematics", "nodes/__init__.py", "")
     _plant(tmp_path, "rbot_kinematics", "nodes/fk_node.py", "from rbot_msgs_py.joint_state import x\n")
     _plant(tmp_path, "rbot_msgs_py", "files.py", "import numpy\n")
-    _plant(tmp_path, "rbot_msgs_py", "geometry.py", "from rbot_kinematics import so3\nfrom rbot_msgs_py import files\n")
+    _plant(tmp_path, "rbot_msgs_py", "geometry.py", "from rbot_geometry import so3\nfrom rbot_msgs_py import files\n")
     _plant(tmp_path, "rbot_registration", "models.py", "def f():\n    from rbot_msgs_py.files import read_points\n")
-    _plant(tmp_path, "rbot_kinematics", "so3.py", "import numpy as np\n")
+    _plant(tmp_path, "rbot_geometry", "so3.py", "import numpy as np\n")
+    _plant(tmp_path, "rbot_kinematics", "poe.py", "from rbot_geometry import so3\n")
     assert arrow_violations(tmp_path, ALLOWED) == []
     _plant(tmp_path, pkg, rel, code)
     bad = arrow_violations(tmp_path, ALLOWED)
@@ -297,8 +344,6 @@ def test_every_import_is_declared(pkg):
     missing = []
     for top, imp in sorted(imported_packages(SRC, pkg).items()):
         at = f"{imp.path.relative_to(REPO)}:{imp.line}"
-        if (pkg, top) in UNDECLARED:
-            continue
         if top.startswith("rbot_"):
             if top not in deps:
                 missing.append(f"package.xml: <exec_depend>{top}</exec_depend> ({at})")
@@ -329,8 +374,34 @@ def test_the_declared_package_graph_is_acyclic():
     assert not cycles(graph), f"package.xml dependencies form cycles {cycles(graph)}"
 
 
-@pytest.mark.parametrize("pair", sorted(UNDECLARED))
-def test_each_undeclared_dependency_is_still_needed(pair):
-    pkg, dep = pair
-    assert dep in imported_packages(SRC, pkg), f"{pkg} no longer imports {dep}: drop it from UNDECLARED"
-    assert dep not in _declared_graph()[pkg], f"{pkg} declares {dep} now: drop it from UNDECLARED"
+# --- modules inside a package ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("pkg", packages(SRC))
+def test_no_module_circle_inside_a_package(pkg):
+    graph = module_graph(package_modules(SRC, pkg))
+    assert not cycles(graph), f"{pkg}: modules import each other in a circle: {cycles(graph)}; split or merge them"
+
+
+@pytest.mark.parametrize("folder", ["benchmarks", "tools", "tests"])
+def test_no_module_circle_among_scripts(folder):
+    graph = module_graph(folder_modules(REPO / folder))
+    assert not cycles(graph), f"{folder}/: scripts import each other in a circle: {cycles(graph)}"
+
+
+@pytest.mark.parametrize("a_code,b_code", [
+    ("from rbot_x import b\n", "def f():\n    from rbot_x.a import g\n"),  # absolute, one lazy
+    ("from . import b\n", "from .a import g\n"),                           # relative
+    ("from .sub.c import h\n", "x = 1\n"),                                 # a -> sub.c -> b -> a
+])
+def test_a_planted_module_circle_is_caught(tmp_path, a_code, b_code):
+    pkg = tmp_path / "rbot_x" / "rbot_x"
+    (pkg / "sub").mkdir(parents=True)
+    (tmp_path / "rbot_x" / "package.xml").write_text("<package format='3'/>")
+    for rel, code in {"__init__.py": "", "sub/__init__.py": "", "a.py": "import numpy\n", "b.py": "x = 1\n",
+                      "sub/c.py": "from ..b import x\n"}.items():
+        (pkg / rel).write_text(code)
+    assert cycles(module_graph(package_modules(tmp_path, "rbot_x"))) == []
+    (pkg / "a.py").write_text(a_code)
+    (pkg / "b.py").write_text(b_code if "sub" not in a_code else "from rbot_x.a import g\n")
+    found = cycles(module_graph(package_modules(tmp_path, "rbot_x")))
+    assert found and "rbot_x.a" in found[0] and "rbot_x.b" in found[0], found

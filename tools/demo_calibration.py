@@ -20,7 +20,7 @@ import yaml
 from rbot_bag.testing import NodeProcess, bag_cli, call_trigger
 from rbot_calibration import calibrate
 from rbot_calibration.bag_samples import samples_from_bag
-from rbot_kinematics import se3
+from rbot_geometry import se3
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 BAG = REPO / "tests" / "fixtures" / "bags" / "calibration"

@@ -12,6 +12,7 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>rbot_geometry</exec_depend>
   <exec_depend>rbot_kinematics</exec_depend>
   <exec_depend>rbot_msgs_py</exec_depend>
   <exec_depend>rbot_registration</exec_depend>

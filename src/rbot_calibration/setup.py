@@ -13,8 +13,8 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
-    install_requires=["setuptools", "numpy", "scipy", "PyYAML", "matplotlib", "rbot_kinematics", "rbot_msgs_py",
-                      "rbot_registration", "rbot_bag"],
+    install_requires=["setuptools", "numpy", "scipy", "PyYAML", "matplotlib", "rbot_geometry", "rbot_kinematics",
+                      "rbot_msgs_py", "rbot_registration", "rbot_bag"],
     extras_require={"test": ["pytest"]},  # colcon test's pytest step: tests/colcon_package_tests.py
     zip_safe=True,
     maintainer="rbot maintainers",

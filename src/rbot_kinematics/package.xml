@@ -15,6 +15,7 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
   <!-- rbot packages -->
+  <exec_depend>rbot_geometry</exec_depend>
   <exec_depend>rbot_msgs_py</exec_depend>
   <!-- Python packages by rosdep key -->
   <exec_depend>python3-defusedxml</exec_depend>

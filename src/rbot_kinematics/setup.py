@@ -16,7 +16,7 @@ setup(
     ],
     package_data={package_name: ["data/*", "data/**/*"]},
     include_package_data=True,
-    install_requires=["defusedxml", "numba", "numpy", "PyYAML", "rbot_msgs_py"],
+    install_requires=["defusedxml", "numba", "numpy", "PyYAML", "rbot_geometry", "rbot_msgs_py"],
     extras_require={"test": ["pytest"]},  # colcon test's pytest step: tests/colcon_package_tests.py
     zip_safe=True,
     maintainer="rbot maintainers",

@@ -18,10 +18,7 @@
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <!-- rbot packages -->
-  <!-- geometry.py imports rbot_kinematics' pure-numpy core (se3.check_rigid, rotations' quaternion<->matrix):
-       the one implementation of that maths.  It is not declared here because rbot_kinematics declares
-       rbot_msgs_py (for fk_node) and colcon refuses the cycle ("Unable to order packages topologically").
-       Declaring it needs fk_node in a package of its own. -->
+  <exec_depend>rbot_geometry</exec_depend>
   <!-- Python packages by rosdep key; the -pip keys (plyfile) are pip-only -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-plyfile-pip</exec_depend>

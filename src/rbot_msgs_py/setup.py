@@ -15,7 +15,7 @@ setup(
     ],
     package_data={package_name: ["data/*", "data/**/*"]},
     include_package_data=True,
-    install_requires=["numpy", "plyfile", "pypcd4", "python-neo-lzf"],
+    install_requires=["numpy", "plyfile", "pypcd4", "python-neo-lzf", "rbot_geometry"],
     extras_require={"test": ["pytest"]},  # colcon test's pytest step: tests/colcon_package_tests.py
     zip_safe=True,
     maintainer="rbot maintainers",

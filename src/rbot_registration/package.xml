@@ -15,7 +15,7 @@
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <!-- rbot packages -->
-  <exec_depend>rbot_kinematics</exec_depend>
+  <exec_depend>rbot_geometry</exec_depend>
   <exec_depend>rbot_msgs_py</exec_depend>
   <!-- Python packages by rosdep key; the -pip keys (plyfile, trimesh) are pip-only -->
   <exec_depend>python3-numba</exec_depend>

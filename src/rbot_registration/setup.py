@@ -18,7 +18,7 @@ setup(
     include_package_data=True,
     install_requires=[
         "numba", "numpy", "plyfile", "pykdtree", "scipy", "threadpoolctl", "tqdm", "trimesh",
-        "rbot_kinematics", "rbot_msgs_py",
+        "rbot_geometry", "rbot_msgs_py",
     ],
     extras_require={"test": ["pytest"]},  # colcon test's pytest step: tests/colcon_package_tests.py
     zip_safe=True,

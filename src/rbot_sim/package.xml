@@ -14,6 +14,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <!-- rbot packages -->
+  <exec_depend>rbot_geometry</exec_depend>
   <exec_depend>rbot_kinematics</exec_depend>
   <exec_depend>rbot_msgs_py</exec_depend>
   <!-- Python packages by rosdep key; the -pip keys (trimesh) are pip-only -->

@@ -13,7 +13,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
-    install_requires=["numpy", "scipy", "trimesh", "rbot_kinematics", "rbot_msgs_py"],
+    install_requires=["numpy", "scipy", "trimesh", "rbot_geometry", "rbot_kinematics", "rbot_msgs_py"],
     extras_require={"test": ["pytest"]},  # colcon test's pytest step: tests/colcon_package_tests.py
     zip_safe=True,
     maintainer="rbot maintainers",

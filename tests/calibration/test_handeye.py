@@ -16,7 +16,7 @@ from scipy.stats import chi2
 
 from rbot_calibration import CalibrationError, calibrate
 from rbot_calibration import closed_form as cf
-from rbot_kinematics import se3
+from rbot_geometry import se3
 
 cv2 = pytest.importorskip("cv2", reason="opencv-python-headless is a test requirement")
 

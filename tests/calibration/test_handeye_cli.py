@@ -10,7 +10,7 @@ import pytest
 
 from rbot_calibration import io
 from rbot_calibration.samples import StillSampler
-from rbot_kinematics import rotations, se3
+from rbot_geometry import rotations, se3
 
 from .test_handeye import X_TRUE, Y_TRUE, _err, _samples
 

@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from rbot_bag.testing import NodeProcess, bag_cli, call_trigger, running
-from rbot_kinematics import se3
+from rbot_geometry import se3
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags"
 pytestmark = pytest.mark.live

@@ -8,7 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from rbot_kinematics import poe, se3
+from rbot_geometry import se3
+from rbot_kinematics import poe
 from rbot_kinematics.loader import load_model
 from rbot_kinematics.model import RobotModel, data_path
 

@@ -70,7 +70,7 @@ def test_compiled_quaternions_match_the_numpy_twin_on_half_turns_and_random_rota
     compiled loop are those of rotations.quaternion_from_matrix, held to scipy by test_kin_rotations."""
     from scipy.spatial.transform import Rotation
 
-    from rbot_kinematics import rotations
+    from rbot_geometry import rotations
 
     half_turns = [np.diag(d) for d in ([1, -1, -1], [-1, 1, -1], [-1, -1, 1])]
     axes = np.array([[1, 1, 0], [0, -1, 1], [-1, 0, 1], [1, -1, 1]]) / np.sqrt([[2], [2], [2], [3]])

@@ -10,8 +10,8 @@ from hypothesis.extra.numpy import arrays
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
-from rbot_kinematics import se3, so3
-from rbot_kinematics.errors import ShapeError
+from rbot_geometry import se3, so3
+from rbot_geometry.errors import ShapeError
 
 finite = st.floats(-10.0, 10.0, allow_nan=False, allow_infinity=False)
 vec3 = arrays(np.float64, 3, elements=finite)

@@ -7,7 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from rbot_kinematics import poe, se3
+from rbot_geometry import se3
+from rbot_kinematics import poe
 from rbot_kinematics.errors import JointError, ModelError, UrdfError
 from rbot_kinematics.loader import load_model
 from rbot_kinematics.model import data_path

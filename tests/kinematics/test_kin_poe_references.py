@@ -11,7 +11,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from rbot_kinematics import poe, se3
+from rbot_geometry import se3
+from rbot_kinematics import poe
 from rbot_kinematics.urdf import model_from_urdf_file, model_from_urdf_string
 
 ROBOTS = ["ur3_robot.urdf", "ur5_robot.urdf", "ur10_robot.urdf"]

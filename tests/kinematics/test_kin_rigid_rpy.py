@@ -8,8 +8,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
-from rbot_kinematics import rotations, se3
-from rbot_kinematics.errors import KinematicsError, NotRigidError
+from rbot_geometry import rotations, se3
+from rbot_geometry.errors import GeometryError, NotRigidError
 
 
 def _rigid(seed: int, n: int | None = None) -> np.ndarray:
@@ -43,7 +43,7 @@ def test_check_rigid_returns_a_float64_copy():
 def test_check_rigid_says_what_is_wrong(edit, match):
     with pytest.raises(NotRigidError, match=match) as info:
         se3.check_rigid(edit(_rigid(3)), name="T_a_b")
-    assert isinstance(info.value, KinematicsError) and isinstance(info.value, ValueError)
+    assert isinstance(info.value, GeometryError) and isinstance(info.value, ValueError)
     assert "T_a_b" in str(info.value)
 
 

@@ -7,8 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from rbot_kinematics import rotations as rot
-from rbot_kinematics.errors import KinematicsError
+from rbot_geometry import rotations as rot
+from rbot_geometry.errors import GeometryError
 
 seeds = st.integers(0, 2**31 - 1)
 
@@ -67,7 +67,7 @@ def test_quaternion_batch_and_zero():
     q = rot.quaternion_from_matrix(Rs)
     assert q.shape == (50, 4) and np.all(q[:, 0] >= 0)
     np.testing.assert_allclose(rot.matrix_from_quaternion(q), Rs, atol=1e-12)
-    with pytest.raises(KinematicsError, match="zero quaternion"):
+    with pytest.raises(GeometryError, match="zero quaternion"):
         rot.matrix_from_quaternion([0, 0, 0, 0])
 
 
@@ -160,7 +160,7 @@ def test_tait_bryan_gimbal_lock(seq):
 
 
 def test_bad_sequences():
-    with pytest.raises(KinematicsError, match="seq"):
+    with pytest.raises(GeometryError, match="seq"):
         rot.matrix_from_euler([0, 0, 0], "ZZY")
-    with pytest.raises(KinematicsError, match="seq"):
+    with pytest.raises(GeometryError, match="seq"):
         rot.euler_from_matrix(np.eye(3), "ABC")

@@ -8,7 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from rbot_kinematics import screws, se3
+from rbot_geometry import screws, se3
 from rbot_kinematics.errors import KinematicsError
 from rbot_kinematics.mobility import grubler
 

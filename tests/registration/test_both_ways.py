@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rbot_kinematics import se3
+from rbot_geometry import se3
 from rbot_msgs_py.files import read_points, structured_to_xyz
 from rbot_registration.accuracy import angle_mm, forward_backward_error
 from rbot_registration.both_ways import combined

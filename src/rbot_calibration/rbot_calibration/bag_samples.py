@@ -81,7 +81,7 @@ class _Decoder:
                 return stamp, self._fk(msg)
             except (KeyError, ValueError):
                 return None  # a partial JointState: no flange pose from it
-        from rbot_kinematics import se3
+        from rbot_geometry import se3
         from rbot_registration.paired import register_paired
 
         xyz, ids = fiducials_from_pose_array(msg)

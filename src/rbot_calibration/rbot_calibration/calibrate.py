@@ -22,8 +22,8 @@ import math
 
 import numpy as np
 
-from rbot_kinematics import se3
-from rbot_kinematics.errors import NotRigidError
+from rbot_geometry import se3
+from rbot_geometry.errors import NotRigidError
 
 from . import closed_form, refine
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rbot_kinematics import rotations, se3, so3
+from rbot_geometry import rotations, se3, so3
 
 __all__ = [
     "relative_motions", "tsai_lenz", "park_martin", "horaud", "daniilidis", "shah", "li", "y_from_x",

@@ -19,7 +19,7 @@ import pathlib
 import numpy as np
 import yaml
 
-from rbot_kinematics import rotations, se3
+from rbot_geometry import rotations, se3
 
 from .calibrate import CalibrationError, CalibrationResult
 

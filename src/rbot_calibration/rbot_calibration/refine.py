@@ -25,7 +25,7 @@ import dataclasses
 
 import numpy as np
 
-from rbot_kinematics import se3
+from rbot_geometry import se3
 
 __all__ = ["residuals", "refine", "Refined", "unobservable_directions", "PARAMETER_NAMES"]
 

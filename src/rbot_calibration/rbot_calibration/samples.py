@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from rbot_kinematics import se3
+from rbot_geometry import se3
 
 __all__ = ["StillSampler", "Sample", "pose_change"]
 

@@ -175,7 +175,7 @@ def _chain_walk_loop(q, coefs, counts, homes, out):
 
 def _shepperd_loop(T, quat):
     """``quat (4,) <- (w, x, y, z)`` of the rotation in T's top-left 3x3, w >= 0: Shepperd's method, the loop twin
-    of :func:`rbot_kinematics.rotations.quaternion_from_matrix` (same row choice, same sign rule)."""
+    of :func:`rbot_geometry.rotations.quaternion_from_matrix` (same row choice, same sign rule)."""
     r00, r01, r02 = T[0, 0], T[0, 1], T[0, 2]
     r10, r11, r12 = T[1, 0], T[1, 1], T[1, 2]
     r20, r21, r22 = T[2, 0], T[2, 1], T[2, 2]

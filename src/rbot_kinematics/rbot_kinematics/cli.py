@@ -47,7 +47,9 @@ def compute(args: argparse.Namespace) -> dict:
     the command line is parsed, so that ``--help`` and a usage error pay for neither."""
     import numpy as np
 
-    from . import poe, rotations, se3
+    from rbot_geometry import rotations, se3
+
+    from . import poe
     from .loader import load_model
 
     model = load_model(args.model, base=args.base, tip=args.tip)

@@ -1,26 +1,15 @@
-"""Exceptions of rbot_kinematics. Every one is a ValueError subclass naming what was wrong."""
+"""Exceptions of rbot_kinematics. Every one is a ValueError subclass naming what was wrong.
+
+They derive from :class:`rbot_geometry.errors.GeometryError`, so ``except GeometryError`` catches a bad model as
+well as a bad shape or a matrix that is not rigid (those two are rbot_geometry's ``ShapeError``/``NotRigidError``).
+"""
 from __future__ import annotations
 
-
-class KinematicsError(ValueError):
-    """Base class: bad input to an rbot_kinematics function (wrong shape, non-finite, out of domain)."""
+from rbot_geometry.errors import GeometryError
 
 
-class ShapeError(KinematicsError):
-    """An array has the wrong shape; the message gives the expected and the received shape."""
-
-
-class NotRigidError(KinematicsError):
-    """A matrix is not a rigid transform (:func:`rbot_kinematics.se3.check_rigid`).
-
-    Attributes: ``name`` (what the caller called it), ``index`` (the batch index of the first bad matrix, ``()``
-    for a single one) and ``reason`` (what is wrong: shape, non-finite, last row, orthonormality or det).
-    """
-
-    def __init__(self, name: str, index: tuple[int, ...], reason: str):
-        self.name, self.index, self.reason = name, tuple(index), reason
-        where = name + "".join(f"[{i}]" for i in self.index)
-        super().__init__(f"{where}: not a rigid transform: {reason}")
+class KinematicsError(GeometryError):
+    """Base class: bad input to an rbot_kinematics function (a model, joint values, a mobility count)."""
 
 
 class ModelError(KinematicsError):

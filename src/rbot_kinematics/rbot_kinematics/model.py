@@ -23,8 +23,10 @@ from importlib import resources
 
 import numpy as np
 
-from . import rotations, se3
-from .errors import ModelError, NotRigidError
+from rbot_geometry import rotations, se3
+from rbot_geometry.errors import NotRigidError
+
+from .errors import ModelError
 
 __all__ = ["RobotModel", "JOINT_TYPES", "data_path"]
 

@@ -21,8 +21,11 @@ import math
 
 import numpy as np
 
-from . import _kernels, rotations, so3
-from .errors import JointError, ShapeError
+from rbot_geometry import rotations, so3
+from rbot_geometry.errors import ShapeError
+
+from . import _kernels
+from .errors import JointError
 from .model import RobotModel
 
 __all__ = [

@@ -27,7 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _kernels, rotations, so3
+from rbot_geometry import rotations, so3
+
+from . import _kernels
 from .errors import JointError, UrdfError
 from .urdf import JOINT_KINDS, UrdfJoint, UrdfRobot, parse_urdf
 

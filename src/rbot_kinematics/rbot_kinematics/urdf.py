@@ -30,7 +30,8 @@ import numpy as np
 from defusedxml import DefusedXmlException
 from defusedxml import ElementTree as SafeET
 
-from . import rotations, se3
+from rbot_geometry import rotations, se3
+
 from .errors import ModelError, UrdfError
 from .model import RobotModel
 

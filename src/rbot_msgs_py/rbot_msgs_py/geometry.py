@@ -25,8 +25,8 @@ import numpy as np
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped, Quaternion, Transform, TransformStamped
 from std_msgs.msg import Header
 
-from rbot_kinematics import rotations, se3
-from rbot_kinematics.errors import NotRigidError
+from rbot_geometry import rotations, se3
+from rbot_geometry.errors import NotRigidError
 from rbot_msgs_py.time import ns_to_time, time_to_ns
 
 __all__ = [
@@ -50,7 +50,7 @@ __all__ = [
     "wxyz_to_quaternion_msg",
 ]
 
-#: Default tolerance on ``max |R^T R - I|`` for a matrix to count as a rotation (rbot_kinematics.se3's).
+#: Default tolerance on ``max |R^T R - I|`` for a matrix to count as a rotation (rbot_geometry.se3's).
 RIGID_ATOL = se3.RIGID_ATOL
 _MIN_QUAT_NORM = 1e-9
 
@@ -95,7 +95,7 @@ def wxyz_to_quaternion_msg(q_wxyz: np.ndarray, what: str = "quaternion") -> Quat
 def check_rigid(T: np.ndarray, *, atol: float = RIGID_ATOL) -> np.ndarray:
     """T as a (4, 4) float64 copy after checking it is a rigid transform; raises PoseError saying why not.
 
-    The check is :func:`rbot_kinematics.se3.check_rigid`.
+    The check is :func:`rbot_geometry.se3.check_rigid`.
     """
     try:
         M = se3.check_rigid(T, atol=atol, name="transform")

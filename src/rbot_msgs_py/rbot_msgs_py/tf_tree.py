@@ -12,7 +12,7 @@ import threading
 import numpy as np
 from rclpy.node import Node
 
-from rbot_kinematics import se3
+from rbot_geometry import se3
 from rbot_msgs_py.geometry import transform_to_matrix
 from rbot_msgs_py.node_utils import TF_QOS, TF_STATIC_QOS
 

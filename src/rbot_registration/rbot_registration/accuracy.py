@@ -16,7 +16,7 @@ import math
 import numpy as np
 from scipy.stats import chi2
 
-from rbot_kinematics import se3
+from rbot_geometry import se3
 
 __all__ = ["pose_error", "angle_mm", "mahalanobis2", "within_sigma", "coverage", "cycle_error",
            "forward_backward_error", "chi2_bound"]

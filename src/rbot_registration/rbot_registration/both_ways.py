@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from rbot_kinematics import se3
+from rbot_geometry import se3
 
 from .kdtree import TrackedNearest
 from .matching import Matches, match

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rbot_kinematics import so3
+from rbot_geometry import so3
 
 from .errors import RegistrationError
 

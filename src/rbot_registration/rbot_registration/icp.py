@@ -38,8 +38,8 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from rbot_kinematics import se3, so3
-from rbot_kinematics.errors import KinematicsError
+from rbot_geometry import se3, so3
+from rbot_geometry.errors import GeometryError
 
 from . import _kernels
 from .both_ways import BothWays
@@ -151,7 +151,7 @@ def _check_init(init) -> np.ndarray:
         raise NonFiniteError("init holds NaN or infinity")
     try:
         se3.check_rigid(T, atol=1e-6, name="init")
-    except KinematicsError as exc:
+    except GeometryError as exc:
         raise RegistrationError(f"init must be rigid: {exc}") from exc
     return T.copy()
 

@@ -39,7 +39,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from rbot_kinematics.rotations import matrix_from_quaternion, quaternion_from_matrix
+from rbot_geometry.rotations import matrix_from_quaternion, quaternion_from_matrix
 
 from .errors import (
     DegenerateConfigurationError,

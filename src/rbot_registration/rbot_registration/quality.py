@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rbot_kinematics import so3
+from rbot_geometry import so3
 
 from .degeneracy import DegeneracyReport, degeneracy_report
 from .matching import Matches

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rbot_kinematics import so3
+from rbot_geometry import so3
 
 from . import _kernels
 from .matching import Matches

@@ -20,7 +20,8 @@ import dataclasses
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from rbot_kinematics import load_model, se3
+from rbot_geometry import se3
+from rbot_kinematics import load_model
 from rbot_kinematics.poe import fk_all
 
 __all__ = ["CalibrationScenario", "make_scenario", "UR5E_HOME"]

@@ -25,7 +25,7 @@ from rclpy.node import Node
 from std_msgs.msg import Empty
 from std_srvs.srv import Trigger
 
-from rbot_kinematics import se3
+from rbot_geometry import se3
 from rbot_msgs_py.geometry import fiducials_from_pose_array, matrix_to_transform_stamped, pose_stamped_to_matrix
 from rbot_msgs_py.node_utils import ERROR, LATCHED_QOS, OK, WARN, Diagnostics, Parameters, run_node, sensor_qos
 from rbot_msgs_py.time import ns_to_time, time_to_ns

@@ -20,7 +20,7 @@ from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from tf2_msgs.msg import TFMessage
 
-from rbot_kinematics import rotations
+from rbot_geometry import rotations
 from rbot_kinematics.errors import UrdfError
 from rbot_kinematics.tree import TreeModel, local_poses
 

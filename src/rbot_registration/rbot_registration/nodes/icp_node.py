@@ -34,8 +34,8 @@ from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
-from rbot_kinematics.rotations import matrix_from_rpy
-from rbot_kinematics.se3 import check_rigid
+from rbot_geometry.rotations import matrix_from_rpy
+from rbot_geometry.se3 import check_rigid
 from rbot_msgs_py.geometry import matrix_to_transform_stamped
 from rbot_msgs_py.node_utils import (
     LATCHED_QOS,

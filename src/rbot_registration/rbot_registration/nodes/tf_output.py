@@ -23,7 +23,7 @@ import numpy as np
 from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
 
-from rbot_kinematics import se3
+from rbot_geometry import se3
 from rbot_msgs_py.geometry import matrix_to_transform_stamped
 from rbot_msgs_py.node_utils import TF_QOS, Parameters
 from rbot_msgs_py.registration_output import tf_message

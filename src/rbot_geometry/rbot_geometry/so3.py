@@ -51,7 +51,7 @@ def rodrigues_coefficients(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     """``(sin θ / θ, (1 - cos θ) / θ², (θ - sin θ) / θ³)`` for ``θ = |w|``, w (..., 3) -> three (...,) arrays.
 
     The coefficients of Rodrigues' formula (:func:`exp`) and of the SE(3) exponential's ``V`` matrix
-    (:func:`rbot_kinematics.se3.exp`), with Taylor series below ``_SMALL`` so that θ -> 0 needs no division.
+    (:func:`rbot_geometry.se3.exp`), with Taylor series below ``_SMALL`` so that θ -> 0 needs no division.
     """
     theta2 = np.einsum("...i,...i->...", w, w)
     theta = np.sqrt(theta2)

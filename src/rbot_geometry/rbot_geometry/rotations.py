@@ -25,7 +25,7 @@ import numpy as np
 
 from . import so3
 from ._checks import as_array
-from .errors import KinematicsError
+from .errors import GeometryError
 
 __all__ = [
     "EulerAngles",
@@ -55,7 +55,7 @@ def matrix_from_quaternion(q_wxyz) -> np.ndarray:
     q = as_array(q_wxyz, (4,), "q_wxyz")
     n = np.linalg.norm(q, axis=-1)
     if np.any(n < 1e-12):
-        raise KinematicsError(f"q_wxyz: zero quaternion (norm {n.min():.3g})")
+        raise GeometryError(f"q_wxyz: zero quaternion (norm {n.min():.3g})")
     q = q / n[..., None]
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     R = np.empty(q.shape[:-1] + (3, 3))
@@ -131,7 +131,7 @@ def matrix_from_axis_angle(axis, angle) -> np.ndarray:
     a = as_array(axis, (3,), "axis")
     n = np.linalg.norm(a, axis=-1)
     if np.any(n < 1e-12):
-        raise KinematicsError(f"axis: zero vector (norm {n.min():.3g})")
+        raise GeometryError(f"axis: zero vector (norm {n.min():.3g})")
     th = np.asarray(angle, dtype=np.float64)
     return so3.exp(a / n[..., None] * th[..., None])
 
@@ -166,10 +166,10 @@ def _axis_matrix(i: int, angle: np.ndarray) -> np.ndarray:
 
 def _parse_seq(seq: str) -> tuple[int, int, int]:
     if not isinstance(seq, str) or len(seq) != 3 or any(ch not in _AXES for ch in seq.upper()):
-        raise KinematicsError(f"seq: expected three of X/Y/Z such as 'ZYZ' or 'ZYX', got {seq!r}")
+        raise GeometryError(f"seq: expected three of X/Y/Z such as 'ZYZ' or 'ZYX', got {seq!r}")
     i, j, k = (_AXES[ch] for ch in seq.upper())
     if i == j or j == k:
-        raise KinematicsError(f"seq: consecutive axes must differ, got {seq!r}")
+        raise GeometryError(f"seq: consecutive axes must differ, got {seq!r}")
     return i, j, k
 
 
@@ -231,7 +231,7 @@ def euler_from_matrix(R, seq: str = "ZYZ", intrinsic: bool = True) -> EulerAngle
     i, j, k = _parse_seq(seq)
     m = as_array(R, (3, 3), "R")
     if m.ndim != 2:
-        raise KinematicsError(f"R: euler_from_matrix takes one (3, 3) rotation, got shape {m.shape}")
+        raise GeometryError(f"R: euler_from_matrix takes one (3, 3) rotation, got shape {m.shape}")
     if not intrinsic:
         rev = euler_from_matrix(m, seq[::-1], intrinsic=True)
         return EulerAngles(rev.primary[::-1].copy(), rev.alternate[::-1].copy(), rev.singular, seq, False)

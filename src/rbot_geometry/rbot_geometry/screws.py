@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._checks import as_array
-from .errors import KinematicsError
+from .errors import GeometryError
 
 __all__ = [
     "twist_from_axis",
@@ -41,12 +41,12 @@ def twist_from_axis(q, omega, h: float, theta_dot: float = 1.0) -> np.ndarray:
     w = as_array(omega, (3,), "omega")
     nw = np.linalg.norm(w)
     if w.ndim != 1 or nw < _ZERO:
-        raise KinematicsError(f"omega: expected a non-zero 3-vector, got {omega!r}")
+        raise GeometryError(f"omega: expected a non-zero 3-vector, got {omega!r}")
     w = w / nw
     if np.isinf(h):
         return theta_dot * np.concatenate([np.zeros(3), np.sign(h) * w])
     if not np.isfinite(h):
-        raise KinematicsError(f"h: expected a number or ±inf, got {h!r}")
+        raise GeometryError(f"h: expected a number or ±inf, got {h!r}")
     return theta_dot * np.concatenate([w, -np.cross(w, qv) + h * w])
 
 
@@ -93,12 +93,12 @@ def screw_axis(xi) -> ScrewAxis:
     """The :class:`ScrewAxis` of a non-zero twist ``[ω; v]``.  xi: (6,) -> ScrewAxis."""
     x = as_array(xi, (6,), "xi")
     if x.ndim != 1:
-        raise KinematicsError(f"xi: expected one twist (6,), got shape {x.shape}")
+        raise GeometryError(f"xi: expected one twist (6,), got shape {x.shape}")
     w, v = x[:3], x[3:]
     h = pitch(x)
     mag = magnitude(x)
     if mag < _ZERO:
-        raise KinematicsError("xi: the zero twist has no axis")
+        raise GeometryError("xi: the zero twist has no axis")
     if np.isinf(h):
         d = v / mag
         return ScrewAxis(np.concatenate([v, np.zeros(3)]), d, np.zeros(3), np.zeros(3), h, mag)
