@@ -1,17 +1,16 @@
-"""rbot_kinematics: rigid-body motion, screws and product-of-exponentials forward kinematics (pure numpy/scipy).
+"""rbot_kinematics: product-of-exponentials forward kinematics of chains and URDF trees (pure numpy/scipy).
 
-Modules: ``so3``, ``se3`` (verbs hat, vee, exp, log, inverse, compose, act, adjoint, ad), ``rotations``
-(quaternions (w, x, y, z), axis-angle, Euler angles), ``screws``, ``poe`` (FK, Jacobians, twists),
-``model`` (RobotModel, YAML), ``urdf`` (the URDF parser and chain importer), ``tree`` (URDF trees, tree FK),
-``loader`` (``load_model``), ``mobility`` (Grübler-Kutzbach), ``cli`` (``rbot-fk``).
+The rigid-body maths it builds on (SO(3), SE(3), rotations, screws) is :mod:`rbot_geometry`.
+Modules: ``poe`` (FK, Jacobians, twists), ``model`` (RobotModel, YAML), ``urdf`` (the URDF parser and chain
+importer), ``tree`` (URDF trees, tree FK), ``loader`` (``load_model``), ``mobility`` (Grübler-Kutzbach), ``cli`` (``rbot-fk``).
 The ROS node lives in ``rbot_kinematics.nodes`` and is the only part that imports rclpy.
 """
 import importlib
 
-# The names below are imported on first use (PEP 562), so that ``from rbot_kinematics import so3`` (the
-# registration core, ``rbot-register``) does not pay for the model loader, the URDF parser and the compiled FK.
+# The names below are imported on first use (PEP 562), so that ``from rbot_kinematics import model`` does not
+# pay for the URDF parser and the compiled FK.
 _EXPORTS = {
-    **dict.fromkeys(("JointError", "KinematicsError", "ModelError", "ShapeError", "UrdfError"), "errors"),
+    **dict.fromkeys(("JointError", "KinematicsError", "ModelError", "UrdfError"), "errors"),
     "load_model": "loader",
     "RobotModel": "model",
     **dict.fromkeys(("ee_twists", "fk_all", "fk_body", "fk_space", "jacobian_body", "jacobian_space",
@@ -54,7 +53,6 @@ __all__ = [
     "local_poses",
     "fk_tree",
     "KinematicsError",
-    "ShapeError",
     "ModelError",
     "UrdfError",
     "JointError",
