@@ -18,8 +18,9 @@ import pytest
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
+from rbot_bag.convert import reindex
 from rbot_bag.info import bag_info, format_info
-from rbot_bag.storage import open_bag, reindex
+from rbot_bag.storage import open_bag
 from rbot_bag.testing import NodeProcess, bag_cli, play_and_collect, running
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags"

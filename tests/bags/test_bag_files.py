@@ -17,8 +17,9 @@ from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
+from rbot_bag.convert import reindex
 from rbot_bag.info import bag_info, format_info
-from rbot_bag.storage import open_bag, reindex
+from rbot_bag.storage import open_bag
 from rbot_bag.typesupport import message_class
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags"

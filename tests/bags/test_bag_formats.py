@@ -26,9 +26,9 @@ from mcap.writer import CompressionType
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import CompressionMode, StoragePlugin
 
-from rbot_bag.convert import convert, load_output_options
+from rbot_bag.convert import convert, load_output_options, reindex
 from rbot_bag.info import bag_info, format_info
-from rbot_bag.storage import StreamingWriter, open_bag, reindex
+from rbot_bag.storage import StreamingWriter, open_bag
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags"
 

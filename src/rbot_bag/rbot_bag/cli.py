@@ -244,8 +244,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             print(format_info(bag_info(args.bag)))
         elif args.command == "reindex":
+            from rbot_bag.convert import reindex
             from rbot_bag.info import bag_info, format_info
-            from rbot_bag.storage import open_bag, reindex
+            from rbot_bag.storage import open_bag
 
             with open_bag(args.bag) as bag:
                 note = bag.recovery.report()

@@ -34,6 +34,7 @@ from rosbags.rosbag2.metadata import parse_qos
 
 from rbot_bag.bagdir import BagError, read_text_safely
 from rbot_bag.selection import TopicFilter
+from rbot_bag.storage import BagContents, open_bag
 from rbot_bag.writer import StreamingWriter
 
 SUPPORTED_KEYS = {
@@ -149,8 +150,6 @@ def _connections(writer: StreamingWriter, bags: Sequence[Any], select: Any = Non
 
 def convert(inputs: Sequence[pathlib.Path | str], outputs: Sequence[OutputBag]) -> dict[pathlib.Path, int]:
     """Write every output bag from the merged inputs; returns ``{output uri: messages written}``."""
-    from rbot_bag.storage import open_bag
-
     for out in outputs:
         if os.path.lexists(out.uri):
             raise BagError(f"{out.uri} exists already, not overwriting")
@@ -181,8 +180,18 @@ def convert(inputs: Sequence[pathlib.Path | str], outputs: Sequence[OutputBag]) 
     return written
 
 
-def reindex_bag(bag: Any) -> pathlib.Path:
-    """Rewrite ``bag`` (a :class:`~rbot_bag.storage.BagContents`) closed, in place; see the module doc."""
+def reindex(path: pathlib.Path | str) -> pathlib.Path:
+    """Rewrite a (possibly killed) bag as a cleanly closed one, in place; returns the bag directory.
+
+    Each storage file is rewritten closed (with its summary), under its own name without ``.zstd``; the
+    originals are kept as ``*.orig``. metadata.yaml then lists every file.
+    """
+    with open_bag(path) as bag:
+        return reindex_bag(bag)
+
+
+def reindex_bag(bag: BagContents) -> pathlib.Path:
+    """Rewrite ``bag`` closed, in place; see the module doc."""
     tmp = bag.path / ".rbot-bag-reindex.tmp"
     if os.path.lexists(tmp):
         raise BagError(f"{tmp} exists (an interrupted reindex?); remove it first")

@@ -7,7 +7,8 @@ read them; ``.db3`` files through rosbags. A killed or damaged file keeps every 
 :class:`Recovery` says what was kept and what was dropped. ``compression_mode: message`` payloads are
 decompressed when asked for.
 
-Writing lives in :mod:`rbot_bag.writer` (re-exported here: ``StreamingWriter``, ``qos_to_rosbags``).
+Writing lives in :mod:`rbot_bag.writer` (re-exported here: ``StreamingWriter``, ``qos_to_rosbags``); rewriting
+(``convert``, ``reindex``) in :mod:`rbot_bag.convert`, which imports this module, never the other way.
 """
 
 from __future__ import annotations
@@ -34,7 +35,6 @@ __all__ = [
     "TopicInfo",
     "open_bag",
     "qos_to_rosbags",
-    "reindex",
 ]
 
 FILE_KEY_SHIFT = 16  # channel keys are (file index << 16) | mcap channel id (a u16)
@@ -358,14 +358,3 @@ def open_bag(path: pathlib.Path | str, *, topics: Sequence[str] | None = None) -
     )
     return BagContents(layout, infos, channel_topics, entries, sources, recovery, [r.size for r in results])
 
-
-def reindex(path: pathlib.Path | str) -> pathlib.Path:
-    """Rewrite a (possibly killed) bag as a cleanly closed one, in place; returns the bag directory.
-
-    Each storage file is rewritten closed (with its summary), under its own name without ``.zstd``; the
-    originals are kept as ``*.orig``. metadata.yaml then lists every file. See :mod:`rbot_bag.convert`.
-    """
-    from rbot_bag.convert import reindex_bag
-
-    with open_bag(path) as bag:
-        return reindex_bag(bag)
