@@ -20,6 +20,7 @@ TESTS = REPO / "tests"
 
 #: package -> glob patterns under tests/ (rbot_bringup: every test file no other package owns).
 OWNERS: dict[str, list[str]] = {
+    "rbot_geometry": ["geometry/**/test_*.py"],
     "rbot_msgs_py": ["msgs/**/test_*.py", "nodes/test_node_utils.py"],
     "rbot_kinematics": ["kinematics/**/test_*.py", "nodes/test_fk_*.py"],
     "rbot_registration": ["registration/**/test_*.py", "nodes/test_icp_*.py", "nodes/test_paired_*.py"],

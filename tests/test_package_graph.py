@@ -51,7 +51,8 @@ APP_MODULES = {
     "rbot_calibration.bag_samples": "decodes the samples' ROS messages out of a bag for rbot-handeye",
 }
 #: rbot_msgs_py's file <-> numpy readers: no ROS import (checked), so a core may read scans through them.
-ROS_FREE_CONVERSIONS = {"rbot_msgs_py.files", "rbot_msgs_py.csv_points", "rbot_msgs_py.data"}
+ROS_FREE_CONVERSIONS = {"rbot_msgs_py.files", "rbot_msgs_py.file_checks", "rbot_msgs_py.csv_points",
+                        "rbot_msgs_py.data"}
 _APP = {"rbot_geometry", "rbot_msgs_py", "rbot_msgs_py:files"}
 #: unit -> the other units it may import (a unit may always import itself).
 ALLOWED = {

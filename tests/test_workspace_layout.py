@@ -17,7 +17,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 INSTALL = REPO / "ros2_ws" / "install"
 PACKAGES = sorted(p.parent.name for p in (REPO / "src").glob("rbot_*/package.xml"))
 # rbot_msgs_py is a library of conversions: it installs no executable.
-EXECUTABLE_PACKAGES = [p for p in PACKAGES if p != "rbot_msgs_py"]
+EXECUTABLE_PACKAGES = [p for p in PACKAGES if p not in ("rbot_geometry", "rbot_msgs_py")]  # libraries only
 
 
 def console_scripts(pkg: str) -> list[str]:

@@ -1,5 +1,5 @@
-"""Point CSV files <-> numpy structured arrays (plain numpy; no ROS imports). :mod:`rbot_msgs_py.files` offers
-these functions too and dispatches ``.csv`` paths here.
+"""Point CSV files <-> numpy structured arrays (plain numpy; no ROS imports). :mod:`rbot_msgs_py.files` dispatches
+``.csv`` paths here.
 
 A CSV may carry an ``x,y,z`` header (any further named columns kept) or none (three numbers per row, as
 ``np.savetxt`` writes); a bad row is reported by its line in the file.
@@ -11,7 +11,7 @@ import pathlib
 
 import numpy as np
 
-from rbot_msgs_py.files import PathLike, PointFileError, _check_readable, _check_structured
+from rbot_msgs_py.file_checks import PathLike, PointFileError, check_readable, check_structured
 
 __all__ = ["read_csv_points", "write_csv_points"]
 
@@ -29,7 +29,7 @@ def read_csv_points(path: PathLike) -> np.ndarray:
     line in the file (1-based, every line counted: header, comments and blank lines too).
     """
     p = pathlib.Path(path)
-    _check_readable(p)
+    check_readable(p)
     with open(p, encoding="utf-8") as fp:
         lines = fp.read().splitlines()
     rows = [(i + 1, ln) for i, ln in enumerate(lines) if ln.strip() and not ln.lstrip().startswith("#")]
@@ -92,7 +92,7 @@ def write_csv_points(path: PathLike, arr: np.ndarray) -> None:
     the written values), integers as integers. A 2-D array is flattened row-major; a sub-array field ``f``
     becomes columns ``f_0``….
     """
-    _check_structured(arr, "write_csv_points")
+    check_structured(arr, "write_csv_points")
     flat = arr.reshape(-1)
     names, columns, fmts = [], [], []
     for name in arr.dtype.names:

@@ -17,13 +17,12 @@ Units: whatever the file holds; the scans in ``data/pcl`` are metres.
 from __future__ import annotations
 
 import io
-import os
 import pathlib
-from typing import Union
 
 import numpy as np
 
-PathLike = Union[str, "os.PathLike[str]"]
+from rbot_msgs_py.csv_points import read_csv_points, write_csv_points
+from rbot_msgs_py.file_checks import PathLike, PointFileError, check_readable, check_structured
 
 __all__ = [
     "PointFileError",
@@ -34,15 +33,10 @@ __all__ = [
     "write_pcd",
     "read_ply",
     "write_ply",
-    "read_csv_points",  # noqa: F822 (module __getattr__, at the end)
-    "write_csv_points",  # noqa: F822
+    "read_csv_points",
+    "write_csv_points",
     "structured_to_xyz",
 ]
-_CSV = ("read_csv_points", "write_csv_points")
-
-
-class PointFileError(ValueError):
-    """A point file is missing, of an unknown kind, malformed, or cannot hold the given array."""
 
 
 class PointFieldError(ValueError):
@@ -134,8 +128,6 @@ def read_points(path: PathLike) -> np.ndarray:
     if suffix == ".ply":
         return read_ply(p)
     if suffix == ".csv":
-        from rbot_msgs_py.csv_points import read_csv_points
-
         return read_csv_points(p)
     raise PointFileError(f"unknown point file type {suffix!r} for {p}: expected .pcd, .ply or .csv")
 
@@ -149,27 +141,8 @@ def write_points(path: PathLike, arr: np.ndarray) -> None:
     if suffix == ".ply":
         return write_ply(p, arr)
     if suffix == ".csv":
-        from rbot_msgs_py.csv_points import write_csv_points
-
         return write_csv_points(p, arr)
     raise PointFileError(f"unknown point file type {suffix!r} for {p}: expected .pcd, .ply or .csv")
-
-
-def _check_readable(p: pathlib.Path) -> None:
-    if not p.is_file():
-        raise PointFileError(f"no such point file: {p}")
-
-
-def _check_structured(arr: np.ndarray, what: str) -> None:
-    if not isinstance(arr, np.ndarray) or arr.dtype.names is None:
-        raise PointFileError(
-            f"{what} needs a structured point array (named fields); got {type(arr).__name__}"
-            f" with dtype {getattr(arr, 'dtype', None)}"
-        )
-    for name in arr.dtype.names:
-        ft = arr.dtype.fields[name][0]
-        if ft.base.kind not in "fiu" or ft.base.names is not None:
-            raise PointFileError(f"{what}: field {name!r} has dtype {ft}; only numeric fields can be written")
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -192,7 +165,7 @@ def read_pcd(path: PathLike) -> np.ndarray:
     models) costs a one-scan command more than reading the scan does (``benchmarks/bench_process.py --stages``).
     """
     p = pathlib.Path(path)
-    _check_readable(p)
+    check_readable(p)
     raw = p.read_bytes()
     end = raw.find(b"\nDATA")
     if end < 0 and not raw.startswith(b"DATA"):
@@ -274,7 +247,7 @@ def write_pcd(path: PathLike, arr: np.ndarray, encoding: str = "binary_compresse
 
     if encoding not in _PCD_ENCODINGS:
         raise PointFileError(f"unknown PCD encoding {encoding!r}; expected one of {_PCD_ENCODINGS}")
-    _check_structured(arr, "write_pcd")
+    check_structured(arr, "write_pcd")
     if arr.ndim not in (1, 2):
         raise PointFileError(f"write_pcd needs a (N,) or (H, W) array, got shape {arr.shape}")
     height, width = (arr.shape if arr.ndim == 2 else (1, arr.shape[0]))
@@ -331,7 +304,7 @@ def read_ply(path: PathLike) -> np.ndarray:
     import plyfile
 
     p = pathlib.Path(path)
-    _check_readable(p)
+    check_readable(p)
     try:
         ply = plyfile.PlyData.read(str(p))
     except Exception as exc:
@@ -358,7 +331,7 @@ def write_ply(path: PathLike, arr: np.ndarray, *, binary: bool = True) -> None:
     """
     import plyfile
 
-    _check_structured(arr, "write_ply")
+    check_structured(arr, "write_ply")
     flat = arr.reshape(-1)
     names, columns = [], []
     for name in arr.dtype.names:
@@ -380,13 +353,3 @@ def write_ply(path: PathLike, arr: np.ndarray, *, binary: bool = True) -> None:
     element = plyfile.PlyElement.describe(vertex, "vertex")
     plyfile.PlyData([element], text=not binary, byte_order="<").write(str(pathlib.Path(path)))
 
-
-def __getattr__(name: str):
-    """:func:`read_csv_points` and :func:`write_csv_points` live in :mod:`rbot_msgs_py.csv_points` (which builds on
-    this module); offered here as before."""
-    if name in _CSV:
-        from rbot_msgs_py import csv_points
-
-        value = globals()[name] = getattr(csv_points, name)
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

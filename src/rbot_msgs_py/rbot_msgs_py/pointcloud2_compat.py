@@ -37,7 +37,7 @@ import numpy as np
 from numpy.lib.recfunctions import structured_to_unstructured
 from sensor_msgs.msg import PointCloud2, PointField
 
-from rbot_msgs_py.pointcloud2 import PointCloudError, _structured_view
+from rbot_msgs_py.pointcloud2_read import PointCloudError, _structured_view
 
 __all__ = ["read_points", "read_points_numpy", "read_points_list", "flat_dtype"]
 

@@ -1,6 +1,6 @@
 """sensor_msgs/PointCloud2 from numpy: the general writer :func:`create_cloud`, :func:`array_to_cloud` (the inverse
-of :func:`rbot_msgs_py.pointcloud2.cloud_to_array`) and :func:`create_cloud_xyz`; :mod:`rbot_msgs_py.pointcloud2`
-offers them too, which is where callers import them from.
+of :func:`rbot_msgs_py.pointcloud2.cloud_to_array`) and :func:`create_cloud_xyz`; callers import them
+from :mod:`rbot_msgs_py.pointcloud2`.
 
 Clouds are written in host byte order with ``is_bigendian`` to match; ``is_dense`` tells the truth (no NaN in any
 float field, x/y/z finite). Colour follows PCL: ``rgb`` is one FLOAT32 whose bits are ``0xAARRGGBB``.
@@ -15,7 +15,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
 from rbot_msgs_py.files import structured_to_xyz
-from rbot_msgs_py.pointcloud2 import (
+from rbot_msgs_py.pointcloud2_read import (
     _HOST_BIG,
     _NUMPY_TO_DATATYPE,
     _PACKED_COLOUR,

@@ -1,4 +1,4 @@
-"""Screws/twists/wrenches (RBOT101 §5.1) and Grübler-Kutzbach mobility (RBOT101 §4.4)."""
+"""Screws, twists and wrenches (RBOT101 §5.1) against modern_robotics and by hand."""
 from __future__ import annotations
 
 import modern_robotics as mr
@@ -9,8 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from rbot_geometry import screws, se3
-from rbot_kinematics.errors import KinematicsError
-from rbot_kinematics.mobility import grubler
+from rbot_geometry.errors import GeometryError
 
 vec3 = arrays(np.float64, 3, elements=st.floats(-5, 5))
 dirs = vec3.filter(lambda v: np.linalg.norm(v) > 1e-2)
@@ -48,7 +47,7 @@ def test_infinite_pitch():
     ax = screws.screw_axis(s)
     np.testing.assert_allclose(ax.direction, [0, 0, 1])
     np.testing.assert_allclose(ax.plucker, [0, 0, 0.5, 0, 0, 0])
-    with pytest.raises(KinematicsError, match="zero twist"):
+    with pytest.raises(GeometryError, match="zero twist"):
         screws.screw_axis(np.zeros(6))
 
 
@@ -73,22 +72,3 @@ def test_reciprocal_product_is_frame_invariant(xi, F, g):
     xi2 = se3.adjoint(T) @ xi
     F2 = se3.adjoint(se3.inverse(T)).T @ F
     assert abs(screws.reciprocal_product(xi2, F2) - screws.reciprocal_product(xi, F)) < 1e-8
-
-
-def test_grubler_kutzbach_known_mechanisms():
-    assert grubler(4, "RRRR", space="planar") == 1  # four-bar linkage (eq. 4.4.6)
-    assert grubler(4, "RRRR") == -2  # ... which the spatial eq. 4.4.4 gets wrong, as RBOT101 says
-    assert grubler(4, "RSSR") == 2  # RSSR: 1 + the idle spin of the SS coupler (RBOT101 Fig. 4.8)
-    assert grubler(14, "UPS" * 6) == 6  # Stewart-Gough: base + platform + 2 links per leg, 18 joints
-    assert grubler(5, "RRPR") == 4  # SCARA: open chain of 4 joints
-    assert grubler(7, [1] * 6) == 6  # a 6R arm like the UR5e
-    assert grubler(4, [1, 1, 1, 1], space="spherical") == 1  # spherical four-bar
-
-
-def test_grubler_rejects_bad_input():
-    with pytest.raises(KinematicsError, match="space"):
-        grubler(4, "RRRR", space="hyperbolic")
-    with pytest.raises(KinematicsError, match="joint 'Q'"):
-        grubler(4, "RRRQ")
-    with pytest.raises(KinematicsError, match="n_links"):
-        grubler(0, "R")
