@@ -67,7 +67,7 @@ def test_bad_joint_values_raise_on_both_paths(compiled, monkeypatch):
 
 def test_compiled_quaternions_match_the_numpy_twin_on_half_turns_and_random_rotations():
     """Shepperd's row choice and the sign rule (w > 0; at w = 0 the first non-zero of x, y, z positive) of the
-    compiled loop are those of rotations.quaternion_from_matrix, held to scipy by tests/geometry/test_geo_rotations.py."""
+    compiled loop are those of rotations.quaternion_from_matrix, held to scipy in tests/geometry."""
     from scipy.spatial.transform import Rotation
 
     from rbot_geometry import rotations
