@@ -33,7 +33,10 @@ Where fk_node differs from robot_state_publisher (Jazzy, 3.3):
 - NaN/inf values and duplicate names are rejected too, with an ERROR diagnostic (rsp: length mismatch only);
 - /tf_static is sent again when ``frame_prefix`` changes (rsp: only for a new robot_description).
 
-The chain outputs answer every JointState once every chain joint is known. Bad input (NaN, length mismatch,
+The chain outputs answer every JointState once every chain joint is known. A URDF without the chain
+``base_frame -> tip_frame`` (the launch's UR defaults on another robot) is still served on /tf and /tf_static, as by
+robot_state_publisher: one WARN log line and a 1 Hz WARN on /diagnostics say the chain outputs are off; a
+``base_frame``/``tip_frame`` set at runtime that is not a link of the tree is refused. Bad input (NaN, length mismatch,
 duplicate names, names without positions, a robot_description that is too large, too deep or has no joints) is
 rejected with one throttled log line and an ERROR diagnostic; the node waits for the next message.
 """
@@ -179,6 +182,13 @@ class FkNode(Node):
             self._next = self._build(changes, self._topic_urdf)
         except (KinematicsError, OSError) as exc:
             return f"robot model does not load with the new {', '.join(k for k in MODEL_KEYS if k in changes)}: {exc}"
+        tree = self._next.tree if self._next is not None else None
+        typos = [f"{k} {changes[k]!r}" for k in ("base_frame", "tip_frame") if changes.get(k) and tree is not None
+                 and changes[k] not in tree.frames]
+        if typos:
+            # A chain end set now that names no link is a typo to refuse. One that is a link but makes no chain
+            # with the other end yet (ros2 param set changes one at a time) loads, with the chain outputs off.
+            return f"{' and '.join(typos)} is not a link of {tree.name!r}; links: {list(tree.frames)}"
         return None
 
     def _apply(self, names: set[str]) -> None:
@@ -211,6 +221,8 @@ class FkNode(Node):
             c = robot.chain
             log.info(f"chain {c.base_frame} -> {c.tip_frame}: {c.n_joints} joints {list(c.joint_names)}, "
                      f"{len(c.frame_names)} frames")
+        elif robot.chain_asked:  # /tf and /tf_static go on, as robot_state_publisher's do
+            log.warning(f"{robot.note}; /tf and /tf_static are still published")
         else:
             log.info(robot.note)
 
@@ -303,11 +315,16 @@ class FkNode(Node):
         """A 1 Hz OK summary on /diagnostics, stamped with the last JointState's stamp; held-back warnings."""
         with self._lock:
             self._flush_unknown(self._robot)
-        merger = self._merger
-        if merger is None or merger.stamp_ns is None:
+            robot, merger = self._robot, self._merger
+        if robot is None:
             return
-        self._diag.publish(OK, "publishing", {"published": self._published, "rejected": self._diag.rejected,
-                                              "joints": " ".join(merger.joint_names)}, ns_to_time(merger.stamp_ns))
+        stamp = ns_to_time(merger.stamp_ns) if merger is not None and merger.stamp_ns is not None else None
+        values = {"published": self._published, "rejected": self._diag.rejected,
+                  "joints": " ".join(robot.names), "chain": "on" if robot.chain is not None else robot.note}
+        if robot.chain is None and robot.chain_asked:
+            self._diag.publish(WARN, f"{robot.note}; /tf and /tf_static are published", values, stamp)
+        elif stamp is not None:
+            self._diag.publish(OK, "publishing", values, stamp)
 
     # ------------------------------------------------------------------------------------------- publishing
     def _broadcast(self, robot: Robot, q: np.ndarray, update, stamp: Time) -> None:

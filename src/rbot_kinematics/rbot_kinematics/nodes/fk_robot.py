@@ -35,21 +35,21 @@ class Robot:
     chain_index: np.ndarray | None  # the chain's joints in ``names``
     urdf: str  # republished on robot_description ("" for a YAML chain or a topic description)
     note: str  # why there is no chain, if there is none
+    chain_asked: bool  # base_frame or tip_frame was given: a missing chain is then worth a warning
     broadcast: TreeBroadcast | None
     links: SerializedPoses | None  # ~/link_poses, serialized
     ee: SerializedPoses | None  # ~/ee_pose, serialized
 
 
 def _chain_of(urdf: str, base: str, tip: str) -> tuple[RobotModel | None, str]:
-    """The chain of a URDF; when neither end was asked for, a tree without one chain is fine (no chain outputs)."""
+    """The chain of a URDF, or None and why not: like robot_state_publisher, a URDF tree is served on /tf and
+    /tf_static whether or not it has the chain asked for (a launch's default UR frames on another robot's URDF)."""
     try:
         chain = model_from_urdf_string(urdf, base_frame=base or None, tip_frame=tip or None)
     except UrdfError as exc:
-        if base or tip:
-            raise
-        return None, f"no chain outputs: {exc}"
+        return None, f"chain outputs off: {exc}"
     if chain.n_joints == 0:
-        return None, f"no chain outputs: the chain {chain.base_frame} -> {chain.tip_frame} has no moving joints"
+        return None, f"chain outputs off: the chain {chain.base_frame} -> {chain.tip_frame} has no moving joints"
     return chain, ""
 
 
@@ -86,6 +86,7 @@ def build_robot(urdf: str, model_path: str, base: str, tip: str, prefix: str, ma
     index = {n: i for i, n in enumerate(names)}
     return Robot(
         tree=tree, chain=chain, names=names, index=index, urdf=urdf if republish else "", note=note,
+        chain_asked=bool(base or tip),
         chain_index=None if chain is None else np.array([index[n] for n in chain.joint_names], dtype=np.intp),
         broadcast=None if tree is None else TreeBroadcast(tree, prefix),
         links=None if chain is None else chain_links(chain.base_frame, chain.frame_names, prefix),
