@@ -321,7 +321,7 @@ def bench_memory(rows_mem):
 
 # --------------------------------------------------------------------------------------------------- paired
 def bench_paired(repeats, rows, n_problems=100_000, n_points=6, n_loop=5000):
-    from rbot_registration import paired
+    from rbot_registration import paired_batched
 
     rng = np.random.default_rng(0)
     measured = rng.normal(size=(n_problems, n_points, 3))
@@ -339,7 +339,7 @@ def bench_paired(repeats, rows, n_problems=100_000, n_points=6, n_loop=5000):
     t_loop, R_loop = _best(scipy_loop, 1)
     rate_peer = n_loop / t_loop
     for name in ("kabsch_batched", "horn_batched"):
-        fn = getattr(paired, name)
+        fn = getattr(paired_batched, name)
         t_b, res = _best(lambda: fn(model, measured), repeats)
         rate = n_problems / t_b
         R_b = np.asarray(res.R)[:n_loop]

@@ -17,14 +17,8 @@ from rbot_registration.errors import (
     RegistrationError,
     TooFewPointsError,
 )
-from rbot_registration.paired import (
-    expected_tre,
-    horn,
-    horn_batched,
-    kabsch,
-    kabsch_batched,
-    register_paired,
-)
+from rbot_registration.paired import expected_tre, horn, kabsch, register_paired
+from rbot_registration.paired_batched import horn_batched, kabsch_batched
 
 METHODS = [kabsch, horn]
 
