@@ -99,6 +99,37 @@ def pair_by_id(model: np.ndarray, xyz: np.ndarray, ids: np.ndarray,
     return model[ids], xyz
 
 
+def _declare_parameters(p: Parameters) -> None:
+    """Every parameter but RegistrationTf's (publish_tf, invert_tf, base_frame), with its description and range."""
+    p.declare("method", _CORE["method"], "Closed form: kabsch (SVD, RBOT101 §3.2.1) or horn (unit quaternion, "
+              "RBOT101 §3.2.3); both minimise the same cost.", choices=METHODS)
+    p.declare("with_scale", _CORE["with_scale"], "Also estimate a scale s (model ~= s R measured + t, "
+              "RBOT101 eq. 3.2.27).")
+    p.declare("min_points", MIN_POINTS, "Fewest paired fiducials to register (after dropping unseen markers).",
+              integer_range=(MIN_POINTS, 10000))
+    p.declare("max_fre", 1e-3, "Metres. A result whose FRE exceeds this is flagged in /diagnostics and not "
+              "published on ~/transform; inf disables the check.", floating_range=(0.0, math.inf))
+    p.declare("degeneracy_tolerance", _CORE["degeneracy_tol"], "Collinearity test: sigma_2 <= tol * sigma_1 "
+              "of the centred fiducials rejects the set.", floating_range=(0.0, 1.0))
+    p.declare("fle", 0.0, "Metres: assumed RMS fiducial localisation error for the expected TRE (FWM 1998) "
+              "in /diagnostics; 0 = do not report.", floating_range=(0.0, 1.0))
+    p.declare("target_points", [0.0, 0.0, 0.0], "Flat [x, y, z, ...] targets in the model frame for the "
+              "expected TRE (needs fle > 0).", check=lambda v: None if len(v) % 3 == 0 and len(v) > 0
+              and all(math.isfinite(x) for x in v) else f"needs 3k finite values, got {len(v)}")
+    p.declare("model_points", "", "Model fiducials from a file (.csv with x,y,z columns, .pcd, .ply), row "
+              "i = marker i. Empty: use the latched ~/model topic (a later ~/model message replaces it).")
+    p.declare("output_frame_id", "", "header.frame_id of ~/transform (the model frame). Empty: the ~/model "
+              "message's frame_id, or 'model' for a file model.")
+    p.declare("child_frame_id", "", "child_frame_id of ~/transform. Empty: the measurement's frame_id.")
+    p.declare("qos_depth", 50, "Queue depth of ~/measured and ~/measured_cloud (sensor QoS: best effort, "
+              "volatile). Each measurement is solved in about a millisecond, so a deep queue costs no lag "
+              "in steady state and absorbs a stall of depth / rate seconds (50 at a 60 Hz tracker: 0.8 s) "
+              "instead of dropping measurements; the sensor-QoS default of 5 lost 4 % of a 54 Hz tracker "
+              "bag on a busy machine.", read_only=True, integer_range=(1, 100000))
+    p.declare("marker_diameter", 0.01, "Metres: sphere size of ~/markers (residual lines are a fifth of it).",
+              floating_range=(1e-6, 10.0))
+
+
 class PairedRegistrationNode(Node):
     """Registers measured fiducials to the model for every measurement; see the module docstring."""
 
@@ -108,33 +139,8 @@ class PairedRegistrationNode(Node):
         self._model: np.ndarray | None = None
         self._model_frame = "model"
         self._file_model: np.ndarray | None = None
-        self._params = Parameters(self, cross_check=self._check, on_change=self._apply)
-        p = self._params
-        p.declare("method", _CORE["method"], "Closed form: kabsch (SVD, RBOT101 §3.2.1) or horn (unit quaternion, "
-                  "RBOT101 §3.2.3); both minimise the same cost.", choices=METHODS)
-        p.declare("with_scale", _CORE["with_scale"], "Also estimate a scale s (model ~= s R measured + t, "
-                  "RBOT101 eq. 3.2.27).")
-        p.declare("min_points", MIN_POINTS, "Fewest paired fiducials to register (after dropping unseen markers).",
-                  integer_range=(MIN_POINTS, 10000))
-        p.declare("max_fre", 1e-3, "Metres. A result whose FRE exceeds this is flagged in /diagnostics and not "
-                  "published on ~/transform; inf disables the check.", floating_range=(0.0, math.inf))
-        p.declare("degeneracy_tolerance", _CORE["degeneracy_tol"], "Collinearity test: sigma_2 <= tol * sigma_1 "
-                  "of the centred fiducials rejects the set.", floating_range=(0.0, 1.0))
-        p.declare("fle", 0.0, "Metres: assumed RMS fiducial localisation error for the expected TRE (FWM 1998) "
-                  "in /diagnostics; 0 = do not report.", floating_range=(0.0, 1.0))
-        p.declare("target_points", [0.0, 0.0, 0.0], "Flat [x, y, z, ...] targets in the model frame for the "
-                  "expected TRE (needs fle > 0).", check=lambda v: None if len(v) % 3 == 0 and len(v) > 0
-                  and all(math.isfinite(x) for x in v) else f"needs 3k finite values, got {len(v)}")
-        p.declare("model_points", "", "Model fiducials from a file (.csv with x,y,z columns, .pcd, .ply), row "
-                  "i = marker i. Empty: use the latched ~/model topic (a later ~/model message replaces it).")
-        p.declare("output_frame_id", "", "header.frame_id of ~/transform (the model frame). Empty: the ~/model "
-                  "message's frame_id, or 'model' for a file model.")
-        p.declare("child_frame_id", "", "child_frame_id of ~/transform. Empty: the measurement's frame_id.")
-        p.declare("qos_depth", 50, "Queue depth of ~/measured and ~/measured_cloud (sensor QoS: best effort, "
-                  "volatile). Each measurement is solved in about a millisecond, so a deep queue costs no lag "
-                  "in steady state and absorbs a stall of depth / rate seconds (50 at a 60 Hz tracker: 0.8 s) "
-                  "instead of dropping measurements; the sensor-QoS default of 5 lost 4 % of a 54 Hz tracker "
-                  "bag on a busy machine.", read_only=True, integer_range=(1, 100000))
+        self._params = p = Parameters(self, cross_check=self._check, on_change=self._apply)
+        _declare_parameters(p)
         path = p.value("model_points")
         if path:
             try:
@@ -145,8 +151,6 @@ class PairedRegistrationNode(Node):
         self._pub_tf = self.create_publisher(TransformStamped, "~/transform", 10)
         self._pub_fre = self.create_publisher(Float64, "~/fre", 10)
         self._pub_markers = self.create_publisher(MarkerArray, "~/markers", 10)
-        p.declare("marker_diameter", 0.01, "Metres: sphere size of ~/markers (residual lines are a fifth of it).",
-                  floating_range=(1e-6, 10.0))
         self._tf = RegistrationTf(self, p, "measurement")
         self._diag = Diagnostics(self, "paired registration")
         self.create_subscription(PoseArray, "~/model", self._on_model, LATCHED_QOS)
