@@ -16,8 +16,8 @@ import pytest
 REPO = pathlib.Path(__file__).resolve().parents[1]
 INSTALL = REPO / "ros2_ws" / "install"
 PACKAGES = sorted(p.parent.name for p in (REPO / "src").glob("rbot_*/package.xml"))
-# rbot_msgs_py is a library of conversions: it installs no executable.
-EXECUTABLE_PACKAGES = [p for p in PACKAGES if p not in ("rbot_geometry", "rbot_msgs_py")]  # libraries only
+# rbot_geometry (the rigid-body maths) and rbot_msgs_py (the conversions) are libraries: they install no executable.
+EXECUTABLE_PACKAGES = [p for p in PACKAGES if p not in ("rbot_geometry", "rbot_msgs_py")]
 
 
 def console_scripts(pkg: str) -> list[str]:
@@ -67,3 +67,21 @@ def test_ament_index_and_package_xml(install, pkg):
     exec_depends = [e.text for e in root.findall("exec_depend")]
     assert exec_depends and all(exec_depends), f"{pkg}/package.xml lists no exec_depend"
     assert root.find("export/build_type").text == "ament_python"
+
+
+def _declared_rbot_depends(pkg: str) -> set[str]:
+    root = ET.parse(str(REPO / "src" / pkg / "package.xml")).getroot()
+    return {e.text.strip() for tag in ("depend", "exec_depend") for e in root.findall(tag)
+            if e.text and e.text.strip().startswith("rbot_")}
+
+
+def test_colcon_built_each_package_after_what_it_declares(install):
+    """colcon orders the build by package.xml alone: in setup's build log every package starts only after each
+    rbot package it declares has finished (none is left out of package.xml: tests/test_package_graph.py)."""
+    log = (REPO / "ros2_ws.build.log").read_text().splitlines()
+    started = {ln.split()[2]: i for i, ln in enumerate(log) if ln.startswith("Starting >>> ")}
+    finished = {ln.split()[2]: i for i, ln in enumerate(log) if ln.startswith("Finished <<< ")}
+    assert set(started) == set(PACKAGES) == set(finished), (sorted(started), PACKAGES)
+    early = [f"{pkg} started before {dep} finished" for pkg in PACKAGES for dep in _declared_rbot_depends(pkg)
+             if started[pkg] < finished[dep]]
+    assert not early, early
