@@ -68,13 +68,14 @@ def test_every_composed_node_answers_with_the_file_parameters(bringup, probe, da
     p = got[0].pose.position
     np.testing.assert_allclose([p.x, p.y, p.z], fk_all(model, q)[-1][:3, 3], atol=1e-9)
 
-    # paired_registration_node: method horn from the file, model latched, measurement remapped.
+    # paired_registration_node: method horn from the file, the model latched on its conventional name (rbot-bringup's
+    # default wiring), the measurement on the test's own remap (a user's rule wins over the default).
     rng = np.random.default_rng(3)
     fid = rng.uniform(-0.05, 0.05, (6, 3))
     T = np.eye(4)
     T[:3, :3] = Rotation.from_rotvec([0.2, 0.1, -0.3]).as_matrix()
     T[:3, 3] = [0.3, 0.1, 1.0]
-    probe.publisher(PoseArray, "/paired_registration_node/model", LATCHED_QOS).publish(
+    probe.publisher(PoseArray, "/tracker/model_fiducials", LATCHED_QOS).publish(
         numpy_to_pose_array(fid, frame_id="model"))
     tfs = probe.collect(TransformStamped, "/paired_registration_node/transform")
     meas = probe.publisher(PoseArray, "/bringup_test/fiducials", 10)

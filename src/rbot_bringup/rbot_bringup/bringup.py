@@ -6,8 +6,14 @@
 PARAMS.yaml is the standard ROS 2 params file (``node_name: ros__parameters: {...}``, ``/**`` wildcards and
 namespaced keys allowed); it is handed to rclpy as ``--params-file``, so each node gets exactly the parameters a
 standalone run with the same file would. The nodes started are those given by ``--nodes``, else those the file
-names, else all three. Remaps for one node use rcl's node-prefixed form, e.g.
-``--ros-args -r paired_registration_node:~/measured:=/tracker/fiducials``.
+names, else all three.
+
+The nodes' inputs are wired to the conventional names (:data:`CONVENTIONAL_INPUTS`), those rbot-sim publishes
+and a tracker or camera driver would: ``/tracker/fiducials`` and the latched ``/tracker/model_fiducials``,
+``/camera/depth/points`` and the latched ``/camera/depth/model_points`` (icp_node's model when no ``model_path``
+is set), ``/joint_states`` and the latched ``/robot_description``. A remap of your own wins over these (rcl takes
+the first rule that matches, and yours come first); it uses rcl's node-prefixed form, e.g.
+``--ros-args -r paired_registration_node:~/measured:=/my_tracker/markers``.
 
 The default executor is rclpy's SingleThreadedExecutor: every callback here is short (icp_node registers in its
 own worker thread and never holds the executor), and rclpy's MultiThreadedExecutor costs more per callback than
@@ -32,10 +38,26 @@ from rbot_msgs_py.node_entry import NodeConfigError
 if TYPE_CHECKING:
     from rclpy.node import Node
 
-__all__ = ["NODES", "nodes_in_params_file", "main"]
+__all__ = ["NODES", "CONVENTIONAL_INPUTS", "default_remaps", "nodes_in_params_file", "main"]
 
 #: The nodes rbot-bringup composes, in start order.
 NODES = ("fk_node", "paired_registration_node", "icp_node")
+
+#: node -> {its input: the conventional topic}: fk_node's ``joint_states`` and ``robot_description`` are already
+#: these names (relative, resolved in the root namespace).
+CONVENTIONAL_INPUTS = {
+    "paired_registration_node": {"~/measured": "/tracker/fiducials", "~/model": "/tracker/model_fiducials"},
+    "icp_node": {"~/scan": "/camera/depth/points", "~/model": "/camera/depth/model_points"},
+}
+
+
+def default_remaps() -> list[str]:
+    """``--ros-args -r NODE:FROM:=TO ...`` for :data:`CONVENTIONAL_INPUTS`, to follow the user's own rules."""
+    out = ["--ros-args"]
+    for node, topics in CONVENTIONAL_INPUTS.items():
+        for src, dst in topics.items():
+            out += ["-r", f"{node}:{src}:={dst}"]
+    return out
 
 
 def nodes_in_params_file(path: pathlib.Path) -> list[str]:
@@ -87,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     rcl_args = ["rbot-bringup", "--ros-args"] + (["--params-file", str(args.params)] if args.params is not None else [])
-    rcl_args += ros_args[1:]
+    rcl_args += ros_args[1:] + default_remaps()
     return _compose(names, rcl_args, args.executor, args.threads)
 
 

@@ -20,6 +20,7 @@ imports it.
 from __future__ import annotations
 
 import math
+import signal
 import sys
 import threading
 import time
@@ -32,6 +33,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -52,6 +54,7 @@ __all__ = [
     "TF_QOS",
     "TF_STATIC_QOS",
     "run_node",
+    "ignore_further_interrupts",
     "answer_help",
 ]
 
@@ -319,16 +322,34 @@ def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | N
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy.RCLError:
+        # rclpy's signal handler shuts the context down from another thread; an executor that was building its
+        # wait set then raises this instead of ExternalShutdownException. Only a live context makes it an error.
+        if rclpy.ok():
+            raise
     except NodeConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         code = 1
     finally:
+        ignore_further_interrupts()
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
         for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def ignore_further_interrupts() -> None:
+    """Ignore SIGINT from here on (call it where shutting down begins, in the main thread).
+
+    A terminal's Ctrl-C reaches every process of its group, and ``ros2 launch`` then sends each child a SIGINT of
+    its own: the second one lands in the teardown, as a KeyboardInterrupt inside ``destroy_node`` or a thread
+    join (a traceback and exit code -2), or cuts the destruction of DDS entities short so that a native thread is
+    destroyed while running (abort, exit code -6). SIGTERM keeps its effect, so launch's escalation still ends a
+    teardown that hangs."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def answer_help(factory: Callable[..., Any], args: list[str] | None = None) -> bool:

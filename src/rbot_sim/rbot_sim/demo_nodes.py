@@ -33,7 +33,7 @@ from sensor_msgs.msg import PointCloud2
 
 from rbot_msgs_py.data import DataFileNotFoundError, data_file
 from rbot_msgs_py.files import PointFileError, read_points
-from rbot_msgs_py.node_utils import answer_help
+from rbot_msgs_py.node_utils import answer_help, ignore_further_interrupts
 from rbot_msgs_py.pointcloud2 import PointCloudError, array_to_cloud, cloud_to_xyz
 from rbot_msgs_py.time import time_to_ns
 
@@ -178,6 +178,7 @@ def _run(make_node, args: list[str] | None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     finally:
+        ignore_further_interrupts()  # launch's own SIGINT follows the terminal's
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

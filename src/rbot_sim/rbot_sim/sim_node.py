@@ -8,6 +8,9 @@ reliable and best-effort subscribers, so any consumer can connect):
 - ``/tracker/model_fiducials`` (geometry_msgs/PoseArray, latched): the model markers (frame ``model``), same order;
 - ``/camera/depth/points`` (sensor_msgs/PointCloud2, 10 Hz): a real Kinect scan (organized, NaNs kept,
   decimated), moved by ``T_camera_scan(t)``;
+- ``/camera/depth/model_points`` (sensor_msgs/PointCloud2, latched, frame ``depth_model``): the first scan's
+  finite points, unmoved, as the model for icp_node (on that scan's frames ``T_depth_model_camera`` is
+  ``inv(T_camera_scan)``);
 - ``/joint_states`` (sensor_msgs/JointState, 500 Hz): UR5e joints on a smooth trajectory, non-alphabetical
   order, 1 in 50 lacks a joint;
 - ``/robot_description`` (std_msgs/String, latched): the UR5e URDF (rbot_kinematics/data/ur5e.urdf).
@@ -50,6 +53,9 @@ from rbot_sim import ground_truth as gt
 from rbot_sim.sim_depth import SimulatedDepth
 
 DEFAULT_SCANS = "kinect_seq_0.pcd,kinect_seq_1.pcd,kinect_seq_2.pcd"
+#: The latched model cloud (the first scan, unmoved) for icp_node; its frame is the scans' own.
+MODEL_CLOUD_TOPIC = "/camera/depth/model_points"
+MODEL_CLOUD_FRAME = "depth_model"
 
 
 def _scan_folder(scan_dir: str) -> pathlib.Path:
@@ -176,8 +182,10 @@ class SimNode(Node):
             self.T_camera_scan = gt.camera_trajectory(self.seed)
             self.cloud_pub = self.create_publisher(PointCloud2, "/camera/depth/points", _sensor_qos(20))
             self.sensor_pubs.append(self.cloud_pub)
+            self._publish_model_cloud()
             self.truth["camera"] = {
                 "topic": "/camera/depth/points", "frame_id": "camera_depth_optical_frame", "rate_hz": camera_rate,
+                "model_topic": MODEL_CLOUD_TOPIC, "model_frame_id": MODEL_CLOUD_FRAME, "model_scan": self.scan_names[0],
                 "scan_dir": repo_relative(scan_path), "scans": self.scan_names, "decimation": self.decimation,
                 "decimation_rule": "scan[::decimation, ::decimation] of the (480, 640) organized scan",
                 "organized_shape": list(self.scan_shape), "fields": "x y z rgb (float32); NaN pixels kept",
@@ -212,6 +220,13 @@ class SimNode(Node):
         self._arm_stop = threading.Event()
         self._arm_thread = threading.Thread(target=self._arm_loop, name="rbot-sim-arm", daemon=True)
         self._arm_thread.start()
+
+    def _publish_model_cloud(self) -> None:
+        """The first scan's finite points, unmoved (``T = I``: the scan frame), latched: the model icp_node
+        registers every frame against, so that the bringup answers with no model file."""
+        xyz = self.scan_xyz[0][np.isfinite(self.scan_xyz[0]).all(axis=1)]
+        self.model_cloud_pub = self.create_publisher(PointCloud2, MODEL_CLOUD_TOPIC, LATCHED_QOS)
+        self.model_cloud_pub.publish(create_cloud_xyz(xyz, MODEL_CLOUD_FRAME, self.get_clock().now().nanoseconds))
 
     def _load_scans(self, scan_dir: pathlib.Path, names: list[str]) -> None:
         self.scan_names, self.scan_xyz, self.scan_template, self.scan_wire = names, [], [], []
@@ -316,9 +331,13 @@ class SimNode(Node):
                 self._arm_stop.wait(delay / 1e9)
             elif delay < -50 * self._arm_period_ns:
                 next_ns = time.monotonic_ns()  # far behind (process was stopped): don't burst to catch up
+            if not self.context.ok():
+                return  # Ctrl-C or SIGTERM shut the context down before destroy_node stopped this thread
             try:
                 self._arm_tick()
             except Exception as exc:  # noqa: BLE001 - never kill the thread; say why once per error kind
+                if not self.context.ok():
+                    return  # the context went down between the check and the publish
                 self.get_logger().error(f"arm tick failed: {exc!r}", throttle_duration_sec=5.0)
 
     def _arm_tick(self) -> None:
