@@ -174,6 +174,33 @@ def test_icp_on_stl_mesh_target_recovers_offset(tmp_path):
         np.testing.assert_allclose(T, T_true, atol=atol, err_msg=method)
 
 
+def test_icp_gicp_on_the_bunny_matches_small_gicp_and_a_mesh_target_is_refused(data_dir, tmp_path):
+    """``--method gicp`` against small_gicp's GICP with the same gate and 20 neighbours; a mesh: one error line."""
+    small_gicp = pytest.importorskip("small_gicp")
+    src, tgt = _bunny(data_dir)
+    proc = run("icp", "--source", src, "--target", tgt, "--method", "gicp", "--max-correspondence-distance", "0.05",
+               "--max-iterations", "100", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["converged"] and 0 < out["fitness"] <= 1
+    from rbot_registration.models import load_points
+
+    # small_gicp's default neighbours (20) are ours with normal_k=20; the CLI keeps normal_k's default (30):
+    # the same estimator up to the covariances' neighbourhoods
+    s, t = (small_gicp.PointCloud(load_points(p)[0]) for p in (src, tgt))
+    for cloud in (s, t):
+        small_gicp.estimate_normals_covariances(cloud, num_neighbors=30)
+    ref = small_gicp.align(t, s, small_gicp.KdTree(t), registration_type="GICP", max_correspondence_distance=0.05,
+                           max_iterations=100, rotation_epsilon=1e-9, translation_epsilon=1e-9).T_target_source
+    T = np.asarray(out["T_target_source"])
+    angle = np.degrees(np.linalg.norm(Rotation.from_matrix(T[:3, :3] @ ref[:3, :3].T).as_rotvec()))
+    assert angle < 0.05 and np.linalg.norm(T[:3, 3] - ref[:3, 3]) < 5e-4, (angle, T[:3, 3] - ref[:3, 3])
+    trimesh = pytest.importorskip("trimesh")
+    mesh = tmp_path / "box.stl"
+    trimesh.creation.box(extents=[0.3, 0.2, 0.1]).export(mesh)
+    assert "point cloud target" in _one_error_line(run("icp", "--source", src, "--target", mesh, "--method", "gicp"))
+
+
 def test_icp_bidirectional_swapped_gives_the_inverse_and_point_to_point_is_refused(data_dir):
     """``--bidirectional`` (rbot_registration.both_ways): two real Kinect frames registered each way round give
     transforms whose product is the identity; with point-to-point, one error line."""

@@ -4,7 +4,8 @@
 
     rbot-register paired --model M.csv --measured Q.csv [--method kabsch|horn] [--scale] [--weights W.csv]
                          [--targets T.csv --fle F] [--json]
-    rbot-register icp --source S.pcd --target T.pcd|T.ply|T.stl|T.obj [--method point_to_point|point_to_plane]
+    rbot-register icp --source S.pcd --target T.pcd|T.ply|T.stl|T.obj
+                      [--method point_to_point|point_to_plane|gicp]
                       [--max-correspondence-distance D] [--max-iterations N] [--tolerance TAU] [--voxel V]
                       [--init 4x4.json] [--json]
 
@@ -286,7 +287,8 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("icp", help="register a source cloud onto a target cloud or mesh by ICP")
     i.add_argument("--source", required=True, help="source points (PCD / PLY / CSV)")
     i.add_argument("--target", required=True, help="target points (PCD / PLY / CSV) or mesh (STL / OBJ / PLY)")
-    i.add_argument("--method", choices=("point_to_point", "point_to_plane"), default="point_to_point")
+    i.add_argument("--method", choices=("point_to_point", "point_to_plane", "gicp"), default="point_to_point",
+                   help="gicp: plane-to-plane (Segal et al. 2009), point-cloud targets only")
     i.add_argument("--max-correspondence-distance", type=_positive_float, default=None, metavar="D",
                    help="ignore matches farther than D ('inf': no limit; default: derived from the data, 20 median "
                         "point spacings of the target, rbot_registration.spacing)")

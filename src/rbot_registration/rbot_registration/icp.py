@@ -1,4 +1,4 @@
-"""Iterative Closest Point (RBOT101 §3.3, Algorithm 1), point-to-point and point-to-plane.
+"""Iterative Closest Point (RBOT101 §3.3, Algorithm 1), point-to-point, point-to-plane and GICP.
 
 ``T_target_source`` maps source points into the target frame: ``x_target = R x_source + t`` and
 ``T_a_b @ T_b_c == T_a_c`` (CONVENTIONS.md). The loop is RBOT101's Algorithm 1, one module per step:
@@ -7,7 +7,8 @@
    clouds the search is re-done only for the source points whose nearest neighbour may have changed since the
    last iteration (an exact certificate, :class:`~rbot_registration.kdtree.TrackedNearest`);
 2. the registration ``(q_k, d_k) = Q(P_0, Y_k)`` (eq. 3.3.3): :mod:`.solvers` (closed-form Kabsch for
-   point-to-point, one Gauss–Newton step for point-to-plane);
+   point-to-point, one Gauss–Newton step for point-to-plane); GICP (plane-to-plane, Segal et al. 2009) has
+   its own matcher and step in :mod:`.gicp`;
 3. apply it, ``P_{k+1} = q_k(P_0)``, and repeat;
 
 and at the solution, the quality figures: :mod:`.quality`. Settings are :class:`IcpSettings`
@@ -45,6 +46,7 @@ from . import _kernels
 from .both_ways import BothWays
 from .degeneracy import DegeneracyReport
 from .errors import EmptyInputError, NonFiniteError, RegistrationError
+from .gicp import GicpMatcher, GicpMatches, gicp_quality, gicp_step
 from .kdtree import TrackedNearest, single_threaded_blas
 from .matching import match
 from .preprocess import remove_nonfinite, voxel_downsample
@@ -132,9 +134,10 @@ def icp(source, target, settings: IcpSettings = IcpSettings(), init=np.eye(4),
 
     Raises:
         EmptyInputError: no finite source or target points.
-        ConvergenceError: too few correspondences (< 3, point-to-plane < 6) within the distance at some
+        ConvergenceError: too few correspondences (< 3, point-to-plane and GICP < 6) within the distance at some
             iteration — no result is invented.
-        RegistrationError: bad shapes, settings or init; point-to-plane against a target without normals.
+        RegistrationError: bad shapes, settings or init; point-to-plane against a target without normals, GICP
+            against a surface.
     """
     if not isinstance(settings, IcpSettings):
         raise RegistrationError(f"settings must be an IcpSettings, got {type(settings).__name__}")
@@ -223,12 +226,15 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
             f"point_to_plane needs target normals; this {tgt.kind} target has none (build it with "
             "prepare_target(points, normals, IcpSettings(method='point_to_plane')) or use a mesh)")
     both = _both_ways(source, src, tgt, settings)
+    gicp = GicpMatcher(src, tgt, settings) if settings.method == "gicp" else None
     P, move = _mover(src)
     move(T)
-    src_centred = None if p2plane else (mean_rows(src), src - mean_rows(src))
+    src_centred = None if p2plane or gicp else (mean_rows(src), src - mean_rows(src))
     nearest = TrackedNearest(tgt.tree, settings.max_correspondence_distance) if tgt.kind == "points" else None
 
     def match_at(T, final=False):
+        if gicp is not None:
+            return gicp.match(P, T, final)
         return match(P, tgt, settings, nearest, final=final, T=T) if both is None else both.match(T, final)
 
     m = match_at(T)
@@ -236,7 +242,10 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
     history: list[IcpIteration] = []
     stop_reason = "max_iterations"
     for it in range(1, settings.max_iterations + 1):
-        if p2plane:
+        if gicp is not None:
+            U = gicp_step(P, m)
+            T_new = U @ T
+        elif p2plane:
             U = gauss_newton_step(m)
             T_new = U @ T
         else:
@@ -265,7 +274,7 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
 
 def _result(T, stop_reason, history, counts: tuple[int, int], P, m, tgt: Target, settings: IcpSettings) -> IcpResult:
     """``counts``: (source points used, points the fitness counts: the source's, or both clouds' both ways)."""
-    q = quality(P, m, tgt, settings)
+    q = gicp_quality(P, m, settings) if isinstance(m, GicpMatches) else quality(P, m, tgt, settings)
     n_in = int(m.r.size)
     return IcpResult(
         T_target_source=readonly(T),

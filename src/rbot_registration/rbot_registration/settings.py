@@ -9,7 +9,7 @@ from .sensor_noise import NOISE_MODELS
 
 __all__ = ["IcpSettings", "METHODS", "KERNELS", "NOISE_MODELS"]
 
-METHODS = ("point_to_point", "point_to_plane")
+METHODS = ("point_to_point", "point_to_plane", "gicp")
 KERNELS = ("none", "huber", "tukey")
 
 
@@ -19,7 +19,9 @@ class IcpSettings:
 
     Attributes:
         method: ``"point_to_point"`` (Besl–McKay) or ``"point_to_plane"`` (needs target normals; estimated
-            by kd-tree PCA when the target has none).
+            by kd-tree PCA when the target has none) or ``"gicp"`` (plane-to-plane, Segal et al. 2009: each
+            point's covariance from its ``normal_k`` neighbours, regularised to a plane, in both clouds; a point
+            cloud target; :mod:`rbot_registration.gicp`).
         max_correspondence_distance: matches farther than this (metres) are ignored; ``inf`` keeps all; ``None``
             derives it from the data at each call (:mod:`rbot_registration.spacing`: 20 median point spacings),
             the default of icp_node and ``rbot-register icp``.
@@ -42,7 +44,7 @@ class IcpSettings:
             :class:`~rbot_registration.target.Target`).
         voxel_size: voxel edge (metres) to downsample the source to before matching; 0 = off.
         downsample_target: also downsample the target (point clouds only) at ``voxel_size``.
-        normal_k: neighbours for normal estimation (>= 3).
+        normal_k: neighbours for normal estimation and GICP's covariances (>= 3; the peers' GICP use 20).
         normal_radius: only neighbours within this distance (metres) for normals; ``None`` = k nearest only.
         degeneracy_threshold: relative eigenvalue below which a motion counts as unconstrained, in (0, 1).
     """

@@ -62,8 +62,8 @@ def prepare_target(model, normals=None, settings: IcpSettings = IcpSettings()) -
         model: (M, 3) point cloud, a :class:`TriangleMesh` (point-to-plane uses its face normals) or a
             :class:`SegmentSet` (point-to-point only).
         normals: (M, 3) normals for a point cloud (row for row; need not be unit), or None to estimate them
-            (only when ``settings.method == "point_to_plane"``; with ``normal_k`` / ``normal_radius``, oriented
-            towards the origin).
+            (only when ``settings.method`` is ``"point_to_plane"`` or ``"gicp"``; with ``normal_k`` /
+            ``normal_radius``, oriented towards the origin).
         settings: uses ``method``, ``voxel_size`` with ``downsample_target``, ``normal_k``, ``normal_radius``.
 
     Raises:
@@ -82,7 +82,7 @@ def prepare_target(model, normals=None, settings: IcpSettings = IcpSettings()) -
     if nrm is not None:
         with np.errstate(invalid="ignore", divide="ignore"):
             nrm = nrm * (1.0 / np.sqrt(np.einsum("ij,ij->i", nrm, nrm)))[:, None]
-    elif settings.method == "point_to_plane":
+    elif settings.method in ("point_to_plane", "gicp"):  # GICP's covariances are planes about the normals
         nrm = estimate_normals(pts, k=settings.normal_k, radius=settings.normal_radius, tree=tree)
     if nrm is None:
         return Target(kind="points", points=readonly(pts), tree=tree)

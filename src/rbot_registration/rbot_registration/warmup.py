@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from . import _kernels
+from . import _gicp_kernels, _kernels
 from .icp import IcpSettings, icp, prepare_target
 from .kdtree import KdTree, TrackedNearest
 from .normals import estimate_normals
@@ -39,6 +39,7 @@ def compiled_loops() -> dict[str, int]:
     from . import _kdtree_numba
 
     loops = {name: getattr(_kernels, name) for name in _kernels.__all__ if name != "numba"}
+    loops.update({name: getattr(_gicp_kernels, name) for name in _gicp_kernels.__all__})
     tree_loops = ("build", "query1", "query_k")
     loops.update({f"_kdtree_numba.{n}": getattr(_kdtree_numba, n) for n in tree_loops})
     return {name: len(fn.signatures) for name, fn in loops.items()}
@@ -52,7 +53,7 @@ def warm_up() -> dict[str, int]:
     angle = 0.02
     R = np.array([[np.cos(angle), -np.sin(angle), 0.0], [np.sin(angle), np.cos(angle), 0.0], [0.0, 0.0, 1.0]])
     source = (target[::2] - [0.004, -0.003, 0.002]) @ R.T
-    for method in ("point_to_plane", "point_to_point"):
+    for method in ("point_to_plane", "point_to_point", "gicp"):
         for voxel in (0.0, 0.01):
             settings = IcpSettings(method=method, max_correspondence_distance=0.05, max_iterations=30,
                                    voxel_size=voxel)

@@ -90,8 +90,9 @@ class IcpNode(Node):
         d = _DEFAULTS
         self._params = Parameters(self, cross_check=self._check, on_change=self._apply)
         p = self._params
-        p.declare("method", d.method, "point_to_point (Besl-McKay) or point_to_plane (Chen-Medioni; model "
-                  "normals estimated when absent).", choices=METHODS)
+        p.declare("method", d.method, "point_to_point (Besl-McKay), point_to_plane (Chen-Medioni; model "
+                  "normals estimated when absent) or gicp (plane-to-plane, Segal et al.; point-cloud models).",
+                  choices=METHODS)
         p.declare("max_correspondence_distance", 0.0, "Metres: matches farther than this are ignored (inf keeps "
                   "all). 0 = derived from the model: 20 median point spacings (rbot_registration.spacing), so that "
                   "fitness tells a locked-on scan from a lost one.", floating_range=(0.0, math.inf))
