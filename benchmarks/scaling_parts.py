@@ -23,7 +23,7 @@ import tempfile
 import time
 
 import numpy as np
-from bench_scaling import Curve, time_us
+from scaling_curves import Curve, time_us
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 ICP_SIZES = (10_000, 30_000, 100_000, 300_000, 1_000_000)
