@@ -9,6 +9,8 @@ Examples::
     rbot-bag play run1 --rate 0.5 --clock 100 --remap /joint_states:=/arm/joint_states
     rbot-bag play run1 --wait-for-subscribers 1 --as-fast-as-possible   # lossless into reliable readers
     rbot-bag play run1 --start-paused        # then: space, right arrow, up/down; or the ~/... services
+    rbot-bag play -i arm_bag -i camera_bag --order header   # two bags merged, by header.stamp
+    rbot-bag convert -i run1 -o out.yaml --start-offset 5 --end-offset 20 --topics /joint_states
     rbot-bag reindex killed_bag      # rewrite a bag whose recorder was killed, for other tools
     rbot-bag convert -i old_db3_bag -o out.yaml   # out.yaml as for ros2 bag convert
 """
@@ -83,11 +85,30 @@ def _record_parser(sub: argparse._SubParsersAction) -> None:
     )
     rec.add_argument("--chunk-bytes", type=int, default=256 * 1024, help="close an mcap chunk at this size")
     rec.add_argument("--progress", action="store_true", help="print the flushed message count to stderr twice a second")
+    _report_args(rec, "after the publisher stamped it")
+
+
+def _report_args(p: argparse.ArgumentParser, late: str) -> None:
+    p.add_argument("--json", action="store_true", help="print the summary (per-topic counts, lost, late) as JSON")
+    p.add_argument(
+        "--late-ms", type=float, default=50.0, metavar="MS", help=f"a message more than MS {late} counts as late"
+    )
 
 
 def _play_parser(sub: argparse._SubParsersAction) -> None:
     play = sub.add_parser("play", help="publish a bag's messages on their topics")
-    play.add_argument("bag")
+    play.add_argument("bag", nargs="?", default=None)
+    play.add_argument(
+        "-i", "--input", action="append", default=[], metavar="BAG", help="a bag to play (repeat: merged by time)"
+    )
+    play.add_argument(
+        "--order",
+        choices=["receive", "header"],
+        default="receive",
+        help="publish in receive-time order (default) or by header.stamp where the message has one",
+    )
+    play.add_argument("--no-progress", action="store_true", help="no progress line (shown only on a terminal)")
+    _report_args(play, "behind its due time")
     play.add_argument("-r", "--rate", type=float, default=1.0)
     play.add_argument("-l", "--loop", action="store_true")
     play.add_argument("--topics", nargs="+", default=None, metavar="TOPIC")
@@ -157,12 +178,37 @@ def _parser() -> argparse.ArgumentParser:
     _play_parser(sub)
     info = sub.add_parser("info", help="topics, types, counts, duration and time range")
     info.add_argument("bag")
+    info.add_argument("--json", action="store_true", help="print the information as JSON")
     reindex = sub.add_parser("reindex", help="rewrite a killed bag (no summary / metadata.yaml) as a closed one")
     reindex.add_argument("bag")
     conv = sub.add_parser("convert", help="rewrite bags as described by a ros2 bag convert YAML file")
     conv.add_argument("-i", "--input", action="append", required=True, metavar="BAG", help="input bag (repeatable)")
     conv.add_argument("-o", "--output-options", required=True, metavar="YAML", help="output_bags: [...] (ros2 bag's)")
+    _crop_args(conv)
     return parser
+
+
+def _crop_args(conv: argparse.ArgumentParser) -> None:
+    window = (
+        ("--start-time", _epoch_ns, "keep from this time (s since the epoch)"),
+        ("--end-time", _epoch_ns, "keep up to this time (s since the epoch)"),
+        ("--start-offset", float, "keep from S s after the inputs' first message"),
+        ("--end-offset", float, "keep up to S s after the inputs' first message"),
+    )
+    for flag, kind, text in window:
+        conv.add_argument(flag, type=kind, default=None, metavar="S", help=text)
+    conv.add_argument("--topics", nargs="+", default=[], metavar="TOPIC", help="keep only these topics")
+    _selection_args(conv)
+
+
+def _epoch_ns(text: str) -> int:
+    """Seconds since the epoch, as typed (``1700000000.123456789``), to integer ns without float rounding."""
+    import decimal
+
+    try:
+        return int(decimal.Decimal(text) * 10**9)
+    except decimal.InvalidOperation:
+        raise argparse.ArgumentTypeError(f"not a time in seconds: {text!r}") from None
 
 
 def _record(args: argparse.Namespace) -> None:
@@ -184,8 +230,19 @@ def _record(args: argparse.Namespace) -> None:
         compression_mode=args.compression_mode,
         chunk_compression="" if args.storage_preset_profile == "none" else "zstd",
         qos_overrides=load_record_qos(args.qos_profile_overrides_path),
+        late_ms=args.late_ms,
     )
-    print(summary.report(), flush=True)
+    _print_summary(summary, args.json)
+
+
+def _print_summary(summary: object, as_json: bool) -> None:
+    if as_json:
+        import json
+
+        text = json.dumps(summary.to_json(), indent=2, sort_keys=True, default=str)  # type: ignore[attr-defined]
+        print(text, flush=True)
+    else:
+        print(summary.report(), flush=True)  # type: ignore[attr-defined]
 
 
 def _play(args: argparse.Namespace) -> None:
@@ -207,8 +264,10 @@ def _play(args: argparse.Namespace) -> None:
             args.exclude_regex,
             all_topics=not (args.topics or args.regex),
         )
+    if bool(args.bag) == bool(args.input):
+        raise BagError("give one bag, or several with -i BAG -i BAG2 ...")
     summary = play(
-        args.bag,
+        args.input or args.bag,
         rate=args.rate,
         loop=args.loop,
         topics=args.topics,
@@ -228,8 +287,23 @@ def _play(args: argparse.Namespace) -> None:
         playback_duration=args.playback_duration,
         read_ahead=args.read_ahead_queue_size,
         keyboard=not args.disable_keyboard_controls and sys.stdin.isatty(),
+        order=args.order,
+        progress=sys.stderr if sys.stderr.isatty() and not args.no_progress else None,
+        late_ms=args.late_ms,
     )
-    print(summary.report(), flush=True)
+    _print_summary(summary, args.json)
+
+
+def _crop(args: argparse.Namespace) -> object:
+    from rbot_bag.convert import Crop
+    from rbot_bag.selection import TopicFilter
+
+    select = None
+    if args.topics or args.regex or args.exclude_topics or args.exclude_regex:
+        select = TopicFilter.build(
+            args.topics, args.regex, args.exclude_topics, args.exclude_regex, all_topics=not (args.topics or args.regex)
+        )
+    return Crop(args.start_time, args.end_time, args.start_offset, args.end_offset, select)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -242,7 +316,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif args.command == "info":
             from rbot_bag.info import bag_info, format_info
 
-            print(format_info(bag_info(args.bag)))
+            info = bag_info(args.bag)
+            print(info.to_json_text() if args.json else format_info(info))
         elif args.command == "reindex":
             from rbot_bag.convert import reindex
             from rbot_bag.info import bag_info, format_info
@@ -260,7 +335,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             for out in outputs:
                 if out.ignored:
                     print(f"rbot-bag convert: {out.uri}: ignored options {', '.join(out.ignored)}", file=sys.stderr)
-            for uri, n in convert(args.input, outputs).items():
+            for uri, n in convert(args.input, outputs, _crop(args)).items():
                 print(f"wrote {n} messages to {uri}")
     except (BagError, ValueError, TimeoutError, OSError) as exc:
         print(f"rbot-bag {args.command}: error: {exc}", file=sys.stderr)

@@ -15,6 +15,10 @@ format::
       topics: [/joint_states]      # with all_topics / regex / exclude_topics / exclude_regex
       all_topics: true
 
+Cropping and topic selection on the command line (:class:`Crop`): ``--start-time/--end-time`` (seconds since the
+epoch) or ``--start-offset/--end-offset`` (seconds from the inputs' first message), and ``--topics``, ``-e/--regex``,
+``--exclude-topics``, ``--exclude-regex`` on top of each output's own selection.
+
 ``reindex`` rewrites a killed or damaged bag in place: one closed file per input file, ``metadata.yaml``
 listing them; the originals are kept as ``*.orig``.
 """
@@ -148,36 +152,73 @@ def _connections(writer: StreamingWriter, bags: Sequence[Any], select: Any = Non
     return conns
 
 
-def convert(inputs: Sequence[pathlib.Path | str], outputs: Sequence[OutputBag]) -> dict[pathlib.Path, int]:
-    """Write every output bag from the merged inputs; returns ``{output uri: messages written}``."""
+@dataclasses.dataclass(frozen=True)
+class Crop:
+    """What ``convert`` keeps of the merged inputs (rosbag2 #1455, #1970): a time window and a topic filter.
+
+    ``start_ns``/``end_ns`` are log times (ns since the epoch, both ends kept); ``start_offset``/``end_offset``
+    are seconds from the first message of the merged inputs, used where the absolute time is not given.
+    ``select`` (a :class:`~rbot_bag.selection.TopicFilter`) applies on top of each output bag's own selection."""
+
+    start_ns: int | None = None
+    end_ns: int | None = None
+    start_offset: float | None = None
+    end_offset: float | None = None
+    select: Any = None
+
+    def window(self, first_ns: int) -> tuple[int, int]:
+        start = self.start_ns if self.start_ns is not None else None
+        end = self.end_ns if self.end_ns is not None else None
+        if start is None and self.start_offset is not None:
+            start = first_ns + int(round(self.start_offset * 1e9))
+        if end is None and self.end_offset is not None:
+            end = first_ns + int(round(self.end_offset * 1e9))
+        start, end = (start if start is not None else -(2**63)), (end if end is not None else 2**63)
+        if end < start:
+            raise BagError(f"the end of the time window ({end} ns) is before its start ({start} ns)")
+        return start, end
+
+
+def convert(
+    inputs: Sequence[pathlib.Path | str], outputs: Sequence[OutputBag], crop: Crop | None = None
+) -> dict[pathlib.Path, int]:
+    """Write every output bag from the merged inputs, cropped; returns ``{output uri: messages written}``."""
+    crop = crop or Crop()
     for out in outputs:
         if os.path.lexists(out.uri):
             raise BagError(f"{out.uri} exists already, not overwriting")
     bags = [open_bag(p) for p in inputs]
     written: dict[pathlib.Path, int] = {}
     try:
+        first = min((b.start_ns for b in bags if b.entries), default=0)
+        start, end = crop.window(first)
         for out in outputs:
-            writer = _writer(out)
-            try:
-                conns = _connections(writer, bags, out.select)
-                streams = [
-                    ((e[0], k, e) for e in bag.entries if bag.channel_topics[e[1]] in conns)
-                    for k, bag in enumerate(bags)
-                ]
-                n = 0
-                for log_time, k, entry in heapq.merge(*streams, key=lambda item: (item[0], item[1])):
-                    bag = bags[k]
-                    writer.write_message(conns[bag.channel_topics[entry[1]]], log_time, entry[2], bag.data(entry))
-                    n += 1
-                writer.close()
-            except BaseException:
-                writer.abort()
-                raise
-            written[out.uri] = n
+            select = out.select if crop.select is None else (lambda t, a=out.select, b=crop.select: a(t) and b(t))
+            written[out.uri] = _write_output(bags, out, select, start, end)
     finally:
         for bag in bags:
             bag.close()
     return written
+
+
+def _write_output(bags: Sequence[BagContents], out: OutputBag, select: Any, start: int, end: int) -> int:
+    writer = _writer(out)
+    try:
+        conns = _connections(writer, bags, select)
+        streams = [
+            ((e[0], k, e) for e in bag.entries if bag.channel_topics[e[1]] in conns and start <= e[0] <= end)
+            for k, bag in enumerate(bags)
+        ]
+        n = 0
+        for log_time, k, entry in heapq.merge(*streams, key=lambda item: (item[0], item[1])):
+            bag = bags[k]
+            writer.write_message(conns[bag.channel_topics[entry[1]]], log_time, entry[2], bag.data(entry))
+            n += 1
+        writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    return n
 
 
 def reindex(path: pathlib.Path | str) -> pathlib.Path:
@@ -202,8 +243,8 @@ def reindex_bag(bag: BagContents) -> pathlib.Path:
         for entry in bag.entries:
             by_file.setdefault(bag.file_index(entry), []).append(entry)
         for k in range(len(bag.files)):
-            if k:
-                writer.split()
+            if k:  # a file of a split bag starts with the latched topics' last messages again (rbot_bag.writer)
+                writer.split(repeat_latched_at=by_file[k][0][0] if by_file.get(k) else None)
             for entry in by_file.get(k, []):
                 writer.write_message(conns[bag.channel_topics[entry[1]]], entry[0], entry[2], bag.data(entry))
         writer.close()

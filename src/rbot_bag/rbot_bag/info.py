@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import json
 import pathlib
 
+from rbot_bag.drops import drop_table, from_metadata
 from rbot_bag.storage import open_bag
 
 
@@ -32,6 +34,7 @@ class BagInfo:
     files: tuple[str, ...] = ()
     storage_id: str = "mcap"
     compression: str = ""
+    drops: dict | None = None  # the recorder's table (rbot_bag.drops): {late_ms, topics: {t: {received, lost, late}}}
 
     @property
     def duration_s(self) -> float:
@@ -39,6 +42,15 @@ class BagInfo:
 
     def counts(self) -> dict[str, int]:
         return {t.topic: t.count for t in self.topics}
+
+    def to_json_text(self) -> str:
+        """``rbot-bag info --json``: the same facts for scripts (times in ns)."""
+        data = dataclasses.asdict(self)
+        data["path"] = str(self.path)
+        data["duration_s"] = self.duration_s
+        data["topics"] = {t.topic: {k: v for k, v in dataclasses.asdict(t).items() if k != "topic"}
+                          for t in self.topics}
+        return json.dumps(data, indent=2, sort_keys=True)
 
 
 def bag_info(path: pathlib.Path | str) -> BagInfo:
@@ -69,6 +81,7 @@ def bag_info(path: pathlib.Path | str) -> BagInfo:
             names,
             storage,
             compression,
+            from_metadata(meta.get("custom_data")),
         )
 
 
@@ -92,6 +105,10 @@ def format_info(info: BagInfo) -> str:
     for t in info.topics:
         flags = ", ".join(f for f, on in (("latched", t.latched), ("reliable", t.reliable)) if on) or "best effort"
         lines.append(f"  {t.topic:<{width}}  {t.msgtype:<32} count: {t.count:<8} ({flags})")
+    if info.drops:
+        late = info.drops.get("late_ms", "?")
+        lines.append("Recorded drops (what the recorder saw):")
+        lines += drop_table(info.drops["topics"], "received", f"late (> {late} ms)")
     if info.recovery_note:
         lines.append("Note: " + info.recovery_note.replace("\n", "\n      "))
     return "\n".join(lines)

@@ -9,6 +9,7 @@ message is (time ``publish()`` was called - due time).
 from __future__ import annotations
 
 import bisect
+import gc
 import os
 import threading
 import time
@@ -58,6 +59,35 @@ def _set_realtime(priority: int) -> tuple[int, Any] | None:
     return previous
 
 
+class _Watch:
+    """What explains a playback's timing, measured around it: wall time, the publishing thread's wait for a CPU
+    (runqueue), time in the garbage collector; and SCHED_FIFO ``realtime_priority`` for its duration."""
+
+    def __init__(self, realtime_priority: int) -> None:
+        self.realtime_priority = realtime_priority
+        self.gc_timer = _GcTimer()
+        self.wall_s = 0.0
+        self.runqueue_wait_ms = float("nan")
+        self.gc_ms = 0.0
+
+    def __enter__(self) -> _Watch:
+        self._restore = _set_realtime(self.realtime_priority)
+        gc.callbacks.append(self.gc_timer)
+        self._wait0 = _runqueue_wait_ns()
+        self._wall0 = time.perf_counter_ns()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        wait1 = _runqueue_wait_ns()
+        gc.callbacks.remove(self.gc_timer)
+        if self._restore is not None:
+            os.sched_setscheduler(0, self._restore[0], self._restore[1])
+        self.wall_s = (time.perf_counter_ns() - self._wall0) / 1e9
+        if self._wait0 is not None and wait1 is not None:
+            self.runqueue_wait_ms = (wait1 - self._wait0) / 1e6
+        self.gc_ms = self.gc_timer.total_ns / 1e6
+
+
 def _sleep_until(target_ns: int, spin_margin_ns: int) -> None:
     remaining = target_ns - time.perf_counter_ns()
     if remaining > spin_margin_ns:
@@ -99,6 +129,10 @@ class _Run:
         self.names = player.bag.channel_topics
         self.pubs = {cid: player.publishers[t] for cid, t in self.names.items() if t in player.publishers}
         self.counts = {t: 0 for t in player.publishers}
+        self.late = {t: 0 for t in player.publishers}
+        self.late_ns = 2**62
+        self.latched = player.latched_history()
+        self.republished = {t: 0 for t in self.latched}
         self.times = [e[0] for e in schedule]
         self.errors = np.empty(len(schedule), dtype=np.int64)
         self.n_err = 0
@@ -136,6 +170,19 @@ class _Run:
             _publish_when_acked(pub, data, self.stop)
         self.counts[self.names[entry[1]]] += 1
 
+    def _republish_latched(self, bag_time: int) -> None:
+        """Publish, once, the last message before ``bag_time`` of each transient-local topic (see
+        :meth:`Player.latched_history`): what a subscriber joining at that moment of the recording would have got."""
+        for topic, (times, entries) in self.latched.items():
+            j = bisect.bisect_left(times, bag_time) - 1
+            if j >= 0:
+                data, pub = self.player.bag.data(entries[j]), self.pubs[entries[j][1]]
+                try:
+                    pub.publish(data)
+                except RCLError:
+                    _publish_when_acked(pub, data, self.stop)
+                self.republished[topic] += 1
+
     def _requests(self) -> None:
         """Carry out queued play-next / burst / seek requests (called with the control's lock held)."""
         control = self.control
@@ -145,6 +192,7 @@ class _Run:
                 ok = self.times[0] <= req.value <= self.times[-1]
                 if ok:
                     self.idx = bisect.bisect_left(self.times, req.value)
+                    self._republish_latched(req.value)
                     self._anchor(req.value)
                 req.result = ok
             elif req.kind in ("next", "burst"):
@@ -161,6 +209,7 @@ class _Run:
 
     def play_once(self) -> None:
         self.idx = 0
+        self._republish_latched(self.times[0])
         self._anchor(self.times[0])
         control = self.control
         while self.idx < len(self.schedule) and not self.stop.is_set():
@@ -181,8 +230,10 @@ class _Run:
                     continue
                 if self.n_err == len(self.errors):
                     self.errors = np.resize(self.errors, 2 * len(self.errors) + 16)
-                self.errors[self.n_err] = time.perf_counter_ns() - target
+                error = self.errors[self.n_err] = time.perf_counter_ns() - target
                 self.n_err += 1
+                if error > self.late_ns:
+                    self.late[self.names[self.schedule[self.idx][1]]] += 1
             self._publish(self.idx)
             self.idx += 1
         with control.cond:  # answer what came in at the very end

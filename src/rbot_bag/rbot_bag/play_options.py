@@ -19,6 +19,8 @@ import rclpy
 import yaml
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
+from rbot_bag.drops import drop_table
+
 
 class PlayOptionError(ValueError):
     """A play option with a value that cannot work (named in the message)."""
@@ -43,15 +45,46 @@ class PlaySummary:
         repr=False, compare=False, default_factory=lambda: np.zeros(0, np.int64)
     )
     unacked: tuple[str, ...] = ()  # reliable topics not acknowledged by every matched subscriber at the end
+    late: dict[str, int] = dataclasses.field(default_factory=dict)  # published > late_ms after their due time
+    republished: dict[str, int] = dataclasses.field(default_factory=dict)  # latched values sent again (seek, offset)
+    late_ms: float = 50.0
 
     @property
     def total(self) -> int:
         return sum(self.counts.values())
 
+    def drops(self) -> dict[str, dict[str, Any]]:
+        """Per topic: ``sent``, ``lost`` (0, or None where a reliable reader did not acknowledge everything by the
+        end, so the player cannot tell how many it missed), ``late`` (published > ``late_ms`` after due) and
+        ``republished`` (latched values sent again at an offset, seek or loop)."""
+        return {
+            topic: {
+                "sent": n,
+                "lost": None if topic in self.unacked else 0,
+                "late": self.late.get(topic, 0),
+                "republished": self.republished.get(topic, 0),
+            }
+            for topic, n in sorted(self.counts.items())
+        }
+
+    def to_json(self) -> dict[str, Any]:
+        """The summary for scripts (``rbot-bag play --json``)."""
+        return {
+            "published": self.total,
+            "wall_s": self.wall_s,
+            "loops": self.loops,
+            "late_ms": self.late_ms,
+            "topics": self.drops(),
+            "skipped": dict(self.skipped),
+            "timing_error_ms": {"p50": self.timing_error_p50_ms, "p99": self.timing_error_p99_ms,
+                                "max": self.timing_error_max_ms},
+            "recovery_note": self.recovery_note,
+        }
+
     def report(self) -> str:
         rate = self.total / self.wall_s if self.wall_s > 0 else float("nan")
         lines = [f"published {self.total} messages in {self.wall_s:.3f} s ({rate:.0f} msg/s, {self.loops} pass(es))"]
-        lines += [f"  {topic}: {n}" for topic, n in sorted(self.counts.items())]
+        lines += drop_table(self.drops(), "sent", f"late (> {self.late_ms:g} ms)")
         lines += [f"  skipped {t} ({m}: not importable)" for t, m in sorted(self.skipped.items())]
         lines.append(
             f"timing error vs schedule: p50 {self.timing_error_p50_ms:.3f} ms, "

@@ -27,8 +27,6 @@ Controls (:mod:`rbot_bag.controls`): pause/resume, play next, rate, burst and se
 
 from __future__ import annotations
 
-import gc
-import os
 import pathlib
 import threading
 import time
@@ -38,9 +36,11 @@ from typing import Any
 import numpy as np
 import rclpy
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from rbot_bag.pacing import _GcTimer, _publish_when_acked, _Run, _runqueue_wait_ns, _set_realtime, _sleep_until
+from rbot_bag.drops import DEFAULT_LATE_MS
+from rbot_bag.merge import MergedBags, header_order, open_bags
+from rbot_bag.pacing import _publish_when_acked, _Run, _runqueue_wait_ns, _sleep_until, _Watch
 from rbot_bag.play_options import (
     PlayOptionError,
     PlaySummary,
@@ -49,8 +49,11 @@ from rbot_bag.play_options import (
     parse_remaps,
     publisher_qos,
 )
-from rbot_bag.storage import BagContents, open_bag
+from rbot_bag.progress import show_progress
+from rbot_bag.storage import BagContents
 from rbot_bag.typesupport import UnknownMessageType, message_class
+
+ORDERS = ("receive", "header")
 
 __all__ = [
     "PlayOptionError",
@@ -61,10 +64,29 @@ __all__ = [
     "parse_remaps",
     "play",
     "publisher_qos",
+    "ORDERS",
     "_publish_when_acked",
     "_runqueue_wait_ns",
     "_sleep_until",
 ]
+
+
+def _check_play_options(
+    rate: float, start_offset: float, delay: float, playback_duration: float, read_ahead: int
+) -> None:
+    if rate <= 0:
+        raise PlayOptionError(f"rate must be > 0, got {rate}")
+    if start_offset < 0 or delay < 0 or playback_duration < 0:
+        raise PlayOptionError(
+            f"start_offset, delay and playback_duration must be >= 0, got {start_offset}, {delay}, {playback_duration}"
+        )
+    if read_ahead < 1:
+        raise PlayOptionError(f"read-ahead queue size must be >= 1, got {read_ahead}")
+
+
+def _recovery_suffix(bag: Any) -> str:
+    note = bag.recovery.report()
+    return f" ({note})" if note else ""
 
 
 class Player:
@@ -77,7 +99,7 @@ class Player:
     def __init__(
         self,
         node: Node,
-        bag: BagContents,
+        bag: BagContents | MergedBags,
         *,
         topics: Sequence[str] | None = None,
         remap: Mapping[str, str] | None = None,
@@ -85,31 +107,17 @@ class Player:
         clock_hz: float | None = None,
         select: Any = None,
         lossy: bool = False,
+        order: str = "receive",
     ) -> None:
+        if order not in ORDERS:
+            raise PlayOptionError(f"order {order!r} is not one of {', '.join(ORDERS)}")
         self.node = node
         self.bag = bag
         self.remap = dict(remap or {})
-        overrides = dict(qos_overrides or {})
         self.publishers: dict[str, Any] = {}
         self.skipped: dict[str, str] = {}
-        wanted = set(topics) if topics else None
-        unknown = sorted((wanted or set()) - set(bag.topics))
-        if unknown:
-            raise PlayOptionError(f"the bag has no topic {', '.join(unknown)}; it has {', '.join(sorted(bag.topics))}")
-        for topic, info in bag.topics.items():
-            if wanted is not None and topic not in wanted and not (select is not None and select(topic)):
-                continue
-            if wanted is None and select is not None and not select(topic):
-                continue
-            try:
-                cls = message_class(info.msgtype)
-            except UnknownMessageType as exc:
-                self.skipped[topic] = info.msgtype
-                node.get_logger().warning(f"not playing {topic}: {exc}")
-                continue
-            out = self.remap.get(topic, topic)
-            qos = publisher_qos(info.qos, overrides.get(out, overrides.get(topic)), lossy=lossy)
-            self.publishers[topic] = node.create_publisher(cls, out, qos)
+        for topic in self._selected(topics, select):
+            self._add_publisher(topic, dict(qos_overrides or {}), lossy)
         self.clock_hz = clock_hz
         self.clock_pub = None
         if clock_hz:
@@ -121,6 +129,60 @@ class Player:
         from rbot_bag.controls import PlaybackControl
 
         self.control = PlaybackControl()
+        self.order = order
+        self.entries = self._ordered_entries()
+
+    def _selected(self, topics: Sequence[str] | None, select: Any) -> list[str]:
+        wanted = set(topics) if topics else None
+        unknown = sorted((wanted or set()) - set(self.bag.topics))
+        if unknown:
+            have = ", ".join(sorted(self.bag.topics))
+            raise PlayOptionError(f"the bag has no topic {', '.join(unknown)}; it has {have}")
+        out = []
+        for topic in self.bag.topics:
+            if wanted is not None and topic not in wanted and not (select is not None and select(topic)):
+                continue
+            if wanted is None and select is not None and not select(topic):
+                continue
+            out.append(topic)
+        return out
+
+    def _add_publisher(self, topic: str, overrides: dict[str, Any], lossy: bool) -> None:
+        info = self.bag.topics[topic]
+        try:
+            cls = message_class(info.msgtype)
+        except UnknownMessageType as exc:
+            self.skipped[topic] = info.msgtype
+            self.node.get_logger().warning(f"not playing {topic}: {exc}")
+            return
+        out = self.remap.get(topic, topic)
+        qos = publisher_qos(info.qos, overrides.get(out, overrides.get(topic)), lossy=lossy)
+        self.publishers[topic] = self.node.create_publisher(cls, out, qos)
+
+    def _ordered_entries(self) -> list[tuple]:
+        """The selected topics' index entries in play order: receive time, or header stamp (``order="header"``)."""
+        if self.order == "header":
+            return header_order(self.bag, list(self.publishers))
+        cids = {cid for cid, t in self.bag.channel_topics.items() if t in self.publishers}
+        return [e for e in self.bag.entries if e[1] in cids]
+
+    def latched_history(self) -> dict[str, tuple[list[int], list[tuple]]]:
+        """For each played transient-local topic: its entries' play times and the entries, in play order.
+
+        The loop publishes the last one before a start offset, a seek target or a loop's start first, once
+        (rosbag2 #1482, #1159), so a subscriber that joins later still gets the latched value of that moment."""
+        latched = {
+            t for t, pub in self.publishers.items() if pub.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        }
+        out: dict[str, tuple[list[int], list[tuple]]] = {t: ([], []) for t in latched}
+        if latched:
+            names = self.bag.channel_topics
+            for e in self.entries:
+                if names[e[1]] in latched:
+                    times, entries = out[names[e[1]]]
+                    times.append(e[0])
+                    entries.append(e)
+        return {t: v for t, v in out.items() if v[0]}
 
     def wait_for_subscribers(self, count: int, timeout: float, settle: float = 0.25) -> None:
         """Block until every publisher has ``count`` matched subscriptions; TimeoutError names the laggards."""
@@ -141,11 +203,15 @@ class Player:
     def schedule(self, start_offset: float = 0.0, playback_duration: float = 0.0) -> list[tuple]:
         """The index entries to play; PlayOptionError if that selection is empty."""
         if not self.publishers:
-            raise PlayOptionError(f"no topic of {sorted(self.bag.topics)} is selected (or importable)")
-        cids = {cid for cid, t in self.bag.channel_topics.items() if t in self.publishers}
-        first = self.bag.start_ns + int(start_offset * 1e9)
+            raise PlayOptionError(
+                f"no topic of {sorted(self.bag.topics)} is selected (or importable)"
+                if self.bag.topics
+                else f"{self.bag.path} holds no topic at all" + _recovery_suffix(self.bag)
+            )
+        begin = self.entries[0][0] if self.entries and self.order == "header" else self.bag.start_ns
+        first = begin + int(start_offset * 1e9)
         last = first + int(playback_duration * 1e9) if playback_duration > 0 else 2**63
-        out = [e for e in self.bag.entries if e[1] in cids and first <= e[0] <= last]
+        out = [e for e in self.entries if first <= e[0] <= last]
         if not out:
             raise PlayOptionError(
                 f"nothing to play: the selected topics have no message between {start_offset} s "
@@ -169,50 +235,48 @@ class Player:
         playback_duration: float = 0.0,
         read_ahead: int = 1000,
         ack_timeout: float = 60.0,
+        progress: Any = None,
+        late_ms: float = DEFAULT_LATE_MS,
     ) -> PlaySummary:
-        """Publish the bag once (or until ``stop`` with ``loop``) and return the summary."""
-        if rate <= 0:
-            raise PlayOptionError(f"rate must be > 0, got {rate}")
-        if start_offset < 0 or delay < 0 or playback_duration < 0:
-            raise PlayOptionError(
-                f"start_offset, delay and playback_duration must be >= 0, got "
-                f"{start_offset}, {delay}, {playback_duration}"
-            )
-        if read_ahead < 1:
-            raise PlayOptionError(f"read-ahead queue size must be >= 1, got {read_ahead}")
+        """Publish the bag once (or until ``stop`` with ``loop``) and return the summary.
+
+        ``progress``: a text stream (a terminal) to show position, rate and remaining time on, or None."""
+        _check_play_options(rate, start_offset, delay, playback_duration, read_ahead)
         stop = stop or threading.Event()
         schedule = self.schedule(start_offset, playback_duration)
-        control = self.control
-        control.set_rate(rate)
-        control.set_paused(start_paused)
+        self.control.set_rate(rate)
+        self.control.set_paused(start_paused)
         if delay:
             stop.wait(delay)
         run = _Run(self, schedule, as_fast_as_possible, int(spin_margin * 1e9), read_ahead, stop)
-        restore = _set_realtime(realtime_priority)
-        gc_timer = _GcTimer()
-        gc.callbacks.append(gc_timer)
-        wait0 = _runqueue_wait_ns()
-        wall0 = time.perf_counter_ns()
-        clock_thread = None
-        if self.clock_pub is not None:
-            clock_thread = threading.Thread(target=self._clock_loop, args=(run, stop), daemon=True)
-            clock_thread.start()
+        run.late_ns = int(late_ms * 1e6)
         loops = 0
-        try:
-            while not stop.is_set():
-                run.play_once()
-                loops += 1
-                if not loop:
-                    break
-        finally:
-            wait1 = _runqueue_wait_ns()
-            gc.callbacks.remove(gc_timer)
-            if restore is not None:
-                os.sched_setscheduler(0, restore[0], restore[1])
-            run.done = True
-            if clock_thread is not None:
-                clock_thread.join(timeout=1.0)
-        wall = (time.perf_counter_ns() - wall0) / 1e9
+        with _Watch(realtime_priority) as watch:
+            helpers = self._start_helpers(run, stop, progress)
+            try:
+                while not stop.is_set():
+                    run.play_once()
+                    loops += 1
+                    if not loop:
+                        break
+            finally:
+                run.done = True
+                for thread in helpers:
+                    thread.join(timeout=1.0)
+        return self._summary(run, watch, loops, ack_timeout, late_ms)
+
+    def _start_helpers(self, run: _Run, stop: threading.Event, progress: Any) -> list[threading.Thread]:
+        """The /clock publisher and the progress line, each on its own thread while ``run`` plays."""
+        threads = []
+        if self.clock_pub is not None:
+            threads.append(threading.Thread(target=self._clock_loop, args=(run, stop), daemon=True))
+        if progress is not None:
+            threads.append(threading.Thread(target=show_progress, args=(run, stop, progress), daemon=True))
+        for thread in threads:
+            thread.start()
+        return threads
+
+    def _summary(self, run: _Run, watch: _Watch, loops: int, ack_timeout: float, late_ms: float) -> PlaySummary:
         # A reliable sample is delivered once acknowledged; one that is not (a subscriber matched on our side only,
         # or gone) is named in the summary rather than taken as played.
         unacked = tuple(sorted(
@@ -221,21 +285,23 @@ class Player:
             and not pub.wait_for_all_acked(rclpy.duration.Duration(seconds=ack_timeout))))
         err_ms = run.errors[: run.n_err] / 1e6
         p50, p99, pmax = np.percentile(err_ms, [50, 99, 100]) if run.n_err else (np.nan, np.nan, np.nan)
-        waited = (wait1 - wait0) / 1e6 if wait0 is not None and wait1 is not None else float("nan")
         return PlaySummary(
             run.counts,
             dict(self.skipped),
             float(p50),
             float(p99),
             float(pmax),
-            wall,
+            watch.wall_s,
             loops,
             self.bag.recovery.report(),
-            waited,
-            gc_timer.total_ns / 1e6,
-            realtime_priority,
+            watch.runqueue_wait_ms,
+            watch.gc_ms,
+            watch.realtime_priority,
             run.errors[: run.n_err].copy(),
             unacked,
+            dict(run.late),
+            dict(run.republished),
+            late_ms,
         )
 
     def _clock_loop(self, run: _Run, stop: threading.Event) -> None:
@@ -250,7 +316,7 @@ class Player:
 
 
 def play(
-    bag_path: pathlib.Path | str,
+    bag_path: pathlib.Path | str | Sequence[pathlib.Path | str],
     *,
     rate: float = 1.0,
     loop: bool = False,
@@ -273,70 +339,96 @@ def play(
     read_ahead: int = 1000,
     keyboard: bool = False,
     services: bool = True,
+    order: str = "receive",
+    progress: Any = None,
+    late_ms: float = DEFAULT_LATE_MS,
 ) -> PlaySummary:
-    """Play a bag in this process (initializes and shuts down its own rclpy context).
+    """Play a bag, or several merged by time (a list of paths), in this process (own rclpy context).
 
-    ``services`` offers the ``~/pause`` ... ``~/seek`` services; ``keyboard`` reads keys from a terminal stdin.
+    ``services`` offers the ``~/pause`` ... ``~/seek`` services; ``keyboard`` reads keys from a terminal stdin;
+    ``progress`` is a terminal stream for the progress line (None: quiet).
     """
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
+    with _Session(args, keyboard) as session, open_bags(bag_path) as bag:
+        player = Player(
+            session.make_node(),
+            bag,
+            topics=topics,
+            remap=remap,
+            qos_overrides=qos_overrides,
+            clock_hz=clock_hz,
+            select=select,
+            lossy=lossy,
+            order=order,
+        )
+        player.schedule(start_offset, playback_duration)  # an empty selection fails before any waiting
+        player.control.set_paused(start_paused)  # so ~/is_paused says so while we wait for subscribers
+        session.serve(player, services)
+        player.wait_for_subscribers(wait_for_subscribers, wait_timeout)
+        return player.play(
+            rate=rate,
+            loop=loop,
+            start_offset=start_offset,
+            delay=delay,
+            as_fast_as_possible=as_fast_as_possible,
+            stop=stop,
+            realtime_priority=realtime_priority,
+            start_paused=start_paused,
+            playback_duration=playback_duration,
+            read_ahead=read_ahead,
+            progress=progress,
+            late_ms=late_ms,
+        )
 
-    context = Context()
-    rclpy.init(args=args, context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    node = executor = keys = spinner = None
-    spinning = threading.Event()
-    try:
-        with open_bag(bag_path) as bag:
-            node = Node("rbot_bag_player", context=context)
-            player = Player(
-                node,
-                bag,
-                topics=topics,
-                remap=remap,
-                qos_overrides=qos_overrides,
-                clock_hz=clock_hz,
-                select=select,
-                lossy=lossy,
-            )
-            player.schedule(start_offset, playback_duration)  # an empty selection fails before any waiting
-            player.control.set_paused(start_paused)  # so ~/is_paused says so while we wait for subscribers
-            if services:
-                from rbot_bag.controls import create_services
 
-                node._rbot_services = create_services(node, player.control)  # noqa: SLF001 - keep them alive
-                executor = SingleThreadedExecutor(context=context)
-                executor.add_node(node)
-                spinning.set()
-                spinner = threading.Thread(target=_spin, args=(executor, spinning), daemon=True)
-                spinner.start()
-            if keyboard:
-                from rbot_bag.controls import Keyboard
+class _Session:
+    """The player's own rclpy context, node, service executor thread and keyboard, torn down in reverse."""
 
-                keys = Keyboard(player.control)
-            player.wait_for_subscribers(wait_for_subscribers, wait_timeout)
-            return player.play(
-                rate=rate,
-                loop=loop,
-                start_offset=start_offset,
-                delay=delay,
-                as_fast_as_possible=as_fast_as_possible,
-                stop=stop,
-                realtime_priority=realtime_priority,
-                start_paused=start_paused,
-                playback_duration=playback_duration,
-                read_ahead=read_ahead,
-            )
-    finally:
-        if keys is not None:
-            keys.close()
-        spinning.clear()
-        if spinner is not None:
-            spinner.join(timeout=5.0)
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown(context=context)
+    def __init__(self, args: list[str] | None, keyboard: bool) -> None:
+        from rclpy.context import Context
+
+        self.context = Context()
+        self.args, self.keyboard = args, keyboard
+        self.node: Node | None = None
+        self.executor = self.keys = self.spinner = None
+        self.spinning = threading.Event()
+
+    def __enter__(self) -> _Session:
+        rclpy.init(args=self.args, context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        return self
+
+    def make_node(self) -> Node:
+        self.node = Node("rbot_bag_player", context=self.context)
+        return self.node
+
+    def serve(self, player: Player, services: bool) -> None:
+        """Offer the ``~/...`` services (spun on a thread of their own) and read the keyboard if asked."""
+        if services:
+            from rclpy.executors import SingleThreadedExecutor
+
+            from rbot_bag.controls import create_services
+
+            self.node._rbot_services = create_services(self.node, player.control)  # type: ignore[union-attr]  # noqa: SLF001
+            self.executor = SingleThreadedExecutor(context=self.context)
+            self.executor.add_node(self.node)
+            self.spinning.set()
+            self.spinner = threading.Thread(target=_spin, args=(self.executor, self.spinning), daemon=True)
+            self.spinner.start()
+        if self.keyboard:
+            from rbot_bag.controls import Keyboard
+
+            self.keys = Keyboard(player.control)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.keys is not None:
+            self.keys.close()
+        self.spinning.clear()
+        if self.spinner is not None:
+            self.spinner.join(timeout=5.0)
+        if self.executor is not None:
+            self.executor.shutdown(timeout_sec=1.0)
+        if self.node is not None:
+            self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
 
 
 def _spin(executor: Any, spinning: threading.Event) -> None:

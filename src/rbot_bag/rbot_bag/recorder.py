@@ -39,6 +39,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from rbot_bag.bagdir import BagError
+from rbot_bag.drops import DEFAULT_LATE_MS, TopicStats, drop_table, to_metadata
 from rbot_bag.player import apply_qos_override, load_qos_overrides
 from rbot_bag.selection import HIDDEN_BY_DEFAULT, TopicFilter
 from rbot_bag.typesupport import UnknownMessageType, message_class, message_definition
@@ -60,12 +61,21 @@ class RecordSummary:
     counts: dict[str, int]
     skipped: dict[str, str]
     duration_s: float
+    drops: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)  # received, lost, late per topic
+    late_ms: float = DEFAULT_LATE_MS
 
     def report(self) -> str:
         lines = [f"recorded {sum(self.counts.values())} messages in {self.duration_s:.1f} s to {self.path}"]
-        lines += [f"  {topic}: {n}" for topic, n in sorted(self.counts.items())]
+        rows = {t: {**self.drops.get(t, {}), "written": n} for t, n in self.counts.items()}
+        lines += drop_table(rows, "written", f"late (> {self.late_ms:g} ms)")
         lines += [f"  skipped {topic} ({msgtype}: not importable)" for topic, msgtype in sorted(self.skipped.items())]
         return "\n".join(lines)
+
+    def to_json(self) -> dict[str, Any]:
+        """The summary for scripts (``rbot-bag record --json``)."""
+        topics = {t: {**self.drops.get(t, {}), "written": n} for t, n in sorted(self.counts.items())}
+        return {"path": str(self.path), "duration_s": self.duration_s, "late_ms": self.late_ms, "topics": topics,
+                "skipped": dict(self.skipped)}
 
 
 def subscription_qos(offered: Sequence[QoSProfile], min_depth: int = 1000) -> QoSProfile:
@@ -96,8 +106,11 @@ class Recorder(Node):
         discovery_period: float = 0.1,
         progress: bool = False,
         qos_overrides: dict[str, dict[str, Any]] | None = None,
+        late_ms: float = DEFAULT_LATE_MS,
     ) -> None:
         super().__init__("rbot_bag_recorder")
+        self.late_ns = int(late_ms * 1e6)
+        self.stats: dict[str, TopicStats] = {}
         if select.empty:
             raise ValueError("give topics to record (--topics, --regex), or --all")
         self.writer = writer
@@ -155,10 +168,11 @@ class Recorder(Node):
                     offered_qos_profiles=[qos_to_rosbags(p) for p in offered],
                 )
             self.counts[topic] = 0
-            put = self._queue.put
+            put, seen = self._queue.put, self.stats.setdefault(topic, TopicStats(self.late_ns)).seen
 
-            def callback(data: bytes, info: dict, conn: Any = conn, topic: str = topic) -> None:
+            def callback(data: bytes, info: dict, conn: Any = conn) -> None:
                 recv = info.get("received_timestamp") or time.time_ns()
+                seen(info)
                 put((conn, recv, info.get("source_timestamp") or recv, data))
 
             qos = apply_qos_override(subscription_qos(offered), self.qos_overrides.get(topic))
@@ -229,6 +243,7 @@ def record(
     compression_mode: str = "none",
     chunk_compression: str = "",
     qos_overrides: dict[str, dict[str, Any]] | None = None,
+    late_ms: float = DEFAULT_LATE_MS,
 ) -> RecordSummary:
     """Record until SIGINT/SIGTERM or ``stop_after`` seconds; closes the bag cleanly and returns a summary.
 
@@ -259,33 +274,12 @@ def record(
     node = None
     start = time.monotonic()
     try:
-        node = Recorder(writer, select=select, progress=progress, qos_overrides=qos_overrides)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop.is_set() and not node.failed:
-            if stop_after is not None and time.monotonic() - start >= stop_after:
-                break
-            executor.spin_once(timeout_sec=0.05)
+        node = Recorder(writer, select=select, progress=progress, qos_overrides=qos_overrides, late_ms=late_ms)
+        _spin_until(node, stop, stop_after, start)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        counts, skipped, error = {}, {}, None
-        if node is not None:
-            try:
-                try:
-                    node.take_held()
-                finally:
-                    node.stop()  # the writer thread drains its queue whatever happened
-            finally:
-                counts, skipped, error = dict(node.counts), dict(node.skipped), node._error
-                node.destroy_node()
-        if error is None:
-            try:
-                writer.close()
-            except OSError as exc:
-                error = exc
-        if error is not None:
-            writer.abort()
+        counts, skipped, drops, error = _finish(node, writer, late_ms)
         rclpy.try_shutdown()
         for s, h in previous.items():
             signal.signal(s, h)
@@ -296,4 +290,42 @@ def record(
             f"What reached the files reads as a killed bag: `rbot-bag reindex {output}` "
             f"(on a disk with space) closes it"
         ) from error
-    return RecordSummary(output, counts, skipped, time.monotonic() - start)
+    return RecordSummary(output, counts, skipped, time.monotonic() - start, drops, late_ms)
+
+
+def _spin_until(node: Recorder, stop: threading.Event, stop_after: float | None, start: float) -> None:
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    while not stop.is_set() and not node.failed:
+        if stop_after is not None and time.monotonic() - start >= stop_after:
+            break
+        executor.spin_once(timeout_sec=0.05)
+
+
+def _finish(node: Recorder | None, writer: StreamingWriter, late_ms: float) -> tuple[dict, dict, dict, Any]:
+    """Take what the readers hold, drain the writer thread, close the bag (with the drop table in its metadata);
+    on a write error leave it as a killed bag. Returns counts, skipped, drops and the error (or None)."""
+    counts: dict = {}
+    skipped: dict = {}
+    drops: dict = {}
+    error = None
+    if node is not None:
+        try:
+            try:
+                node.take_held()
+            finally:
+                node.stop()  # the writer thread drains its queue whatever happened
+        finally:
+            counts, skipped, error = dict(node.counts), dict(node.skipped), node._error  # noqa: SLF001
+            drops = {t: st.row() for t, st in node.stats.items()}
+            node.destroy_node()
+    if error is None:
+        try:
+            for key, value in to_metadata(drops, late_ms).items():
+                writer.set_custom_data(key, value)
+            writer.close()
+        except OSError as exc:
+            error = exc
+    if error is not None:
+        writer.abort()
+    return counts, skipped, drops, error

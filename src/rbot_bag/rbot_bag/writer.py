@@ -9,6 +9,10 @@ ones rosbags produces, which ``ros2 bag`` on a real Jazzy host reads) with these
 - **Splitting** (``ros2 bag record --max-bag-size / --max-bag-duration``): files are named as rosbag2 names
   them, ``<bag>_0.mcap``, ``<bag>_1.mcap``, ...; a split closes the current file completely (summary, footer),
   so a kill -9 during a later file still loses at most that file's open chunk. metadata.yaml lists every file.
+- **Latched topics in every file** (rosbag2 #1482): a split writes the last message of each transient-local
+  topic again at the start of the new file (same sequence number and publish time, the new file's first log
+  time), so each file of a split bag plays alone. Reading the whole bag drops these copies again
+  (:func:`rbot_bag.storage.open_bag`), and metadata.yaml counts each message once.
 - **Compression:** ``compression_mode`` ``file`` (each closed file becomes ``<name>.mcap.zstd``, as rosbag2
   does) or ``message`` (each payload is zstd-compressed); ``chunk_compression`` ``zstd``/``lz4`` compresses the
   mcap chunks themselves (what rosbag2's ``zstd_fast`` storage preset does).
@@ -34,6 +38,7 @@ from rbot_bag.bagdir import BagError
 from rbot_bag.mcap_scan import CHUNK_HEAD, MCAP_MAGIC, MSG_HEAD, OP_CHUNK, OP_MESSAGE, OP_MESSAGE_INDEX, REC
 
 COMPRESSION_MODES = ("none", "file", "message")
+TRANSIENT_LOCAL = 1  # rmw's durability value (rosbags' QosDurability.TRANSIENT_LOCAL)
 CHUNK_COMPRESSIONS = ("", "zstd", "lz4")
 
 
@@ -226,6 +231,8 @@ class StreamingWriter(Writer):
         self._file_end = 0
         self._qos_text: dict[int, str] = {}
         self._message_codec = _zstd().compress if compression_mode == "message" else None
+        self._latched: set[int] = set()
+        self._last_latched: dict[int, tuple[int, bytes, int]] = {}  # connection id -> (publish time, data, seq)
 
     # -- files
     def _file_path(self) -> pathlib.Path:
@@ -249,7 +256,10 @@ class StreamingWriter(Writer):
 
     def add_connection(self, topic: str, msgtype: str, **kwargs: Any) -> Connection:  # type: ignore[override]
         conn = super().add_connection(topic, msgtype, **kwargs)
-        self._qos_text[conn.id] = _dump_qos(list(conn.ext.offered_qos_profiles))  # type: ignore[union-attr]
+        profiles = list(conn.ext.offered_qos_profiles)  # type: ignore[union-attr]
+        self._qos_text[conn.id] = _dump_qos(profiles)
+        if profiles and all(getattr(p.durability, "value", p.durability) == TRANSIENT_LOCAL for p in profiles):
+            self._latched.add(conn.id)
         return conn
 
     def _close_file(self) -> None:
@@ -278,8 +288,11 @@ class StreamingWriter(Writer):
         self.storage = None
         self._sequences = sequences
 
-    def split(self) -> None:
-        """Close the current file (completely: summary and footer) and continue in the next one."""
+    def split(self, repeat_latched_at: int | None = None) -> None:
+        """Close the current file (completely: summary and footer) and continue in the next one.
+
+        With ``repeat_latched_at`` (a log time, ns), the new file starts with the last message of each latched
+        topic, logged at that time (see the module doc); without it (``reindex``) nothing is repeated."""
         self._close_file()
         store = self.storage = self._new_storage()
         store.sequences = dict(self._sequences)
@@ -290,6 +303,11 @@ class StreamingWriter(Writer):
                 added.add(conn.msgtype)
             store.add_connection(conn, self._qos_text[conn.id])
         self._file_start, self._file_end = 2**63 - 1, 0
+        if repeat_latched_at is not None:
+            for cid, (publish_time, data, seq) in sorted(self._last_latched.items()):
+                store.write_message(cid, repeat_latched_at, publish_time, data, seq)
+            if self._last_latched:
+                self._file_start = self._file_end = repeat_latched_at
 
     def _due_split(self, log_time: int, size: int) -> bool:
         store = self._store
@@ -305,10 +323,12 @@ class StreamingWriter(Writer):
         if self._message_codec is not None:
             data = self._message_codec(data)
         if self._due_split(log_time, len(data)):
-            self.split()
+            self.split(repeat_latched_at=log_time)
         store = self._store
         seq = store.sequences[connection.id] = store.sequences[connection.id] + 1
         store.write_message(connection.id, log_time, publish_time, data, seq)
+        if connection.id in self._latched:
+            self._last_latched[connection.id] = (publish_time, data, seq)
         self.counts[connection.id] += 1
         self._file_start = min(self._file_start, log_time)
         self._file_end = max(self._file_end, log_time)
