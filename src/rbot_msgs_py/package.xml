@@ -17,6 +17,8 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>  <!-- dds_defaults: where the shipped profile is -->
+  <exec_depend>launch</exec_depend>  <!-- dds_defaults.shipped_dds_actions, for the launch files -->
   <!-- rbot packages -->
   <exec_depend>rbot_geometry</exec_depend>
   <!-- Python packages by rosdep key; the -pip keys (plyfile) are pip-only -->

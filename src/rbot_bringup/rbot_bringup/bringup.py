@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING
 
 import yaml
 
+from rbot_msgs_py.dds_defaults import apply_shipped_dds
 from rbot_msgs_py.node_entry import NodeConfigError
 
 if TYPE_CHECKING:
@@ -95,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     # A crash in native code (rcl, Fast DDS, a compiled loop) prints every thread's Python stack on stderr, where
     # whoever started us (tools/demo.py, the tests) shows it beside the exit code: a segfault names its place.
     faulthandler.enable()
+    apply_shipped_dds()  # rbot's Fast DDS profile unless the user chose theirs (docs/dds.md)
     try:
         if args.nodes:
             names = [n.strip() for n in args.nodes.split(",") if n.strip()]

@@ -12,10 +12,13 @@ from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import FindPackageShare
 
+from rbot_msgs_py.dds_defaults import shipped_dds_actions
+
 
 def generate_launch_description() -> LaunchDescription:
     arg = LaunchConfiguration
     return LaunchDescription([
+        *shipped_dds_actions(),  # rbot's Fast DDS profile unless you chose yours (docs/dds.md)
         DeclareLaunchArgument("params_file", description="fk_node's ROS 2 params file",
                               default_value=PathJoinSubstitution([FindPackageShare("rbot_kinematics"), "config",
                                                                   "fk_node.yaml"])),
@@ -23,6 +26,7 @@ def generate_launch_description() -> LaunchDescription:
                               description="a .urdf, a .yaml in rbot's POE format, or a built-in model name"),
         DeclareLaunchArgument("joint_states_topic", default_value="joint_states", description="JointState in"),
         Node(package="rbot_kinematics", executable="fk_node", name="fk_node", output="screen",
+             respawn=True, respawn_delay=1.0,  # a crashed node comes back (tests/reliability)
              parameters=[arg("params_file"), {"model_path": ParameterValue(arg("model_path"), value_type=str)}],
              remappings=[("joint_states", arg("joint_states_topic"))]),
     ])

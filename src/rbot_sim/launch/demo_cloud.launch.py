@@ -8,11 +8,14 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
+from rbot_msgs_py.dds_defaults import shipped_dds_actions
+
 
 def generate_launch_description() -> LaunchDescription:
     arg = LaunchConfiguration
     topic = ParameterValue(arg("topic"), value_type=str)
     return LaunchDescription([
+        *shipped_dds_actions(),  # rbot's Fast DDS profile unless you chose yours (docs/dds.md)
         DeclareLaunchArgument("path", description="point file to publish (.pcd, .ply, .csv)"),
         DeclareLaunchArgument("topic", default_value="cloud", description="PointCloud2 topic between the two"),
         DeclareLaunchArgument("rate_hz", default_value="2.0", description="publishing rate"),

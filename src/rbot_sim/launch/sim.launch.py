@@ -8,10 +8,13 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
+from rbot_msgs_py.dds_defaults import shipped_dds_actions
+
 
 def generate_launch_description() -> LaunchDescription:
     arg = LaunchConfiguration
     return LaunchDescription([
+        *shipped_dds_actions(),  # rbot's Fast DDS profile unless you chose yours (docs/dds.md)
         DeclareLaunchArgument("duration", default_value="0.0", description="simulated seconds (0: until stopped)"),
         DeclareLaunchArgument("seed", default_value="7", description="seed of the model, trajectories and noise"),
         DeclareLaunchArgument("truth_path", default_value="", description="ground-truth JSON written on exit"),

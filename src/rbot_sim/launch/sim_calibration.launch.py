@@ -8,10 +8,13 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
+from rbot_msgs_py.dds_defaults import shipped_dds_actions
+
 
 def generate_launch_description() -> LaunchDescription:
     arg = LaunchConfiguration
     return LaunchDescription([
+        *shipped_dds_actions(),  # rbot's Fast DDS profile unless you chose yours (docs/dds.md)
         DeclareLaunchArgument("seed", default_value="7", description="seed of the scenario and the noise"),
         DeclareLaunchArgument("stations", default_value="16", description="stations the arm visits"),
         DeclareLaunchArgument("truth_path", default_value="", description="truth JSON written on exit"),
