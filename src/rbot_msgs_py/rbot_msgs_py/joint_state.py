@@ -12,7 +12,7 @@ changes nothing. Units: radians / metres (prismatic), rad/s, N·m.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Sequence
+from typing import Mapping, Optional, Sequence
 
 import numpy as np
 from sensor_msgs.msg import JointState
@@ -94,6 +94,7 @@ class JointStateMerger:
         self._names = tuple(names)
         self._index = {n: i for i, n in enumerate(names)}
         self._state = {f: np.full(len(names), np.nan) for f in ("position", "velocity", "effort")}
+        self._heard = np.zeros(len(names), dtype=bool)  # joints some message gave a position
         self._stamp_ns: Optional[int] = None
         # What a list of names means for this merger (source and target places, updated, unknown), per distinct
         # list: a robot's publishers send the same names every time, so each list is checked and mapped once.
@@ -120,6 +121,8 @@ class JointStateMerger:
         if len(dst):
             for field, v in values.items():
                 self._state[field][dst] = v[src]
+            if "position" in values:
+                self._heard[dst] = True
         self._stamp_ns = stamp_ns
         return JointStateUpdate(updated=updated, unknown_names=unknown, stamp_ns=stamp_ns, complete=self.complete,
                                 indices=indices)
@@ -136,6 +139,26 @@ class JointStateMerger:
                 self._layouts.clear()
             self._layouts[names] = layout
         return layout
+
+    def preset(self, positions: Mapping[str, float]) -> tuple[str, ...]:
+        """Give joints that no message has set yet a position (velocity 0): a passive or locked joint. A message
+        that carries the joint wins over it from then on. Returns the joints that took the preset, merger order;
+        raises JointStateError (nothing changed) for a name it does not track or a value that is not finite."""
+        unknown = [n for n in positions if n not in self._index]
+        if unknown:
+            raise JointStateError(f"preset names {unknown} are not among the joints {list(self._names)}")
+        bad = {n: v for n, v in positions.items() if not np.isfinite(v)}
+        if bad:
+            raise JointStateError(f"preset positions are not finite: {bad}")
+        taken = sorted(self._index[n] for n in positions if not self._heard[self._index[n]])
+        self._state["position"][taken] = [positions[self._names[i]] for i in taken]
+        self._state["velocity"][taken] = 0.0
+        return tuple(self._names[i] for i in taken)
+
+    @property
+    def heard(self) -> np.ndarray:
+        """(n,) bool, the joints some merged message gave a position (a copy)."""
+        return self._heard.copy()
 
     @property
     def positions(self) -> np.ndarray:

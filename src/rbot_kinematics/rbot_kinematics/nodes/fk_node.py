@@ -2,7 +2,9 @@
 
 The story: declare parameters, build the robot from ``robot_description`` (URDF text), ``model_path`` (a URDF
 file, a YAML chain or ``ur5e``) or, when both are empty, the latched ``robot_description`` topic; merge every
-``joint_states`` message (split publishers are fine); publish what somebody listens to:
+JointState of the ``source_list`` topics (default ``joint_states``; each with its ``source_qos``; split publishers
+are fine), newest value per joint, with ``constant_positions`` for joints no topic publishes; publish what
+somebody listens to (never the joints in ``exclude_joints``):
 
 - ``/tf``          tf2_msgs/TFMessage, for the moving joints a JointState names (revolute, continuous, prismatic,
   and the mimic joints that follow them), ``parent link <- child link``, stamped with the JointState's stamp;
@@ -49,7 +51,9 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.exceptions import NameValidationException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
@@ -58,7 +62,14 @@ from tf2_msgs.msg import TFMessage
 from rbot_kinematics.errors import KinematicsError
 from rbot_kinematics.model import RobotModel
 from rbot_kinematics.nodes.fk_outputs import jacobian_msg
+from rbot_kinematics.nodes.fk_params import MODEL_KEYS, declare_parameters
 from rbot_kinematics.nodes.fk_robot import Robot, build_robot
+from rbot_kinematics.nodes.fk_sources import (
+    UnknownNames,
+    names,
+    parse_constants,
+    source_profiles,
+)
 from rbot_kinematics.poe import jacobian_body, jacobian_space, poses_all
 from rbot_msgs_py.joint_state import JointStateError, JointStateMerger
 from rbot_msgs_py.node_utils import (
@@ -70,21 +81,15 @@ from rbot_msgs_py.node_utils import (
     NodeConfigError,
     Parameters,
     run_node,
-    sensor_qos,
 )
 from rbot_msgs_py.own_thread import OwnThreadSubscription
 from rbot_msgs_py.time import ns_to_time
 
 __all__ = ["FkNode", "main"]
 
-TWIST_FRAMES = ("body", "space")
-MODEL_KEYS = ("robot_description", "model_path", "base_frame", "tip_frame", "frame_prefix")
 #: tf2_ros's StaticBroadcasterQoS: one latched message holds every fixed transform.
 TF_STATIC_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
-UNKNOWN_NAMES_KEPT = 1024  # unknown joint names remembered (warned about once each); beyond, warnings still throttled
-UNKNOWN_WARN_PERIOD_S = 1.0
-UNKNOWN_SHOWN = 8  # names listed in one warning line
 LISTENERS_PERIOD_NS = 20_000_000  # an output's subscribers are counted at most every 20 ms
 
 
@@ -94,39 +99,31 @@ class FkNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("fk_node", **kwargs)
         self._lock = threading.Lock()
-        self._params = p = Parameters(self, cross_check=self._check, on_change=self._apply)
-        p.declare("robot_description", "", "URDF of the robot (robot_state_publisher's parameter); wins over "
-                  "model_path. With both empty the node waits for the latched robot_description topic.")
-        p.declare("model_path", "", "Robot model file: a .urdf, a .yaml chain in rbot's POE format, or 'ur5e' "
-                  "(the shipped UR5e chain). Only a URDF gives /tf.")
-        p.declare("base_frame", "", "Base frame of the chain outputs (empty: the URDF's root / the model's).")
-        p.declare("tip_frame", "", "Tip frame of the chain outputs (empty: the URDF's only leaf; a branching tree "
-                  "without tip_frame has no chain outputs, /tf still works).")
-        p.declare("frame_prefix", "", "Prepended to every frame id this node publishes (robot_state_publisher's "
-                  "frame_prefix); joint names are not prefixed.")
-        p.declare("publish_frequency", 20.0, "Hz, robot_state_publisher's: the most often /tf is sent for a joint, "
-                  "judged by the JointStates' stamps. 0: every JointState.", floating_range=(0.0, 1000.0))
-        p.declare("ignore_timestamp", False, "robot_state_publisher's: send /tf for every JointState, whatever "
-                  "publish_frequency and the stamps say.")
-        p.declare("twist_frame", "body", "Frame of ~/ee_twist and ~/jacobian: body (tip frame, V_b = J_b q̇) or "
-                  "space (base frame, V_s = J_s q̇).", choices=TWIST_FRAMES)
-        p.declare("qos_depth", 1000, "Queue depth of joint_states (sensor QoS: best effort, volatile), of /tf and "
-                  "of the chain outputs: a burst of this many is absorbed.", read_only=True,
-                  integer_range=(1, 100000))
-        p.declare("max_description_bytes", 4 << 20, "Largest robot_description accepted (characters); a longer one "
-                  "is refused before it is parsed.", read_only=True, integer_range=(1024, 256 << 20))
-
+        self._params = Parameters(self, cross_check=self._check, on_change=self._apply)
+        declare_parameters(self._params)
         self._robot: Robot | None = None
         self._next: Robot | None = None
         self._topic_urdf = ""  # the last robot_description taken from the topic
         self._merger: JointStateMerger | None = None
-        self._unknown: set[str] = set()
-        self._pending_unknown: list[str] = []  # new unknown names not yet in a warning line (at most UNKNOWN_SHOWN)
-        self._pending_count, self._unknown_logged = 0, -UNKNOWN_WARN_PERIOD_S
+        self._constants: dict[str, float] = parse_constants(self._value("constant_positions"))
+        self._riding: tuple[int, ...] = ()  # constant joints no topic has set: sent on /tf with every JointState
+        self._unknown = UnknownNames(self.get_logger())
         self._last_tf = np.zeros(0, dtype=np.int64)  # per joint: stamp of its last /tf (publish_frequency)
+        self._last_state = time.monotonic()  # when the last JointState came (constants alone go out at 1 Hz)
         self._published = 0
-        self._tf_rate = (p.value("publish_frequency"), p.value("ignore_timestamp"))  # read per JointState
-        depth = p.value("qos_depth")
+        self._tf_rate = (self._params.value("publish_frequency"), self._params.value("ignore_timestamp"))
+        self._make_outputs(self._params.value("qos_depth"))
+        self._diag = Diagnostics(self, "forward kinematics")
+        try:
+            self._set_robot(self._build({}))
+        except (KinematicsError, OSError) as exc:
+            raise NodeConfigError(f"fk_node cannot load its robot model: {exc}") from None
+        self._subscribe(self._params.value("qos_depth"))
+        self._status_timer = self.create_timer(1.0, self._on_status)
+        self._params.ready()
+        self.get_logger().info("ready" + ("" if self._robot is not None else " (model: waiting for robot_description)"))
+
+    def _make_outputs(self, depth: int) -> None:
         # No QoS event handlers on the outputs: each is one more entity that rclpy's executor walks for every
         # JointState, and a subscriber with incompatible QoS is reported on its own side.
         quiet = {"event_callbacks": PublisherEventCallbacks(use_default_callbacks=False)}
@@ -145,37 +142,48 @@ class FkNode(Node):
                          "twist": self._pub_twist, "jac": self._pub_jac}
         self._listened_at = -LISTENERS_PERIOD_NS
         self._listening: dict[str, bool] = {}
-        self._diag = Diagnostics(self, "forward kinematics")
+
+    def _subscribe(self, depth: int) -> None:
+        """Each joint source on a thread and wait set of its own: the executor's per-wake-up cost would be most of
+        the node's time at 1 kHz (rbot_msgs_py.own_thread); _lock guards what they share with the executor."""
+        topics = self._params.value("source_list")
         try:
-            self._set_robot(self._build({}))
-        except (KinematicsError, OSError) as exc:
-            raise NodeConfigError(f"fk_node cannot load its robot model: {exc}") from None
-        # joint_states on a thread and wait set of its own: the executor's per-wake-up cost would be most of the
-        # node's time at 1 kHz (rbot_msgs_py.own_thread); _lock guards what it shares with the executor's callbacks.
-        self._joint_states = OwnThreadSubscription(self, JointState, "joint_states", self._on_joint_state,
-                                                   sensor_qos(depth), name="fk_node joint_states")
+            profiles = source_profiles(topics, self._params.value("source_qos"), depth)
+            self._sources = [OwnThreadSubscription(self, JointState, t, self._on_joint_state, q,
+                                                   name=f"fk_node {t}") for t, q in zip(topics, profiles)]
+        except (ValueError, TypeError, NameValidationException) as exc:  # a bad topic name
+            raise NodeConfigError(f"fk_node's source_list {list(topics)}: {exc}") from None
         self._sub_desc = self.create_subscription(String, "robot_description", self._on_description, LATCHED_QOS)
         if self._robot is None:
             self.get_logger().info("no robot_description or model_path parameter: waiting for the "
                                    "latched robot_description topic")
-        self._status_timer = self.create_timer(1.0, self._on_status)
-        p.ready()
-        self.get_logger().info("ready" + ("" if self._robot is not None else " (model: waiting for robot_description)"))
 
     def destroy_node(self) -> None:
-        self._joint_states.close()  # the joint_states thread stops before its subscription goes
+        for source in getattr(self, "_sources", ()):
+            source.close()  # each source's thread stops before its subscription goes
         super().destroy_node()
+
+    def _value(self, name: str):
+        """A parameter's value; None for a string array declared without a default and not set (rclpy would
+        raise)."""
+        return self.get_parameter_or(name, Parameter(name, value=None)).value
 
     # ------------------------------------------------------------------------------------------- the robot
     def _build(self, changes: dict, topic_urdf: str = "") -> Robot | None:
-        v = {k: changes.get(k, self._params.value(k)) for k in MODEL_KEYS}
+        v = {k: changes.get(k, self._value(k)) for k in MODEL_KEYS}
         urdf = v["robot_description"] or topic_urdf
         return build_robot(urdf, v["model_path"] if not urdf else "", v["base_frame"], v["tip_frame"],
                            v["frame_prefix"], self._params.value("max_description_bytes"),
-                           republish=bool(v["robot_description"] or v["model_path"]))
+                           republish=bool(v["robot_description"] or v["model_path"]),
+                           exclude=frozenset(names(v["exclude_joints"])))
 
     def _check(self, changes: dict) -> str | None:
-        """Reject a model change that would not load (the old model stays in use)."""
+        """Reject a model change that would not load (the old model stays in use), a chain end or a joint name
+        that the robot does not have (a typo)."""
+        if changes.get("constant_positions") and self._robot is not None:
+            extra = sorted(set(parse_constants(changes["constant_positions"])) - set(self._robot.names))
+            if extra:
+                return f"constant_positions: {extra} are not moving joints of the robot {list(self._robot.names)}"
         if not any(k in changes for k in MODEL_KEYS):
             return None
         try:
@@ -189,20 +197,44 @@ class FkNode(Node):
             # A chain end set now that names no link is a typo to refuse. One that is a link but makes no chain
             # with the other end yet (ros2 param set changes one at a time) loads, with the chain outputs off.
             return f"{' and '.join(typos)} is not a link of {tree.name!r}; links: {list(tree.frames)}"
+        extra = sorted(set(names(changes.get("exclude_joints"))) - set(tree.joint_names if tree else ()))
+        if extra and tree is not None:
+            return f"exclude_joints: {extra} are not joints of {tree.name!r}"
         return None
 
-    def _apply(self, names: set[str]) -> None:
+    def _apply(self, changed: set[str]) -> None:
         self._tf_rate = (self._params.value("publish_frequency"), self._params.value("ignore_timestamp"))
-        if names & set(MODEL_KEYS) and self._next is not None:
+        if "constant_positions" in changed:
+            self._constants = parse_constants(self._value("constant_positions"))
+            with self._lock:
+                self._preset(self._robot, self._merger)
+        if changed & set(MODEL_KEYS) and self._next is not None:
             self._set_robot(self._next)
             self._next = None
 
+    def _preset(self, robot: Robot | None, merger: JointStateMerger | None) -> None:
+        """Hand constant_positions to the merger; note which ride along on /tf (no topic has set them)."""
+        if robot is None or merger is None:
+            self._riding = ()
+            return
+        ours = {n: v for n, v in self._constants.items() if n in robot.index}
+        if len(ours) < len(self._constants):
+            self.get_logger().warning(f"constant_positions: {sorted(set(self._constants) - set(ours))} are not "
+                                      f"moving joints of this robot; ignored")
+        taken = merger.preset(ours)
+        self._riding = tuple(sorted(robot.index[n] for n in taken))
+
     def _set_robot(self, robot: Robot | None) -> None:
         with self._lock:
+            old = self._robot
             self._robot = robot
-            self._merger = JointStateMerger(robot.names) if robot is not None and robot.names else None
-            self._unknown = set()
-            self._last_tf = np.full(len(robot.names) if robot else 0, np.iinfo(np.int64).min // 2, dtype=np.int64)
+            if robot is None or not robot.names:
+                self._merger = None
+            elif old is None or old.names != robot.names or self._merger is None:  # the same joints keep their state
+                self._merger = JointStateMerger(robot.names)
+                self._unknown.clear()
+                self._last_tf = np.full(len(robot.names), np.iinfo(np.int64).min // 2, dtype=np.int64)
+            self._preset(robot, self._merger)
         if robot is None:
             return
         log = self.get_logger()
@@ -214,6 +246,10 @@ class FkNode(Node):
             log.info(f"tree {tree.name!r}: {tree.n_frames} frames from {tree.root!r}, {len(tree.variables)} joints "
                      f"on /tf ({robot.broadcast.n_moving} moving frames), {int(tree.fixed_frames.sum())} fixed on "
                      f"/tf_static")
+            excluded = set(names(self._value("exclude_joints")))
+            if excluded - set(tree.joint_names):
+                log.warning(f"exclude_joints: {sorted(excluded - set(tree.joint_names))} are not joints of "
+                            f"{tree.name!r}; ignored")
             if tree.skipped:
                 log.warning(f"floating/planar joints {[j for j, _ in tree.skipped]} are not published (a JointState "
                             f"cannot set them), as robot_state_publisher does")
@@ -257,8 +293,11 @@ class FkNode(Node):
             except (JointStateError, ValueError) as exc:
                 self._diag.reject("JointState", exc, msg.header.stamp)
                 return
+            self._last_state = time.monotonic()
+            if self._riding and set(self._riding).intersection(update.indices):
+                self._riding = tuple(i for i in self._riding if i not in update.indices)  # the topic wins
             if update.unknown_names:
-                self._warn_unknown(update.unknown_names, robot)
+                self._unknown.note(update.unknown_names, robot.names)
             if not update.updated:
                 if not msg.name:
                     self._diag.reject("JointState", "the message names no joints", msg.header.stamp)
@@ -288,34 +327,18 @@ class FkNode(Node):
         except ValueError as exc:  # KinematicsError, TimeError: never into the executor
             self._diag.reject("forward kinematics", exc, stamp)
 
-    def _warn_unknown(self, names: tuple[str, ...], robot: Robot) -> None:
-        """Note names that are not the robot's joints: each is warned about once (while fewer than
-        UNKNOWN_NAMES_KEPT are remembered), in at most one line per UNKNOWN_WARN_PERIOD_S."""
-        new = [n for n in names if n not in self._unknown]
-        if not new:
-            return
-        self._unknown.update(new[:max(UNKNOWN_NAMES_KEPT - len(self._unknown), 0)])
-        shown = self._pending_unknown
-        shown.extend(new[:max(UNKNOWN_SHOWN - len(shown), 0)])
-        self._pending_count += len(new)
-        self._flush_unknown(robot)
-
-    def _flush_unknown(self, robot: Robot | None) -> None:
-        now = time.monotonic()
-        if not self._pending_count or now - self._unknown_logged < UNKNOWN_WARN_PERIOD_S or robot is None:
-            return
-        more = self._pending_count - len(self._pending_unknown)
-        names = ", ".join(repr(n) for n in self._pending_unknown) + (f" and {more} more" if more > 0 else "")
-        self.get_logger().warning(f"joint_states names {names} are not joints of robot {robot.names[:6]}...; "
-                                  f"ignoring them (each warned once, at most one line per "
-                                  f"{UNKNOWN_WARN_PERIOD_S:.0f} s)")
-        self._pending_unknown, self._pending_count, self._unknown_logged = [], 0, now
-
     def _on_status(self) -> None:
-        """A 1 Hz OK summary on /diagnostics, stamped with the last JointState's stamp; held-back warnings."""
+        """A 1 Hz summary on /diagnostics, stamped with the last JointState's stamp; held-back warnings; the
+        constant joints on /tf while no JointState comes."""
         with self._lock:
-            self._flush_unknown(self._robot)
+            self._unknown.flush(self._robot.names if self._robot is not None else None)
             robot, merger = self._robot, self._merger
+            if robot is not None and merger is not None and self._riding and robot.broadcast is not None \
+                    and time.monotonic() - self._last_state > 1.0:
+                moving = robot.broadcast.moving(merger.positions, self._riding)
+                if moving is not None:
+                    serialized, xyz, quat = moving
+                    self._pub_tf.publish(serialized.fill_poses(xyz, quat, self.get_clock().now().to_msg()))
         if robot is None:
             return
         stamp = ns_to_time(merger.stamp_ns) if merger is not None and merger.stamp_ns is not None else None
@@ -339,7 +362,9 @@ class FkNode(Node):
             backwards = update.stamp_ns < int(last.max())  # a replayed bag started again: send at once
             if not backwards and update.stamp_ns < int(last.min()) + int(1e9 / hz):
                 return
-        moving = robot.broadcast.moving(q, update.indices)
+        riding = self._riding
+        variables = tuple(sorted(set(update.indices).union(riding))) if riding else update.indices
+        moving = robot.broadcast.moving(q, variables)
         if moving is None:
             return
         serialized, xyz, quat = moving

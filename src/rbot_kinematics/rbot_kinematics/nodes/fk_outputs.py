@@ -149,16 +149,18 @@ class TreeBroadcast:
     """The /tf and /tf_static messages of one tree, with ``prefix`` on every frame id.
 
     Moving frames are those a variable drives (revolute, continuous, prismatic, mimic); fixed frames go to
-    /tf_static; floating and planar joints (``tree.skipped``) are on neither, as in robot_state_publisher.
+    /tf_static; floating and planar joints (``tree.skipped``) are on neither, as in robot_state_publisher, nor
+    are the frames of the joints in ``exclude`` (another node publishes them).
     """
 
     _CACHE = 64  # distinct sets of joints per JointState kept as ready messages (a robot has a few publishers)
 
-    def __init__(self, tree: TreeModel, prefix: str) -> None:
+    def __init__(self, tree: TreeModel, prefix: str, exclude: frozenset[str] = frozenset()) -> None:
         self.tree = tree
         frames, parent = tree.frames, tree.parent
-        self._moving = np.flatnonzero(tree.variable_of >= 0)
-        self._fixed = np.flatnonzero(tree.fixed_frames)
+        ours = np.array([j not in exclude for j in tree.joint_names], dtype=bool)
+        self._moving = np.flatnonzero((tree.variable_of >= 0) & ours)
+        self._fixed = np.flatnonzero(tree.fixed_frames & ours)
         self._tf = {int(i): _transform(prefix + frames[parent[i]], prefix + frames[i]) for i in self._moving}
         self._static = [_transform(prefix + frames[parent[i]], prefix + frames[i]) for i in self._fixed]
         self._by_variable = [self._moving[tree.variable_of[self._moving] == v] for v in range(len(tree.variables))]
@@ -189,6 +191,11 @@ class TreeBroadcast:
             template = TFMessage(transforms=[self._tf[int(i)] for i in sel])
             hit = self._messages[variables] = (sel, SerializedPoses(template))
         sel, serialized = hit
+        # Joints outside ``variables`` may never have been heard of (NaN, split sources): no frame sent here
+        # depends on them, so any finite value does.
+        known = np.zeros(len(q), dtype=bool)
+        known[list(variables)] = True
+        q = np.where(known, q, 0.0)
         xyz, quat = local_poses(self.tree, q)  # straight from the joints: no matrix -> quaternion step
         return serialized, xyz[sel], quat[sel]
 

@@ -66,8 +66,9 @@ def _warm(tree: TreeModel | None, chain: RobotModel | None) -> None:
 
 
 def build_robot(urdf: str, model_path: str, base: str, tip: str, prefix: str, max_bytes: int,
-                republish: bool) -> Robot | None:
-    """The robot from the first source given (URDF text, then ``model_path``), or None when there is none."""
+                republish: bool, exclude: frozenset[str] = frozenset()) -> Robot | None:
+    """The robot from the first source given (URDF text, then ``model_path``), or None when there is none;
+    the transforms of the joints in ``exclude`` are not broadcast."""
     if not urdf and model_path.lower().endswith((".urdf", ".xml")):
         urdf = read_urdf_text(model_path)
     if urdf:
@@ -88,7 +89,7 @@ def build_robot(urdf: str, model_path: str, base: str, tip: str, prefix: str, ma
         tree=tree, chain=chain, names=names, index=index, urdf=urdf if republish else "", note=note,
         chain_asked=bool(base or tip),
         chain_index=None if chain is None else np.array([index[n] for n in chain.joint_names], dtype=np.intp),
-        broadcast=None if tree is None else TreeBroadcast(tree, prefix),
+        broadcast=None if tree is None else TreeBroadcast(tree, prefix, exclude),
         links=None if chain is None else chain_links(chain.base_frame, chain.frame_names, prefix),
         ee=None if chain is None else ee_pose(chain.base_frame, prefix),
     )
