@@ -20,7 +20,10 @@ file is not named ``bench_*`` so that ``make bench`` runs it once, there); run a
    coverage: frames inside its 99 % χ² ellipsoid, with the Clopper–Pearson 95 % interval and the binomial
    probability of seeing that few inside if the true rate were 99 % (below 0.05: distinguishable from 99 %).
    **Scan to scan** (:func:`scan_pair_errors`): rendered frame k+1 onto frame k, the first 40 such pairs, with
-   the truth between the two cameras; ours one way and both ways against the same peers.
+   the truth between the two cameras; ours one way and both ways against the same peers, and ours GICP
+   (``method="gicp"``, rbot_registration.gicp: the peers' estimator, 20 neighbours' covariances of its own)
+   against their GICP; with the time per pair of ours GICP and small_gicp's GICP (its source covariances and
+   its registration; the target prepared beforehand for both; 2 threads each), and their ratio.
 2. **Cycle.** kinect_seq_0/1/2 at full resolution, point-to-plane, 5 cm correspondences, from identity:
    ``T_0←2 · T_2←1 · T_1←0`` against the identity, and forward/backward ``T_1←0 · T_0←1``, in degrees and mm,
    for each of ours, ours with correspondences both ways (``bidirectional=True``, rbot_registration.both_ways:
@@ -38,6 +41,7 @@ import argparse
 import json
 import os
 import pathlib
+import time
 from dataclasses import replace
 
 os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp tbb workqueue")
@@ -70,6 +74,7 @@ OURS = {"ours point-to-plane": {}, "ours point-to-plane kinect_v1": {"noise_mode
         "ours point-to-plane kinect_v1 huber": {"noise_model": "kinect_v1", "kernel": "huber"}}
 # scan-to-scan only (a whole model's unseen side would be pulled onto the view's edges): the cycle table
 OURS_SCANS = {**OURS, "ours point-to-plane both ways": {"bidirectional": True}}
+GICP = IcpSettings(method="gicp", max_iterations=ITERATIONS, normal_k=20)  # the peers' 20 neighbours
 
 
 def _start(T: np.ndarray) -> np.ndarray:
@@ -136,10 +141,10 @@ class _Peers:
 
     def small_gicp(self, source, init, kind="GICP"):
         src = small_gicp.PointCloud(source)
-        small_gicp.estimate_normals_covariances(src, num_neighbors=20)
+        small_gicp.estimate_normals_covariances(src, num_neighbors=20, num_threads=2)
         res = small_gicp.align(self.sg_target, src, self.sg_tree, init_T_target_source=init, registration_type=kind,
                                max_correspondence_distance=self.gate, max_iterations=ITERATIONS,
-                               rotation_epsilon=1e-7, translation_epsilon=1e-7)
+                               rotation_epsilon=1e-7, translation_epsilon=1e-7, num_threads=2)
         return res.T_target_source
 
 
@@ -218,27 +223,42 @@ def scan_pair_errors(frames) -> dict:
     targets = [prepare_target(f, n, settings["ours point-to-plane"]) for (f, _), n in zip(frames, normals)]
     gate = derived_max_correspondence_distance(targets[0].points, targets[0].points, targets[0].tree)
     settings = {name: replace(st, max_correspondence_distance=gate) for name, st in settings.items()}
-    errors = {name: [] for name in (*OURS_SCANS, "Open3D point-to-plane", "Open3D GICP", "small_gicp PLANE_ICP",
+    settings["ours GICP"] = replace(GICP, max_correspondence_distance=gate)
+    gicp_targets = [prepare_target(f, settings=GICP) for f, _ in frames]  # its own 20 neighbours' normals
+    errors = {name: [] for name in (*settings, "Open3D point-to-plane", "Open3D GICP", "small_gicp PLANE_ICP",
                                     "small_gicp GICP")}
+    seconds = {"ours GICP": [], "small_gicp GICP": []}
     for k in range(len(frames) - 1):
         peers = _Peers(np.array(targets[k].points), np.array(targets[k].normals), gate)  # writable copies
         T_true = np.linalg.inv(frames[k][1]) @ frames[k + 1][1]
         init, source = _start(T_true), frames[k + 1][0]
         for name in errors:
+            t0 = time.perf_counter()
             if name in settings:
                 src = targets[k + 1] if settings[name].bidirectional else source
-                T = icp(src, targets[k], settings[name], init).T_target_source
+                tgt = gicp_targets[k] if settings[name].method == "gicp" else targets[k]
+                T = icp(src, tgt, settings[name], init).T_target_source
             elif name.startswith("Open3D"):
                 T = peers.open3d(source, init, gicp=name.endswith("GICP"))
             else:
                 T = peers.small_gicp(source, init, name.split()[1])
+            if name in seconds:
+                seconds[name].append(time.perf_counter() - t0)
             errors[name].append(angle_mm(np.asarray(T) @ np.linalg.inv(T_true)))
     print(f"\nscan-to-scan truth errors, rendered frame k+1 onto frame k: {len(frames) - 1} pairs, start 3°/3 cm off, "
           f"correspondences {gate * 1e3:.1f} mm")
     for name, e in errors.items():
         print(f"  {name:<30} {_percentiles(e)}")
     figures = {name: np.percentile(np.asarray(e), [50, 95], axis=0) for name, e in errors.items()}
-    _verdicts(figures, tuple(OURS_SCANS), ("p50 deg", "p50 mm", "p95 deg", "p95 mm"))
+    _verdicts(figures, tuple(settings), ("p50 deg", "p50 mm", "p95 deg", "p95 mm"))
+    gicp_peers = {k: v for k, v in figures.items() if k.endswith("GICP") and k != "ours GICP"}
+    _verdicts({"ours GICP": figures["ours GICP"], **gicp_peers}, ("ours GICP",),
+              ("GICP vs GICP: p50 deg", "p50 mm", "p95 deg", "p95 mm"))
+    ours_s, sg_s = (np.asarray(seconds[n]) for n in ("ours GICP", "small_gicp GICP"))
+    print(f"  time per pair (2 threads each), ours GICP p50 {np.median(ours_s) * 1e3:.2f} ms, total "
+          f"{ours_s.sum() * 1e3:.1f} ms; small_gicp GICP p50 {np.median(sg_s) * 1e3:.2f} ms, total "
+          f"{sg_s.sum() * 1e3:.1f} ms; ratio of totals {ours_s.sum() / sg_s.sum():.2f} "
+          f"({'met' if ours_s.sum() <= sg_s.sum() else 'NOT met'}: <= 1); load {os.getloadavg()[0]:.2f}")
     return figures
 
 

@@ -99,6 +99,8 @@ def test_numpy_twins_give_the_compiled_answer(monkeypatch):
     compiled = icp(src, target, settings, init)
     monkeypatch.setattr(_gicp_kernels, "gicp_terms", None)
     monkeypatch.setattr(_gicp_kernels, "gicp_system", None)
+    monkeypatch.setattr(_gicp_kernels, "gicp_terms_serial", None)
+    monkeypatch.setattr(_gicp_kernels, "gicp_system_serial", None)
     twin = icp(src, target, settings, init)
     np.testing.assert_allclose(twin.T_target_source, compiled.T_target_source, atol=1e-10)
     np.testing.assert_allclose(twin.covariance, compiled.covariance, rtol=1e-6, atol=1e-18)

@@ -1,7 +1,9 @@
 """The compiled loops of GICP (:mod:`rbot_registration.gicp`), behind :mod:`._kernels`' one ``import numba`` guard.
 
-As there, each ``<name>_loop`` is plain Python over arrays, published compiled as ``<name>`` (None without numba,
-then :mod:`.gicp` runs its numpy twins, which ``tests/registration/test_gicp.py`` holds to these).
+As there, each ``<name>_loop`` is plain Python over arrays, published compiled as ``<name>`` (parallel) and
+``<name>_serial`` (None without numba, then :mod:`.gicp` runs its numpy twins, which
+``tests/registration/test_gicp.py`` holds to these); :mod:`.gicp` takes the serial one below
+:data:`PARALLEL_FROM` matches.
 
 The symmetric 3x3 information matrices ``M = C⁻¹`` are stored as rows of 6: ``[m00, m01, m02, m11, m12, m22]``.
 """
@@ -13,7 +15,10 @@ import numpy as np
 
 from ._kernels import numba, prange
 
-__all__ = ["gicp_terms", "gicp_system"]
+__all__ = ["gicp_terms", "gicp_system", "gicp_terms_serial", "gicp_system_serial"]
+
+PARALLEL_FROM = 50_000  # matches; below, one thread finishes before a parallel region's start-up and barrier pay
+# (on a loaded 2-core machine a barrier can wait a whole scheduler slice)
 
 
 def gicp_terms_loop(P, R, src_normals, sel, feature, stacked, eps, e, M, r2):
@@ -110,9 +115,11 @@ def gicp_system_loop(P, sel, e, M, w, c, chunks, scores):
     return H, g
 
 
-def _compiled(loop):
-    return numba.njit(cache=True, nogil=True, parallel=True)(loop) if numba is not None else None
+def _compiled(loop, parallel=True):
+    return numba.njit(cache=True, nogil=True, parallel=parallel)(loop) if numba is not None else None
 
 
 gicp_terms = _compiled(gicp_terms_loop)
 gicp_system = _compiled(gicp_system_loop)
+gicp_terms_serial = _compiled(gicp_terms_loop, parallel=False)  # prange runs as range
+gicp_system_serial = _compiled(gicp_system_loop, parallel=False)

@@ -106,7 +106,9 @@ def _system(P, m: GicpMatches, w, c, want_scores: bool):
     if _gicp_kernels.gicp_system is None:
         return system_numpy(P, m.sel, m.e, m.M, w, c, want_scores)
     scores = np.empty((m.sel.size, 6)) if want_scores else _NO_SCORES
-    H, g = _gicp_kernels.gicp_system(P, m.sel, m.e, m.M, _NO_WEIGHTS if w is None else w, c, _CHUNKS, scores)
+    parallel = m.sel.size >= _gicp_kernels.PARALLEL_FROM
+    system = _gicp_kernels.gicp_system if parallel else _gicp_kernels.gicp_system_serial
+    H, g = system(P, m.sel, m.e, m.M, _NO_WEIGHTS if w is None else w, c, _CHUNKS if parallel else 1, scores)
     return H, g, (scores if want_scores else None)
 
 
@@ -138,7 +140,9 @@ class GicpMatcher:
             e, M, r2 = terms_numpy(P, R, self.src_normals, sel, feature, self.tgt.stacked, EPSILON)
         else:
             e, M, r2 = np.empty((sel.size, 3)), np.empty((sel.size, 6)), np.empty(sel.size)
-            _gicp_kernels.gicp_terms(P, R, self.src_normals, sel, feature, self.tgt.stacked, EPSILON, e, M, r2)
+            parallel = sel.size >= _gicp_kernels.PARALLEL_FROM
+            terms = _gicp_kernels.gicp_terms if parallel else _gicp_kernels.gicp_terms_serial
+            terms(P, R, self.src_normals, sel, feature, self.tgt.stacked, EPSILON, e, M, r2)
         m = GicpMatches(sel, feature, d2, e, M, np.sqrt(r2))
         m = _weigh(_trim(m, st), st)
         if m.sel.size < 6:

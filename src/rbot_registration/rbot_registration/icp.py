@@ -76,7 +76,8 @@ class IcpResult:
         T_target_source: (4, 4) float64, maps source points into the target frame.
         converged: a stopping test (tolerance or transform_epsilon) was met before ``max_iterations``.
         iterations: number of updates made.
-        stop_reason: ``"tolerance"``, ``"transform_epsilon"`` or ``"max_iterations"``.
+        stop_reason: ``"tolerance"``, ``"transform_epsilon"``, ``"cycle"`` (GICP: the error came back to a value
+            of the last 10 iterations, so the matches cycle; :func:`_revisited`) or ``"max_iterations"``.
         fitness: matched (non-zero weight) source points / source points used (after dropping non-finite
             points and voxel downsampling); with ``bidirectional``, matches both ways / points of both clouds.
         inlier_rmse: RMS point-to-point distance of the matches at the solution, metres.
@@ -200,6 +201,13 @@ def _likely_last(history: list[IcpIteration], mse0: float, delta: float, it: int
     return False
 
 
+def _revisited(history: list[IcpIteration], span: int = 10) -> bool:
+    """Has the error come back to a value of the last ``span`` iterations (to 1e-10)? Then the matches cycle
+    through a few sets whose minima differ by rounding-level steps, and more iterations only repeat them."""
+    last = history[-1].mse
+    return any(abs(h.mse - last) <= 1e-10 * abs(last) for h in history[-span - 1:-1])
+
+
 def _both_ways(source, src: np.ndarray, tgt: Target, settings: IcpSettings) -> BothWays | None:
     """The matcher of ``settings.bidirectional`` (None without it): both clouds with normals."""
     if not settings.bidirectional:
@@ -264,6 +272,8 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
             stop_reason = "transform_epsilon"
         elif abs(mse - m.mse) < settings.tolerance:
             stop_reason = "tolerance"
+        elif gicp is not None and _revisited(history):
+            stop_reason = "cycle"
         if stop_reason != "max_iterations":
             break
     if both is not None:  # the matches' points are both ways' (pT), and fitness counts both clouds

@@ -58,6 +58,12 @@ def warm_up() -> dict[str, int]:
             settings = IcpSettings(method=method, max_correspondence_distance=0.05, max_iterations=30,
                                    voxel_size=voxel)
             icp(source, prepare_target(target, settings=settings), settings)
+    saved, _gicp_kernels.PARALLEL_FROM = _gicp_kernels.PARALLEL_FROM, 0  # GICP's parallel loops too
+    try:
+        settings = IcpSettings(method="gicp", max_correspondence_distance=0.05, max_iterations=5)
+        icp(source, prepare_target(target, settings=settings), settings)
+    finally:
+        _gicp_kernels.PARALLEL_FROM = saved
     estimate_normals(target, k=10, radius=0.02)
     voxel_downsample(target, 0.01, return_inverse=True)
     tree = KdTree(target)
