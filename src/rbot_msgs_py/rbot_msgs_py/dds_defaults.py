@@ -3,7 +3,9 @@
 Launch files and ``rbot-bringup`` use the shipped profile (``config/fastdds_rbot.xml``: UDPv4 only, with socket
 buffers for 5 MB clouds; it avoids the shared-memory wedge after a peer's SIGKILL, eProsima/Fast-DDS#5469) unless
 the user has chosen their own DDS setup: any of :data:`USER_CHOICES` set in the environment, even to an empty
-string, keeps the user's environment untouched.
+string, keeps the user's environment untouched. One limit is rmw_fastrtps's, not ours: with
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` it replaces every participant's transports by shared memory + UDP,
+whatever the profile says (docs/dds.md); Jazzy's default range (SUBNET) keeps the profile's.
 
     *shipped_dds_actions(),        # first item of a launch file's LaunchDescription
     apply_shipped_dds()            # in a process, before rclpy.init()
@@ -36,7 +38,7 @@ def shipped_profile() -> pathlib.Path:
             path = pathlib.Path(get_package_share_directory("rbot_msgs_py")) / "config" / PROFILE_FILE
             if path.is_file():
                 return path
-        except PackageNotFoundError:
+        except (PackageNotFoundError, OSError):  # OSError: no AMENT_PREFIX_PATH (an unsourced shell)
             pass
     except ImportError:
         pass
