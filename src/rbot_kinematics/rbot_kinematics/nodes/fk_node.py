@@ -55,13 +55,14 @@ from rclpy.exceptions import NameValidationException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from tf2_msgs.msg import TFMessage
 
 from rbot_kinematics.errors import KinematicsError
 from rbot_kinematics.model import RobotModel
-from rbot_kinematics.nodes.fk_outputs import jacobian_msg
+from rbot_kinematics.nodes.fk_outputs import DescriptionRefused, jacobian_msg
 from rbot_kinematics.nodes.fk_params import MODEL_KEYS, declare_parameters
 from rbot_kinematics.nodes.fk_robot import Robot, build_robot
 from rbot_kinematics.nodes.fk_sources import (
@@ -90,6 +91,8 @@ __all__ = ["FkNode", "main"]
 #: tf2_ros's StaticBroadcasterQoS: one latched message holds every fixed transform.
 TF_STATIC_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Serialized std_msgs/String: a 4-byte CDR encapsulation header, a uint32 length, the text and its NUL.
+CDR_STRING_OVERHEAD = 9
 LISTENERS_PERIOD_NS = 20_000_000  # an output's subscribers are counted at most every 20 ms
 
 
@@ -153,7 +156,10 @@ class FkNode(Node):
                                                    name=f"fk_node {t}") for t, q in zip(topics, profiles)]
         except (ValueError, TypeError, NameValidationException) as exc:  # a bad topic name
             raise NodeConfigError(f"fk_node's source_list {list(topics)}: {exc}") from None
-        self._sub_desc = self.create_subscription(String, "robot_description", self._on_description, LATCHED_QOS)
+        # Raw: the serialized size is checked before a Python string is made of it (issue 22: a hostile 10 MB
+        # description cost one more copy of itself, as a str, before its length could be looked at).
+        self._sub_desc = self.create_subscription(String, "robot_description", self._on_description, LATCHED_QOS,
+                                                  raw=True)
         if self._robot is None:
             self.get_logger().info("no robot_description or model_path parameter: waiting for the "
                                    "latched robot_description topic")
@@ -263,9 +269,20 @@ class FkNode(Node):
             log.info(robot.note)
 
     # ------------------------------------------------------------------------------------------- callbacks
-    def _on_description(self, msg: String) -> None:
-        """The latched robot_description topic (used while both model parameters are empty)."""
+    def _on_description(self, raw: bytes) -> None:
+        """The latched robot_description topic, serialized (used while both model parameters are empty)."""
         if self._params.value("robot_description") or self._params.value("model_path"):
+            return
+        limit = self._params.value("max_description_bytes")
+        if len(raw) - CDR_STRING_OVERHEAD > limit:
+            self._diag.reject("robot_description", DescriptionRefused(
+                f"robot_description has {len(raw) - CDR_STRING_OVERHEAD} bytes, more than max_description_bytes = "
+                f"{limit}; refused before it was read"))
+            return
+        try:
+            msg = deserialize_message(raw, String)
+        except Exception as exc:  # rclpy raises a bare RuntimeError-like error for malformed CDR
+            self._diag.reject("robot_description", f"cannot deserialize it: {exc}")
             return
         if msg.data == self._topic_urdf:
             return  # the same description again (e.g. a replayed bag): keep the merged joint state
