@@ -10,10 +10,13 @@ from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import FindPackageShare
 
+from rbot_msgs_py.dds_defaults import shipped_dds_actions
+
 
 def generate_launch_description() -> LaunchDescription:
     arg = LaunchConfiguration
     return LaunchDescription([
+        *shipped_dds_actions(),  # rbot's Fast DDS profile unless you chose yours (docs/dds.md)
         DeclareLaunchArgument("params_file", description="icp_node's ROS 2 params file",
                               default_value=PathJoinSubstitution([FindPackageShare("rbot_registration"), "config",
                                                                   "icp_node.yaml"])),
@@ -25,6 +28,7 @@ def generate_launch_description() -> LaunchDescription:
                               description="true: publish scan frame (or base_frame) -> model, the inverse"),
         DeclareLaunchArgument("base_frame", default_value="", description="give the pose of this frame instead"),
         Node(package="rbot_registration", executable="icp_node", name="icp_node", output="screen",
+             respawn=True, respawn_delay=1.0,  # a crashed node comes back (tests/reliability)
              parameters=[arg("params_file"), {
                  "model_path": ParameterValue(arg("model_path"), value_type=str),
                  "publish_tf": ParameterValue(arg("publish_tf"), value_type=bool),
