@@ -99,6 +99,22 @@ test_wheels() {
   echo "$want" >"$stamp"
 }
 
+# The real ros2 CLI, launch, launch_testing and tf2_ros, for the tests only (a test peer: nothing users run, and no
+# `make demo` step, needs them). A ROS host has them in /opt/ros/jazzy; here they come from ../shared when it is
+# beside the clone; without either, the tests that need them skip and say why (tests/_ros_tools.py).
+ROS_TOOLS=../shared/ros2-jazzy-python
+ros_tools() {
+  if [ -f "$ROS_JAZZY/setup.bash" ]; then
+    log "ROS 2 tools: the system's, from $ROS_JAZZY"
+  elif [ -x "$ROS_TOOLS/install.sh" ]; then
+    "$PY" -c "import launch_ros, ros2cli, launch_testing, tf2_ros" 2>/dev/null \
+      || log "installing the ROS 2 tools (ros2 CLI, launch, launch_testing, tf2_ros) from $ROS_TOOLS (about 1.5 min)"
+    bash "$ROS_TOOLS/install.sh" "$VENV" || { log "ERROR: $ROS_TOOLS/install.sh failed"; exit 1; }
+  else
+    log "no $ROS_JAZZY and no $ROS_TOOLS: the tests that need ros2, launch, launch_testing or tf2_ros will skip"
+  fi
+}
+
 case "$MODE" in
   runtime|test) ;;
   *) echo "usage: $0 [runtime|test]" >&2; exit 2 ;;
@@ -117,4 +133,5 @@ workspace
 # --- test: what `make test` adds ---------------------------------------------------------------------------------
 debian_libs
 test_wheels
+ros_tools
 log "ready (runtime and tests)"

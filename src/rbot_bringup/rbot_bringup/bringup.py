@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import faulthandler
 import pathlib
+import signal
 import sys
 from typing import TYPE_CHECKING
 
@@ -87,6 +88,14 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # Ctrl-C while rclpy and the nodes are imported, before run_node handles it
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # launch's own SIGINT follows a terminal's
+        return 0
+
+
+def _main(argv: list[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     ros_args: list[str] = []
     if "--ros-args" in argv:

@@ -19,6 +19,7 @@ import ast
 import importlib
 import importlib.util
 import os
+import signal
 import sys
 from typing import Sequence
 
@@ -41,7 +42,13 @@ class NodeEntry:
         if wants_help(args):
             print_help(module_docstring(self.module))
             return 0
-        return getattr(importlib.import_module(self.module), self.function)(args)
+        try:
+            return getattr(importlib.import_module(self.module), self.function)(args)
+        except KeyboardInterrupt:
+            # Ctrl-C before the node's own main() handles it (while rclpy, numpy or a core is imported): a clean
+            # stop as later, with no traceback, and deaf to the second SIGINT ros2 launch sends after a terminal's.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            return 0
 
     def __repr__(self) -> str:
         return f"NodeEntry({self.module!r}, {self.function!r})"

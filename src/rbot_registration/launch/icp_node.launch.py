@@ -1,7 +1,8 @@
 """icp_node alone: ICP of every depth scan against a model (README, icp_node's table).
 
     ros2 launch rbot_registration icp_node.launch.py model_path:=/path/to/model.pcd [scan_topic:=/camera/points]
-        [publish_tf:=true] [invert_tf:=true] [base_frame:=base_link] [params_file:=my_icp.yaml]
+        [model_topic:=/camera/depth/model_points] [publish_tf:=true] [invert_tf:=true] [base_frame:=base_link]
+        [params_file:=my_icp.yaml]
 """
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
@@ -23,6 +24,8 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("model_path", default_value="",
                               description="model .pcd/.ply cloud or .stl/.ply/.obj mesh; empty: the latched ~/model"),
         DeclareLaunchArgument("scan_topic", default_value="/camera/depth/points", description="PointCloud2 scans in"),
+        DeclareLaunchArgument("model_topic", default_value="/camera/depth/model_points",
+                              description="latched model PointCloud2 in, used while model_path is empty"),
         DeclareLaunchArgument("publish_tf", default_value="false", description="broadcast the result on /tf"),
         DeclareLaunchArgument("invert_tf", default_value="false",
                               description="true: publish scan frame (or base_frame) -> model, the inverse"),
@@ -35,5 +38,5 @@ def generate_launch_description() -> LaunchDescription:
                  "invert_tf": ParameterValue(arg("invert_tf"), value_type=bool),
                  "base_frame": ParameterValue(arg("base_frame"), value_type=str),
              }],
-             remappings=[("~/scan", arg("scan_topic"))]),
+             remappings=[("~/scan", arg("scan_topic")), ("~/model", arg("model_topic"))]),
     ])

@@ -116,6 +116,10 @@ class CalibrationSimNode(Node):
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps(self.truth, indent=1))
 
+    def destroy_node(self) -> None:
+        self.write_truth()  # on every exit, Ctrl-C included, as rbot-sim does: the stations visited so far
+        super().destroy_node()
+
 
 def main(args=None) -> int:
     return run_node(CalibrationSimNode, args)

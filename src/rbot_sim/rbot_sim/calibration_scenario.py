@@ -104,7 +104,9 @@ def make_scenario(seed: int = 7, stations: int = 16, move_s: float = 0.5, dwell_
                                                                                    rng.normal(0, 0.02, 3))
     T_flange_marker = _transform(rng.normal(0, 0.4, 3), [0.01, -0.02, 0.06] + rng.normal(0, 0.01, 3))
     marker = np.array([[0.0, 0.0, 0.0], [0.10, 0.0, 0.0], [0.0, 0.12, 0.0], [0.06, 0.05, 0.03]])
-    bad_stations = tuple(int(k) for k in rng.choice(np.arange(2, stations), size=bad, replace=False))
+    # Stations 0 and 1 are never bad; with fewer than bad + 2 stations, every later one is (stations:=3 is allowed).
+    bad_stations = tuple(int(k) for k in rng.choice(np.arange(2, stations), size=min(bad, stations - 2),
+                                                    replace=False))
     return CalibrationScenario(
         joint_names=_UR5E.joint_names, stations=_stations(rng, stations), move_s=move_s, dwell_s=dwell_s,
         T_base_tracker=T_base_tracker, T_flange_marker=T_flange_marker, marker_fiducials=marker, fle=fle,
