@@ -56,7 +56,8 @@ def sourced(command: str) -> list[str]:
     """argv of a bash that sources ROS (where installed) and our workspace, then runs ``command``."""
     setup = (f"source {shlex.quote(str(ROS_SETUP))}; " if ROS_SETUP.is_file() else "")
     setup += f"source {shlex.quote(str(WORKSPACE_SETUP))}"
-    return ["bash", "-c", f"set +u; {setup}; exec {command}"]
+    venv_bin = shlex.quote(str(pathlib.Path(sys.executable).parent))
+    return ["bash", "-c", f"set +u; export PATH={venv_bin}:\"$PATH\"; {setup}; exec {command}"]
 
 
 class Launch:
@@ -67,7 +68,8 @@ class Launch:
     """
 
     def __init__(self, *args: str, log: pathlib.Path, command: str = "ros2 launch") -> None:
-        self.argv = sourced(f"{command} {shlex.join(args)}")
+        """``command ARGS...`` (``args`` quoted for the shell; none: ``command`` is the whole command line)."""
+        self.argv = sourced(f"{command} {shlex.join(args)}" if args else command)
         self.log_path = log
         self.proc: subprocess.Popen | None = None
 
