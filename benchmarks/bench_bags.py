@@ -36,7 +36,8 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
 from rbot_bag.storage import StreamingWriter, open_bag  # noqa: E402
-from rbot_bag.testing import NodeProcess, bag_cli  # noqa: E402
+from rbot_testing.playback import bag_cli  # noqa: E402
+from rbot_testing.processes import NodeProcess  # noqa: E402
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 

@@ -55,7 +55,6 @@ from rclpy.serialization import deserialize_message  # noqa: E402
 from sensor_msgs.msg import JointState, PointCloud2  # noqa: E402
 from tf2_msgs.msg import TFMessage  # noqa: E402
 
-from rbot_bag.testing import NodeProcess  # noqa: E402
 from rbot_kinematics.model import data_path  # noqa: E402
 from rbot_msgs_py.data import data_dir  # noqa: E402
 from rbot_msgs_py.files import read_pcd, structured_to_xyz  # noqa: E402
@@ -63,6 +62,7 @@ from rbot_msgs_py.own_thread import OwnThreadSubscription  # noqa: E402
 from rbot_msgs_py.pointcloud2 import create_cloud_xyz  # noqa: E402
 from rbot_msgs_py.time import ns_to_time  # noqa: E402
 from rbot_sim import ground_truth as gt  # noqa: E402
+from rbot_testing.processes import NodeProcess  # noqa: E402
 
 # The peer: a bare rclpy relay (no maths), spun by rclpy.spin as most Python nodes are. With "tf" as its argument
 # it also sends what fk_node sends on /tf (one TFMessage per JointState, here of one transform with the

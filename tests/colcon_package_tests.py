@@ -27,6 +27,7 @@ OWNERS: dict[str, list[str]] = {
     "rbot_bag": ["bags/**/test_*.py"],
     "rbot_calibration": ["calibration/**/test_*.py"],
     "rbot_sim": ["sim/**/test_*.py"],
+    "rbot_testing": ["testkit/**/test_*.py"],
 }
 
 

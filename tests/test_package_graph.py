@@ -70,6 +70,8 @@ ALLOWED = {
     "rbot_sim": {"rbot_msgs_py", "rbot_msgs_py:files", "rbot_kinematics:core", "rbot_geometry"},
 }
 ALLOWED["rbot_bringup"] = set(ALLOWED)
+#: The test kit, for tests and examples only: no package imports it (rbot_bringup's "everything" was taken before).
+ALLOWED["rbot_testing"] = {"rbot_bag", "rbot_msgs_py", "rbot_msgs_py:files", "rbot_geometry"}
 #: ROS Python packages that are not named *_msgs / *_srvs / *_interfaces.
 ROS_MODULES = {"rclpy", "rosidl_runtime_py", "tf2_ros", "tf2_py", "message_filters", "launch", "launch_ros",
                "ament_index_python", "rosbag2_py", "rpyutils"}
@@ -79,6 +81,7 @@ ROSDEP_KEYS = {
     "matplotlib": "python3-matplotlib", "tqdm": "python3-tqdm", "numba": "python3-numba",
     "ruamel": "python3-ruamel.yaml", "trimesh": "python3-trimesh-pip", "plyfile": "python3-plyfile-pip",
     "rosbags": "python3-rosbags-pip",
+    "pytest": "python3-pytest",
 }
 #: Imports that are standard library on a newer Python than the oldest we run on (guarded by a fallback).
 NEWER_STDLIB = {"compression"}  # Python 3.14's compression.zstd; older ones import backports.zstd instead

@@ -17,7 +17,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 INSTALL = REPO / "ros2_ws" / "install"
 PACKAGES = sorted(p.parent.name for p in (REPO / "src").glob("rbot_*/package.xml"))
 # rbot_geometry (the rigid-body maths) and rbot_msgs_py (the conversions) are libraries: they install no executable.
-EXECUTABLE_PACKAGES = [p for p in PACKAGES if p not in ("rbot_geometry", "rbot_msgs_py")]
+EXECUTABLE_PACKAGES = [p for p in PACKAGES if p not in ("rbot_geometry", "rbot_msgs_py", "rbot_testing")]  # libraries
 
 
 def console_scripts(pkg: str) -> list[str]:

@@ -5,7 +5,7 @@
 
 What it does, all over real DDS on this host (own ROS_DOMAIN_ID, localhost discovery):
   1. starts `rbot-bringup` (fk_node, paired_registration_node, icp_node in one process) with a params file
-     written to OUT/demo_params.yaml, remapping the nodes' inputs to the bags' topics;
+     written to OUT/demo_params.yaml; its nodes listen on the conventional names the bags were recorded on;
   2. replays tests/fixtures/bags/tracker, depth and arm with `rbot-bag play`, collecting the nodes' outputs (the
      arm bag's latched robot_description first, and its JointStates once fk_node has built the robot from it);
   3. prints a short report against the ground truth rbot-sim wrote beside each bag: the tracker<->model
@@ -50,12 +50,13 @@ from geometry_msgs.msg import PoseStamped, TransformStamped  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
-from rbot_bag.testing import NodeProcess, play_and_collect  # noqa: E402
 from rbot_kinematics.poe import fk_all  # noqa: E402
 from rbot_kinematics.urdf import model_from_urdf_string  # noqa: E402
 from rbot_msgs_py.data import DataFileNotFoundError, data_file  # noqa: E402
 from rbot_msgs_py.geometry import pose_to_matrix, transform_to_matrix  # noqa: E402
 from rbot_msgs_py.time import time_to_ns  # noqa: E402
+from rbot_testing.playback import play_and_collect  # noqa: E402
+from rbot_testing.processes import NodeProcess  # noqa: E402
 
 PARAMS = """\
 # Written by tools/demo.py: the demo's rbot-bringup parameters (standard ROS 2 params file).
@@ -79,9 +80,6 @@ icp_node:
     max_iterations: 30
     tracking: true
 """
-REMAPS = ["-r", "paired_registration_node:~/measured:=/tracker/fiducials",
-          "-r", "paired_registration_node:~/model:=/tracker/model_fiducials",
-          "-r", "icp_node:~/scan:=/camera/depth/points"]
 # How long a node may take to get ready. Not a timing target: on a cold numba cache (a kernel's source newer than
 # its cache, or no cache) the first model compiles its loops, which takes seconds on a quiet machine and can take
 # minutes on a loaded one; the demo waits for the node to say it is ready rather than guessing.
@@ -309,7 +307,8 @@ def main(argv: list[str] | None = None) -> int:
     sigma = truths["tracker"]["tracker"]["noise_sigma_per_axis_m"]
     params = args.out / "demo_params.yaml"
     params.write_text(PARAMS.format(fle=math.sqrt(3) * sigma, model=model_path))
-    argv_bringup = [sys.executable, "-m", "rbot_bringup.bringup", str(params), "--ros-args", *REMAPS]
+    # No remaps: rbot-bringup wires its nodes to the bags' (conventional) topic names itself.
+    argv_bringup = [sys.executable, "-m", "rbot_bringup.bringup", str(params)]
     print(f"rbot demo: rbot-bringup {params.relative_to(REPO) if params.is_relative_to(REPO) else params} "
           f"(ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']})")
     suite = NodeProcess(argv_bringup, name="rbot-bringup").start()

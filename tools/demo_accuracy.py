@@ -22,7 +22,6 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from rbot_bag.testing import NodeProcess, play_and_collect
 from rbot_msgs_py.data import data_file
 from rbot_msgs_py.files import read_points, structured_to_xyz, write_pcd
 from rbot_msgs_py.time import time_to_ns
@@ -30,6 +29,8 @@ from rbot_registration.accuracy import chi2_bound, cycle_error, forward_backward
 from rbot_registration.icp import IcpSettings, icp, prepare_target
 from rbot_registration.normals import estimate_normals
 from rbot_sim.scene import sample_model
+from rbot_testing.playback import play_and_collect
+from rbot_testing.processes import NodeProcess
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 BAGS = REPO / "tests" / "fixtures" / "bags"

@@ -17,10 +17,12 @@ import time
 import numpy as np
 import yaml
 
-from rbot_bag.testing import NodeProcess, bag_cli, call_trigger
 from rbot_calibration import calibrate
 from rbot_calibration.bag_samples import samples_from_bag
 from rbot_geometry import se3
+from rbot_testing.playback import bag_cli
+from rbot_testing.processes import NodeProcess
+from rbot_testing.services import call_trigger
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 BAG = REPO / "tests" / "fixtures" / "bags" / "calibration"

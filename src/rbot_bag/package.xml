@@ -3,7 +3,7 @@
 <package format="3">
   <name>rbot_bag</name>
   <version>0.1.0</version>
-  <description>rbot-bag: record, play, inspect and reindex rosbag2 (mcap) bags, with test helpers to replay them into nodes.</description>
+  <description>rbot-bag: record, play, inspect and reindex rosbag2 (mcap) bags (tests replay them with rbot_testing).</description>
   <maintainer email="rbot@example.com">rbot maintainers</maintainer>
   <license>Apache-2.0</license>
 

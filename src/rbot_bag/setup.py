@@ -19,7 +19,7 @@ setup(
     zip_safe=True,
     maintainer="rbot maintainers",
     maintainer_email="rbot@example.com",
-    description="rbot-bag: record, play, inspect and reindex rosbag2 (mcap) bags; helpers to replay them into nodes.",
+    description="rbot-bag: record, play, inspect, convert and reindex rosbag2 (mcap, db3) bags.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

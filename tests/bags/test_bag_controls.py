@@ -19,7 +19,8 @@ from sensor_msgs.msg import JointState, PointCloud2, PointField
 from std_msgs.msg import String
 
 from rbot_bag.storage import StreamingWriter, qos_to_rosbags
-from rbot_bag.testing import NodeProcess, bag_cli
+from rbot_testing.playback import bag_cli
+from rbot_testing.processes import NodeProcess
 
 pytestmark = pytest.mark.live
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)

@@ -21,7 +21,8 @@ from std_msgs.msg import String
 from rbot_bag.convert import reindex
 from rbot_bag.info import bag_info, format_info
 from rbot_bag.storage import open_bag
-from rbot_bag.testing import NodeProcess, bag_cli, play_and_collect, running
+from rbot_testing.playback import bag_cli, play_and_collect
+from rbot_testing.processes import NodeProcess, running
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags"
 PUBLISHER = pathlib.Path(__file__).with_name("numbered_publisher.py")

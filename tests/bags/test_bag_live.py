@@ -22,7 +22,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from rbot_bag.storage import StreamingWriter, open_bag
-from rbot_bag.testing import NodeProcess, bag_cli, play_and_collect, play_args, running
+from rbot_testing.playback import bag_cli, play_and_collect, play_args
+from rbot_testing.processes import NodeProcess, running
 
 pytestmark = pytest.mark.live
 

@@ -14,7 +14,8 @@ from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
 from rbot_bag.storage import open_bag
-from rbot_bag.testing import NodeProcess, bag_cli, running
+from rbot_testing.playback import bag_cli
+from rbot_testing.processes import NodeProcess, running
 
 pytestmark = pytest.mark.live
 PUBLISHER = pathlib.Path(__file__).with_name("numbered_publisher.py")

@@ -16,8 +16,10 @@ import numpy as np
 import pytest
 import yaml
 
-from rbot_bag.testing import NodeProcess, bag_cli, call_trigger, running
 from rbot_geometry import se3
+from rbot_testing.playback import bag_cli
+from rbot_testing.processes import NodeProcess, running
+from rbot_testing.services import call_trigger
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags"
 pytestmark = pytest.mark.live

@@ -134,7 +134,7 @@ def test_tfmessage_round_trip_through_another_process():
     from rosbags.typesys import Stores, get_typestore
     from tf2_msgs.msg import TFMessage
 
-    from rbot_bag.testing import NodeProcess
+    from rbot_testing.processes import NodeProcess
 
     sent = TFMessage()
     for i, (parent, child) in enumerate([("world", "base_link"), ("base_link", "tool0")]):

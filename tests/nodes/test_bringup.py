@@ -12,13 +12,13 @@ from node_probe import node_argv, node_running, stamp_ns, start_node, tf_matrix
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState, PointCloud2
 
-from rbot_bag.testing import NodeProcess
 from rbot_kinematics.loader import load_model
 from rbot_kinematics.poe import fk_all
 from rbot_msgs_py.files import read_pcd, structured_to_xyz
 from rbot_msgs_py.geometry import numpy_to_pose_array
 from rbot_msgs_py.node_utils import LATCHED_QOS
 from rbot_msgs_py.pointcloud2 import create_cloud_xyz
+from rbot_testing.processes import NodeProcess
 
 pytestmark = pytest.mark.live
 

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from rbot_bag.testing import NodeProcess
+from rbot_testing.processes import NodeProcess
 
 pytestmark = pytest.mark.live
 

@@ -21,10 +21,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from tf2_msgs.msg import TFMessage
 
-from rbot_bag.testing import play_and_collect
 from rbot_kinematics.poe import ee_twists, fk_all, jacobian_body
 from rbot_kinematics.urdf import model_from_urdf_string
 from rbot_msgs_py.node_utils import LATCHED_QOS, TF_QOS, TF_STATIC_QOS
+from rbot_testing.playback import play_and_collect
 
 pytestmark = pytest.mark.live
 

@@ -20,10 +20,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
-from rbot_bag.testing import NodeProcess
 from rbot_kinematics.model import data_path
 from rbot_kinematics.nodes.fk_outputs import DescriptionRefused, check_description
 from rbot_msgs_py.node_utils import LATCHED_QOS, TF_QOS
+from rbot_testing.processes import NodeProcess
 
 NODE = "fk_node"
 JOINTLESS = '<robot name="lonely"><link name="only_link"/></robot>'

@@ -20,9 +20,9 @@ from rosbags.highlevel import AnyReader
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2, PointField
 
-from rbot_bag.testing import play_and_collect
 from rbot_msgs_py.files import read_pcd, structured_to_xyz
 from rbot_msgs_py.pointcloud2 import cloud_to_xyz, create_cloud_xyz
+from rbot_testing.playback import play_and_collect
 
 pytestmark = [pytest.mark.live, pytest.mark.slow]
 

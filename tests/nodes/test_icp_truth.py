@@ -24,10 +24,10 @@ from node_probe import FIXTURES, Probe, diag_status, diag_values, node_argv, nod
 from rosbags.highlevel import AnyReader
 from scipy.spatial.transform import Rotation
 
-from rbot_bag.testing import play_and_collect
 from rbot_msgs_py.files import write_pcd
 from rbot_registration.accuracy import angle_mm, chi2_bound, mahalanobis2, pose_error, within_sigma
 from rbot_sim.scene import sample_model
+from rbot_testing.playback import play_and_collect
 
 pytestmark = [pytest.mark.live, pytest.mark.slow]
 

@@ -22,10 +22,10 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Float64
 
-from rbot_bag.testing import play_and_collect
 from rbot_msgs_py.geometry import numpy_to_pose_array
 from rbot_msgs_py.node_utils import LATCHED_QOS
 from rbot_msgs_py.pointcloud2 import array_to_cloud, create_cloud_xyz
+from rbot_testing.playback import play_and_collect
 
 pytestmark = pytest.mark.live
 

@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState, PointCloud2
 from strategies import _xyz_cloud
 
-from rbot_bag.testing import NodeProcess
+from rbot_testing.processes import NodeProcess
 
 pytestmark = pytest.mark.live
 

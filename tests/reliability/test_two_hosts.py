@@ -25,7 +25,8 @@ import pytest
 from harness import _pinocchio_fk
 from scipy.spatial.transform import Rotation
 
-from rbot_bag.testing import NodeProcess, bag_cli
+from rbot_testing.playback import bag_cli
+from rbot_testing.processes import NodeProcess
 
 pytestmark = [pytest.mark.live, pytest.mark.slow,
               pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,

@@ -1,5 +1,5 @@
-"""rbot_bag: rbot-bag record, play, info, reindex and convert for rosbag2 bags (mcap, db3), and helpers to replay
-them into nodes."""
+"""rbot_bag: rbot-bag record, play, info, reindex and convert for rosbag2 bags (mcap, db3). Tests replay bags into
+nodes with rbot_testing (the test kit), which builds on this package."""
 
 import pathlib
 
