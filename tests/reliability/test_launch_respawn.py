@@ -32,7 +32,6 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
 from strategies import _xyz_cloud
 
-from rbot_msgs_py.dds_defaults import USER_CHOICES
 from rbot_msgs_py.geometry import numpy_to_pose_array
 from rbot_msgs_py.node_utils import LATCHED_QOS
 from rbot_msgs_py.pointcloud2 import create_cloud_xyz
@@ -52,26 +51,6 @@ LAUNCHED = {
     "icp_node": ("rbot_registration", "icp_node.launch.py", ["model_topic:=/icp_node/model"], "/icp_node/model",
                  "sensor_msgs.msg/PointCloud2", r"model prepared"),
 }
-SESSION_ONLY = (*USER_CHOICES, "ROS_AUTOMATIC_DISCOVERY_RANGE")
-
-
-@pytest.fixture(scope="module")
-def user_shell():
-    """This module's processes get a user's DDS environment: the session's choices removed (restored after)."""
-    saved = {k: os.environ.pop(k) for k in SESSION_ONLY if k in os.environ}
-    yield
-    os.environ.update(saved)
-
-
-@pytest.fixture(scope="module")
-def probe(user_shell):
-    p = Probe("rbot_respawn_probe")
-    try:
-        yield p
-    finally:
-        p.close()
-
-
 @pytest.fixture(scope="module")
 def scene(data_dir):
     return make_scene(data_dir)
@@ -161,8 +140,9 @@ def _floor_seconds(proc: subprocess.Popen, timeout: float = 60.0) -> float:
 
 
 @pytest.mark.parametrize("node", list(LAUNCHED))
-def test_kill_9_under_the_launch_file_respawns_and_answers(probe, scene, tmp_path, node: str) -> None:
+def test_kill_9_under_the_launch_file_respawns_and_answers(user_probe, scene, tmp_path, node: str) -> None:
     pkg, launch_file, args, latched_topic, type_name, model_seen = LAUNCHED[node]
+    probe = user_probe  # a user's environment for this module's processes (conftest)
     latched, pub, make, (topic, cls), expect, rate = _inputs(probe, scene, node)
     probe.publisher(type(latched), latched_topic, LATCHED_QOS).publish(latched)  # once, before everything
     got = probe.collect(cls, topic, 2000)
