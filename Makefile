@@ -8,7 +8,7 @@ ROS_SETUP := $(wildcard /opt/ros/jazzy/setup.bash)
 RUN := $(if $(ROS_SETUP),set +u; source $(ROS_SETUP); set -u;) PATH="$(CURDIR)/$(VENV)/bin:$$PATH"
 PYTEST_ARGS ?=
 
-.PHONY: setup setup-test lint test test-fast demo bench fuzz soak build clean
+.PHONY: setup setup-test lint test test-fast demo bench fuzz soak stress build clean
 
 setup:
 	@bash tools/setup.sh runtime
@@ -42,6 +42,11 @@ fuzz: setup-test
 
 soak: setup-test
 	@$(RUN) $(PY) tools/soak.py --minutes 10 $(SOAK_ARGS)
+
+# Issue 22: `make demo` 10 times and the live tests 3 times under load 4x the cores (tools/stress.py: busy processes
+# at normal priority plus memory traffic, bounded in time); core dumps on, backtraced (STRESS_ARGS="--demo-runs 2").
+stress: setup-test
+	@$(RUN) $(PY) tools/stress.py suite $(STRESS_ARGS)
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log ros2_ws.build.log
