@@ -126,7 +126,7 @@ def test_hundreds_of_corruptions_no_hang_no_traceback_and_the_intact_prefix_reco
         offsets = sorted(e[4] for e in bag.entries)  # payload offsets in the (uncompressed) file, file order
     ends = _chunk_ends(data)
     rng = np.random.default_rng(13)
-    hangs, tracebacks, lost, cli_cases = [], [], [], []
+    hangs, tracebacks, lost, cli_cases, misblamed = [], [], [], [], []
     for k in range(N_CORRUPTIONS + 8):
         bag = tmp_path / f"c{k}"
         shutil.copytree(src, bag)
@@ -156,12 +156,16 @@ def test_hundreds_of_corruptions_no_hang_no_traceback_and_the_intact_prefix_reco
             hangs.append((what, argv[0]))
         elif "Traceback" in proc[1] or proc[0] not in (0, 2):
             tracebacks.append((what, argv[0], proc[0], proc[1][-600:]))
+        elif proc[0] == 2 and (not any(n in proc[1] for n in (mcap.name, "metadata.yaml", str(argv[1])))
+                               or "selected" in proc[1] or "the bag has no topic" in proc[1]):
+            misblamed.append((what, argv[0], proc[1][-400:]))  # issue 22: the file is the subject, not the selection
     print(
         f"corruptions: {N_CORRUPTIONS} + 8 special files; hangs {len(hangs)}, tracebacks {len(tracebacks)}, "
         f"cases that lost an intact message {len(lost)}; "
         f"{len(cli_cases)} CLI runs took {time.monotonic() - t_cli:.0f} s"
     )
     assert hangs == [] and tracebacks == [] and lost == []
+    assert misblamed == [], misblamed[:3]
 
 
 def _tmpfs(path: pathlib.Path, size: str) -> bool:

@@ -29,6 +29,10 @@ from typing import Any
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
 OP_MESSAGE_INDEX, OP_DATA_END = 0x07, 0x0F
+RECORD_NAMES = {OP_HEADER: "header", OP_FOOTER: "footer", OP_SCHEMA: "schema", OP_CHANNEL: "channel",
+                OP_MESSAGE: "message", OP_CHUNK: "chunk", OP_MESSAGE_INDEX: "message index", 0x08: "chunk index",
+                0x09: "attachment", 0x0A: "attachment index", 0x0B: "statistics", 0x0C: "metadata",
+                0x0D: "metadata index", 0x0E: "summary offset", OP_DATA_END: "data end"}
 REC = struct.Struct("<BQ")
 MSG_HEAD = struct.Struct("<HIQQ")
 CHUNK_HEAD = struct.Struct("<QQQI")
@@ -91,8 +95,13 @@ class Scan:
     """The records of one file: schemas, channels, per-channel counts and message index entries.
 
     ``schemas``: ``{id: (name, encoding, data bytes)}``; ``channels``: ``{id: (topic, schema_id,
-    message_encoding, metadata)}``. After :meth:`run`, ``used`` is the end of the last good record and
-    ``stop_reason`` is "" (reached the footer or the end), or what cut the scan short.
+    message_encoding, metadata)}`` (the first definition of each id). After :meth:`run`, ``used`` is the end of
+    the last good record and ``stop_reason`` is "" (reached the footer or the end), or what cut the scan short,
+    naming the record and its byte offset. A chunk whose framing is intact but whose content is damaged (CRC,
+    decompression, a record inside it) is left out and the scan goes on after it (``damaged`` says which).
+    ``redefined`` lists each schema or channel id defined again with different content (a summary section
+    repeats them: a flipped byte in one copy shows here), ``{("schema" | "channel", id): [(byte, value), ...]}``
+    with every version in file order, so the reader can choose the copy that agrees with metadata.yaml.
     """
 
     def __init__(self, sources: list, file_key: int) -> None:
@@ -105,6 +114,11 @@ class Scan:
         self.used = 0
         self.stop_reason = ""
         self.footer = False
+        self.damaged: list[str] = []
+        self.redefined: dict[tuple[str, int], list[tuple[int, Any]]] = {}
+        self._at = (0, 0)  # (opcode, byte offset) of the top-level record being read, for the messages
+        self._inner = -1  # byte offset inside the chunk being read, or -1
+        self._first_at: dict[tuple[str, int], Any] = {}
 
     def run(self, src: int, start: int, end: int) -> None:
         """Scan ``sources[src][start:end]`` (the bytes after the magic)."""
@@ -113,7 +127,8 @@ class Scan:
         except UnknownCompression:
             raise
         except (ScanDamage, struct.error) as exc:
-            self.stop_reason = f"damaged record after byte {self.used}: {exc}"
+            op, at = self._at
+            self.stop_reason = f"the {RECORD_NAMES.get(op, f'opcode 0x{op:02x}')} record at byte {at} is damaged: {exc}"
 
     def _records(self, src: int, pos: int, end: int, top: bool) -> tuple[int, str]:
         buf = self.sources[src]
@@ -123,9 +138,22 @@ class Scan:
             op, length = REC.unpack_from(buf, pos)
             body = pos + REC.size
             if body + length > end:
-                name = {OP_CHUNK: "chunk", OP_MESSAGE: "message"}.get(op, f"record (opcode 0x{op:02x})")
-                return pos, f"a partial {name}" if top else f"a partial {name} inside a chunk"
-            self._record(src, buf, op, body, body + length)
+                name = RECORD_NAMES.get(op, f"opcode 0x{op:02x}") + " record"
+                where = f" at byte {pos}" if top else f" at byte {pos} of the chunk at byte {self._at[1]}"
+                return pos, (f"a partial {name}" if top else f"a partial {name} inside a chunk") + where
+            if top:
+                self._at = (op, pos)
+            else:
+                self._inner = pos
+            if top and op == OP_CHUNK:
+                try:
+                    self._record(src, buf, op, body, body + length)
+                except UnknownCompression:
+                    raise
+                except (ScanDamage, struct.error) as exc:  # framing intact: leave this chunk out, read on
+                    self.damaged.append(f"the chunk record at byte {pos} is damaged ({exc}); its messages are left out")
+            else:
+                self._record(src, buf, op, body, body + length)
             pos = body + length
             if top:
                 self.used = pos
@@ -150,7 +178,8 @@ class Scan:
             encoding, p = _string(buf, p, end)
             data, p = _string(buf, p, end)
             if sid:  # id 0 means "no schema" and may not be defined
-                self.schemas[sid] = (name.decode(errors="replace"), encoding.decode(errors="replace"), data)
+                self._define("schema", self.schemas, sid,
+                             (name.decode(errors="replace"), encoding.decode(errors="replace"), data))
         elif op == OP_CHANNEL:
             cid, sid = struct.unpack_from("<HH", buf, body)
             topic, p = _string(buf, body + 4, end)
@@ -165,30 +194,56 @@ class Scan:
                 key, p = _string(buf, p, mend)
                 value, p = _string(buf, p, mend)
                 meta[key.decode(errors="replace")] = value.decode(errors="replace")
-            self.channels[cid] = (topic.decode(errors="replace"), sid, encoding.decode(errors="replace"), meta)
+            self._define("channel", self.channels, cid,
+                         (topic.decode(errors="replace"), sid, encoding.decode(errors="replace"), meta))
+
+    def _define(self, kind: str, table: dict, key: int, value: Any) -> None:
+        """First definition wins; a different later one is kept in ``redefined`` (with the first) for the reader."""
+        at = self._inner if self._inner >= 0 else self._at[1]
+        where = at if self._inner < 0 else (self._at[1], at)
+        if key not in table:
+            table[key] = value
+            self._first_at[(kind, key)] = where
+        elif table[key] != value:
+            versions = self.redefined.setdefault((kind, key), [(self._first_at[(kind, key)], table[key])])
+            versions.append((where, value))
 
     def _chunk(self, src: int, buf: Any, body: int, end: int) -> None:
         _start, _end, size, crc = CHUNK_HEAD.unpack_from(buf, body)
         comp, p = _string(buf, body + CHUNK_HEAD.size, end)
         (clen,) = struct.unpack_from("<Q", buf, p)
         if p + 8 + clen > end:
-            raise ScanDamage(f"chunk data of {clen} bytes runs past its record")
+            raise ScanDamage(f"its data of {clen} bytes runs past the record")
         if comp:
             self.sources.append(decompress(comp.decode(errors="replace"), bytes(buf[p + 8 : p + 8 + clen]), size))
             inner, pos, stop = len(self.sources) - 1, 0, len(self.sources[-1])
         else:
             inner, pos, stop = src, p + 8, p + 8 + clen
         if crc and zlib.crc32(memoryview(self.sources[inner])[pos:stop]) != crc:  # 0 = not computed (rosbags)
-            raise ScanDamage(f"chunk content does not match its CRC32 {crc:#010x}")
+            raise ScanDamage(f"its content does not match its CRC32 {crc:#010x}")
         n_entries, counts = len(self.entries), dict(self.counts)
         try:
             _pos, cut = self._records(inner, pos, stop, top=False)
             if cut:
-                raise ScanDamage(f"chunk is complete but holds {cut}")
-        except (ScanDamage, struct.error):
+                raise ScanDamage(f"it is complete but holds {cut}")
+        except (ScanDamage, struct.error) as exc:
             del self.entries[n_entries:]  # the chunk is whole but its content is not: keep none of it
             self.counts = counts
+            if self._inner >= 0 and not str(exc).startswith("it is complete"):
+                op = buf_op(self.sources[inner], self._inner)
+                raise ScanDamage(f"its {op} record at byte {self._inner} of the chunk: {exc}") from None
             raise
+        finally:
+            self._inner = -1
+
+
+def buf_op(buf: Any, pos: int) -> str:
+    """The record name of the opcode at ``buf[pos]``."""
+    try:
+        op = buf[pos]
+    except IndexError:
+        return "cut"
+    return RECORD_NAMES.get(op, f"opcode 0x{op:02x}")
 
 
 def library_scan(open_file: Any, sources: list, file_key: int) -> Scan:

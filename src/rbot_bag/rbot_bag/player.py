@@ -38,6 +38,7 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from rbot_bag.bagdir import BagError
 from rbot_bag.drops import DEFAULT_LATE_MS
 from rbot_bag.merge import MergedBags, header_order, open_bags
 from rbot_bag.pacing import _publish_when_acked, _Run, _runqueue_wait_ns, _sleep_until, _Watch
@@ -84,9 +85,6 @@ def _check_play_options(
         raise PlayOptionError(f"read-ahead queue size must be >= 1, got {read_ahead}")
 
 
-def _recovery_suffix(bag: Any) -> str:
-    note = bag.recovery.report()
-    return f" ({note})" if note else ""
 
 
 class Player:
@@ -136,6 +134,7 @@ class Player:
         wanted = set(topics) if topics else None
         unknown = sorted((wanted or set()) - set(self.bag.topics))
         if unknown:
+            self._raise_if_damaged(f"no readable topic {', '.join(unknown)}")
             have = ", ".join(sorted(self.bag.topics))
             raise PlayOptionError(f"the bag has no topic {', '.join(unknown)}; it has {have}")
         out = []
@@ -165,6 +164,12 @@ class Player:
             return header_order(self.bag, list(self.publishers))
         cids = {cid for cid, t in self.bag.channel_topics.items() if t in self.publishers}
         return [e for e in self.bag.entries if e[1] in cids]
+
+    def _raise_if_damaged(self, consequence: str) -> None:
+        """A selection that comes out empty on a damaged bag is the file's fault: say what is wrong with it."""
+        note = self.bag.recovery.report()
+        if "damaged" in note:  # a killed bag (not closed) is not damaged: its own errors say what is missing
+            raise BagError(f"{self.bag.path} is damaged, so {consequence}: {note}")
 
     def latched_history(self) -> dict[str, tuple[list[int], list[tuple]]]:
         """For each played transient-local topic: its entries' play times and the entries, in play order.
@@ -203,16 +208,18 @@ class Player:
     def schedule(self, start_offset: float = 0.0, playback_duration: float = 0.0) -> list[tuple]:
         """The index entries to play; PlayOptionError if that selection is empty."""
         if not self.publishers:
+            self._raise_if_damaged("nothing it holds can be played")
             raise PlayOptionError(
                 f"no topic of {sorted(self.bag.topics)} is selected (or importable)"
                 if self.bag.topics
-                else f"{self.bag.path} holds no topic at all" + _recovery_suffix(self.bag)
+                else f"{self.bag.path} holds no topic at all"
             )
         begin = self.entries[0][0] if self.entries and self.order == "header" else self.bag.start_ns
         first = begin + int(start_offset * 1e9)
         last = first + int(playback_duration * 1e9) if playback_duration > 0 else 2**63
         out = [e for e in self.entries if first <= e[0] <= last]
         if not out:
+            self._raise_if_damaged("the selected topics have no readable message")
             raise PlayOptionError(
                 f"nothing to play: the selected topics have no message between {start_offset} s "
                 f"and {'the end' if last == 2**63 else f'{start_offset + playback_duration} s'} "

@@ -23,7 +23,10 @@ from typing import Any
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
 
 from rbot_bag.bagdir import BagError, BagLayout, resolve
+from rbot_bag.damage import metadata_mismatches
+from rbot_bag.damage import resolve as resolve_copies
 from rbot_bag.mcap_scan import MCAP_MAGIC, Scan, UnknownCompression, library_scan, schema_text
+from rbot_bag.typesupport import UnknownMessageType, message_class
 from rbot_bag.writer import StreamingWriter, qos_to_rosbags
 
 __all__ = [
@@ -65,6 +68,7 @@ class Recovery:
     metadata_problem: str
     metadata_counts_differ: tuple[str, ...]
     file_notes: tuple[str, ...] = ()
+    stopped_file: str = ""  # the (last) file whose scan stopped early
 
     @property
     def clean(self) -> bool:
@@ -73,9 +77,14 @@ class Recovery:
     def report(self) -> str:
         """A human-readable paragraph, empty for a clean bag."""
         lines = list(self.file_notes)
-        if self.truncated:
+        if self.truncated and " is damaged" in self.dropped_partial_record:
             lines.append(
-                f"mcap was not closed (no summary/footer): recovered every complete chunk, "
+                f"{self.stopped_file}: reading stopped at a damaged record, after {self.bytes_used} of "
+                f"{self.bytes_total} bytes: {self.dropped_partial_record}; every record before it was kept."
+            )
+        elif self.truncated:
+            lines.append(
+                f"{self.stopped_file or 'mcap'} was not closed (no summary/footer): recovered every complete chunk, "
                 f"{self.bytes_used} of {self.bytes_total} bytes"
                 + (f"; dropped {self.dropped_partial_record} at the end" if self.dropped_partial_record else "")
                 + ". Run `rbot-bag reindex BAG` to rewrite it as a closed bag for other tools."
@@ -210,6 +219,12 @@ def _zstd_prefix(path: pathlib.Path) -> tuple[bytes, str]:
     return bytes(out), problem
 
 
+def _stop_text(scan: Scan, size: int) -> str:
+    if " is damaged" in scan.stop_reason:
+        return f"reading stopped after {scan.used} of {size} bytes: {scan.stop_reason}"
+    return f"was not closed: read {scan.used} of {size} bytes ({scan.stop_reason or 'no footer'})"
+
+
 class _FileResult:
     def __init__(self, scan: Scan, size: int, closed: bool, note: str = "") -> None:
         self.scan, self.size, self.closed, self.note = scan, size, closed, note
@@ -243,7 +258,10 @@ def _scan_mcap(path: pathlib.Path, sources: list, key: int) -> _FileResult:
     except UnknownCompression as exc:
         scan = library_scan(_opener(path, buf), sources, key)
         note = f"{path.name}: a chunk compression rbot-bag's scan does not read ({exc}); read with the mcap library"
-    closed = scan.footer and not scan.stop_reason and bytes(buf[size - 8 : size]) == MCAP_MAGIC
+    ends_closed = bytes(buf[size - 8 : size]) == MCAP_MAGIC
+    if ends_closed and scan.stop_reason and " is damaged" not in scan.stop_reason:  # closed, so not a kill
+        scan.stop_reason += " (the file ends with the mcap magic, so it was closed: that record is damaged)"
+    closed = scan.footer and not scan.stop_reason and ends_closed
     return _FileResult(scan, size, closed, note)
 
 
@@ -260,12 +278,17 @@ def _scan_db3(path: pathlib.Path, layout: BagLayout, sources: list, key: int) ->
     return _FileResult(scan, path.stat().st_size, True, scan.stop_reason)
 
 
-def _topic_infos(layout: BagLayout, scans: list[Scan]) -> tuple[dict[str, TopicInfo], dict[int, str], list[str]]:
+def _topic_infos(
+    layout: BagLayout, scans: list[Scan], damage: list[str]
+) -> tuple[dict[str, TopicInfo], dict[int, str], list[str]]:
+    """Topics from every file's channels; damaged schema/channel records are resolved and noted in ``damage``."""
     meta_topics = layout.topics_metadata
     infos: dict[str, TopicInfo] = {}
     channel_topics: dict[int, str] = {}
     problems: list[str] = []
-    for scan in scans:
+    for file, scan in zip(layout.files, scans):
+        damage += scan.damaged and [f"{file.name}: {d}" for d in scan.damaged]
+        damage += resolve_copies(scan, file.name, meta_topics) + metadata_mismatches(scan, file.name, meta_topics)
         for cid, (topic, sid, _enc, meta) in sorted(scan.channels.items()):
             key = scan.file_key | cid
             channel_topics[key] = topic
@@ -274,7 +297,8 @@ def _topic_infos(layout: BagLayout, scans: list[Scan]) -> tuple[dict[str, TopicI
             md = meta_topics.get(topic, {}).get("topic_metadata", {}) or {}
             qos = _qos_dicts(topic, (md.get("offered_qos_profiles"), meta.get("offered_qos_profiles", "")), problems)
             type_hash = meta.get("topic_type_hash") or str(md.get("type_description_hash", "") or "")
-            msgtype = name or str(md.get("type", "") or "")
+            meta_type = str(md.get("type", "") or "")
+            msgtype = meta_type if meta_type and name != meta_type and not _importable(name) else (name or meta_type)
             if topic in infos:  # one topic on several channels or files: merge
                 old = infos[topic]
                 infos[topic] = dataclasses.replace(
@@ -285,6 +309,14 @@ def _topic_infos(layout: BagLayout, scans: list[Scan]) -> tuple[dict[str, TopicI
                     topic, msgtype, count, qos, schema_text(encoding, data), type_hash, (key,), encoding
                 )
     return infos, channel_topics, problems
+
+
+def _importable(msgtype: str) -> bool:
+    try:
+        message_class(msgtype)
+    except UnknownMessageType:
+        return False
+    return True
 
 
 def _qos_dicts(topic: str, candidates: tuple, problems: list[str]) -> tuple[dict[str, Any], ...]:
@@ -350,7 +382,8 @@ def open_bag(path: pathlib.Path | str, *, topics: Sequence[str] | None = None) -
     if all(r.note and not r.scan.channels and not r.scan.entries for r in results):
         raise BagError(f"nothing readable in {path}: " + "; ".join(r.note for r in results))
     scans = [r.scan for r in results]
-    infos, channel_topics, qos_problems = _topic_infos(layout, scans)
+    damage: list[str] = []
+    infos, channel_topics, qos_problems = _topic_infos(layout, scans, damage)
     keep = set(topics) if topics else None
     entries = [
         e for s in scans for e in s.entries if e[1] in channel_topics and (keep is None or channel_topics[e[1]] in keep)
@@ -367,11 +400,9 @@ def open_bag(path: pathlib.Path | str, *, topics: Sequence[str] | None = None) -
     if keep is not None:
         infos = {t: i for t, i in infos.items() if t in keep}
     open_files = [(f, r) for f, r in zip(layout.files, results) if not r.closed]
-    notes = list(layout.notes) + [r.note for r in results if r.note]
+    notes = list(layout.notes) + [r.note for r in results if r.note] + damage
     for f, r in open_files[:-1] if len(layout.files) > 1 else []:
-        notes.append(
-            f"{f.name} was not closed: read {r.scan.used} of {r.size} bytes ({r.scan.stop_reason or 'no footer'})"
-        )
+        notes.append(f"{f.name}: {_stop_text(r.scan, r.size)}")
     last = open_files[-1][1] if open_files else None
     meta_problem = layout.metadata_problem or (
         f"unreadable or partial ({'; '.join(qos_problems)})" if qos_problems else ""
@@ -384,6 +415,7 @@ def open_bag(path: pathlib.Path | str, *, topics: Sequence[str] | None = None) -
         meta_problem,
         tuple(differ),
         tuple(notes),
+        open_files[-1][0].name if open_files else "",
     )
     return BagContents(layout, infos, channel_topics, entries, sources, recovery, [r.size for r in results])
 
