@@ -59,7 +59,8 @@ def test_flipped_schema_and_channel_bytes_are_blamed_on_the_file(tmp_path: pathl
         want = {t: (i.msgtype, i.count) for t, i in clean.topics.items()}
     spans = _schema_and_channel_spans(data)
     assert len(spans) == 6, spans  # one schema and two channels, in the first chunk and in the summary
-    blamed, unnamed, wrong, outcomes = [], [], [], {"intact copy used": 0, "chunk left out": 0, "error naming the file": 0, "same": 0}
+    blamed, unnamed, wrong = [], [], []
+    outcomes = dict.fromkeys(("intact copy used", "chunk left out", "error naming the file", "same"), 0)
     bag = tmp_path / "bag"
     with own_node("damage_probe") as probe:
         for start, end in spans:

@@ -30,7 +30,7 @@ import heapq
 import os
 import pathlib
 import shutil
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import yaml
@@ -201,14 +201,20 @@ def convert(
     return written
 
 
+def _in_window(bag: BagContents, k: int, conns: dict[str, Any], start: int, end: int) -> Iterator[tuple]:
+    """``(log time, k, entry)`` of bag ``k``'s kept messages (a function: ``k`` and ``bag`` are bound per bag; a
+    generator expression would see the last bag's)."""
+    names = bag.channel_topics
+    for e in bag.entries:
+        if start <= e[0] <= end and names[e[1]] in conns:
+            yield e[0], k, e
+
+
 def _write_output(bags: Sequence[BagContents], out: OutputBag, select: Any, start: int, end: int) -> int:
     writer = _writer(out)
     try:
         conns = _connections(writer, bags, select)
-        streams = [
-            ((e[0], k, e) for e in bag.entries if bag.channel_topics[e[1]] in conns and start <= e[0] <= end)
-            for k, bag in enumerate(bags)
-        ]
+        streams = [_in_window(bag, k, conns, start, end) for k, bag in enumerate(bags)]
         n = 0
         for log_time, k, entry in heapq.merge(*streams, key=lambda item: (item[0], item[1])):
             bag = bags[k]

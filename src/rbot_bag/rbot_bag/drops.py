@@ -1,10 +1,10 @@
 """Per-topic drop counts (rosbag2 #1467, #477, #2007): what ``record`` received, lost and got late.
 
-- **lost**: gaps in the publishers' sequence numbers. DDS numbers each writer's samples 1, 2, 3, ...
-  (rclpy's ``publication_sequence_number``), but a message does not say which writer sent it, so each sample
-  is given to the writer whose last number is the highest below its own (several publishers on one topic each
-  keep their own run); a number with no such run starts a new one (a publisher that joined, or started before the
-  recording, loses nothing). With one publisher the count is exact; with several it is a lower bound.
+- **lost**: gaps in the publisher's sequence numbers. DDS numbers each writer's samples 1, 2, 3, ...
+  (rclpy's ``publication_sequence_number``), but a sample does not say which writer sent it, so the count is
+  exact for a topic with one publisher and unknown (``None``, shown as ``?``) once a second run of numbers
+  appears (a second publisher, or one that restarted): then the samples cannot be told apart. A publisher that
+  started before the recording loses nothing (its first number is where its run starts).
 - **late**: received more than ``late_ms`` after the publisher stamped it (``received_timestamp -
   source_timestamp``; across hosts this includes their clock offset).
 
@@ -14,7 +14,6 @@ The recorder writes the table into metadata.yaml's ``custom_data`` (:data:`METAD
 
 from __future__ import annotations
 
-import bisect
 import json
 from collections.abc import Mapping
 from typing import Any
@@ -24,14 +23,15 @@ DEFAULT_LATE_MS = 50.0  # later than this (behind schedule in play, after the so
 
 
 class TopicStats:
-    """Counts for one topic, fed one ``(message_info)`` at a time from the subscription callback."""
+    """Counts for one topic, fed one ``message_info`` at a time from the subscription callback."""
 
     def __init__(self, late_ns: int) -> None:
         self.late_ns = late_ns
         self.received = 0
-        self.lost = 0
         self.late = 0
-        self._runs: list[int] = []  # each publisher's last sequence number, sorted
+        self._gaps = 0
+        self._last = 0  # the publisher's last sequence number; -1 once a second run appeared
+        self._one_run = True
 
     def seen(self, info: Mapping[str, Any]) -> None:
         self.received += 1
@@ -39,16 +39,20 @@ class TopicStats:
         if recv and sent and recv - sent > self.late_ns:
             self.late += 1
         seq = info.get("publication_sequence_number")
-        if not seq:
+        if not seq or not self._one_run:
             return
-        runs = self._runs
-        j = bisect.bisect_left(runs, seq) - 1
-        if j >= 0:
-            self.lost += seq - runs[j] - 1
-            del runs[j]
-        bisect.insort(runs, seq)
+        if self._last and seq <= self._last:  # numbers went back: another writer (or a restart)
+            self._one_run = False
+            return
+        if self._last:
+            self._gaps += seq - self._last - 1
+        self._last = seq
 
-    def row(self) -> dict[str, int]:
+    @property
+    def lost(self) -> int | None:
+        return self._gaps if self._one_run else None
+
+    def row(self) -> dict[str, Any]:
         return {"received": self.received, "lost": self.lost, "late": self.late}
 
 

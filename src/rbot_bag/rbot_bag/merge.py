@@ -19,7 +19,7 @@ import dataclasses
 import heapq
 import pathlib
 import struct
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 from rbot_bag.bagdir import BagError
@@ -44,6 +44,13 @@ class MergedRecovery:
         return "\n".join(f"{path}: {r.report()}" for path, r in self.parts if not r.clean)
 
 
+def _rekeyed(entries: list, k: int) -> Iterator[tuple[int, int, tuple]]:
+    """``(log time, k, entry with bag k's channel key)`` for a heap merge (a function, so ``k`` is bound now)."""
+    shift = k << BAG_KEY_SHIFT
+    for e in entries:
+        yield e[0], k, (e[0], shift | e[1], *e[2:])
+
+
 class MergedBags:
     """Several open bags as one time-ordered index; see the module docstring. Closes them on :meth:`close`."""
 
@@ -64,9 +71,7 @@ class MergedBags:
                     if old is None
                     else dataclasses.replace(old, count=old.count + info.count, channel_ids=old.channel_ids + ids)
                 )
-        streams = [
-            ((e[0], k, (e[0], (k << BAG_KEY_SHIFT) | e[1], *e[2:])) for e in bag.entries) for k, bag in enumerate(bags)
-        ]
+        streams = [_rekeyed(bag.entries, k) for k, bag in enumerate(bags)]
         self.entries = [item[2] for item in heapq.merge(*streams, key=lambda item: (item[0], item[1]))]
         self.recovery = MergedRecovery(bags)
         self.size_bytes = sum(b.size_bytes for b in bags)
