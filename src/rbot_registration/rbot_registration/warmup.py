@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from . import _gicp_kernels, _kernels
+from . import _gicp_kernels, _kernels, _projective_kernels, projective
 from .icp import IcpSettings, icp, prepare_target
 from .kdtree import KdTree, TrackedNearest
 from .normals import estimate_normals
@@ -40,9 +40,29 @@ def compiled_loops() -> dict[str, int]:
 
     loops = {name: getattr(_kernels, name) for name in _kernels.__all__ if name != "numba"}
     loops.update({name: getattr(_gicp_kernels, name) for name in _gicp_kernels.__all__})
+    loops.update({name: getattr(_projective_kernels, name) for name in _projective_kernels.__all__})
     tree_loops = ("build", "query1", "query_k")
     loops.update({f"_kdtree_numba.{n}": getattr(_kdtree_numba, n) for n in tree_loops})
     return {name: len(fn.signatures) for name, fn in loops.items()}
+
+
+def _warm_projective() -> None:
+    """The projective tracker on an organized 64x48 view of a wavy sheet, serial and parallel."""
+    v, u = np.mgrid[0:48, 0:64].astype(np.float64)
+    x, y = (u - 31.5) / 60.0, (v - 23.5) / 60.0
+    z = 1.0 + 0.02 * np.sin(12 * x) * np.cos(9 * y) + 0.05 * np.exp(-40 * (x * x + y * y))
+    organized = np.stack([x * z, y * z, z], axis=-1)
+    settings = IcpSettings(method="point_to_plane", max_correspondence_distance=0.05)
+    target = prepare_target(organized.reshape(-1, 3), settings=settings)
+    start = np.eye(4)
+    start[:3, 3] = [0.003, -0.002, 0.004]
+    saved, projective.PARALLEL_FROM = projective.PARALLEL_FROM, 0
+    try:
+        for _ in range(2):
+            projective.ProjectiveTracker(target, settings).register(organized.astype(np.float32), start)
+            projective.PARALLEL_FROM = saved
+    finally:
+        projective.PARALLEL_FROM = saved
 
 
 def warm_up() -> dict[str, int]:
@@ -64,6 +84,7 @@ def warm_up() -> dict[str, int]:
         icp(source, prepare_target(target, settings=settings), settings)
     finally:
         _gicp_kernels.PARALLEL_FROM = saved
+    _warm_projective()
     estimate_normals(target, k=10, radius=0.02)
     voxel_downsample(target, 0.01, return_inverse=True)
     tree = KdTree(target)

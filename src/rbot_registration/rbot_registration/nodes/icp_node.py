@@ -18,8 +18,16 @@ The story: declare parameters (defaults from :class:`~rbot_registration.icp.IcpS
   that is not good is flagged here (WARN) and not published on ~/transform.
 
 No backlog: the scan subscription keeps one message (sensor QoS, depth 1) and its callback only stores the newest
-scan; a worker thread registers the newest one when it is free, so a slow frame makes the node skip scans (counted
-in ``dropped_scans``), never queue them. With ``tracking`` each frame starts from the last good result.
+scan; a worker thread registers the newest one when it is free, so a slow frame makes the node skip scans, never
+queue them. ``/diagnostics`` counts every scan not answered and why: ``skipped_superseded`` (a newer scan arrived
+before the worker was free: the newest wins), ``skipped_no_model``, ``skipped_rejected`` (bad input or a result not
+vouched for); ``dropped_scans`` is their sum. With ``tracking`` each frame starts from the last good result, and
+with ``constant_velocity`` from it moved on by the last good frame-to-frame motion.
+
+``association: projective`` is the depth-camera path (:mod:`rbot_registration.projective`): an organized scan
+(height > 1, a pinhole depth image) is matched by projecting it into the model rendered at the start pose,
+coarse to fine, point-to-plane, no kd-tree search; unorganized scans, and organized ones whose points are not on
+a pinhole camera's pixels, still take :func:`~rbot_registration.icp.icp`.
 """
 from __future__ import annotations
 
@@ -34,6 +42,7 @@ from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
+from rbot_geometry import se3
 from rbot_geometry.rotations import matrix_from_rpy
 from rbot_geometry.se3 import check_rigid
 from rbot_msgs_py.geometry import matrix_to_transform_stamped
@@ -47,12 +56,13 @@ from rbot_msgs_py.node_utils import (
     run_node,
     sensor_qos,
 )
-from rbot_msgs_py.pointcloud2 import cloud_to_xyz, create_cloud_xyz
+from rbot_msgs_py.pointcloud2 import cloud_to_array, cloud_to_xyz, create_cloud_xyz
 from rbot_msgs_py.registration_output import pose_with_covariance_stamped
 from rbot_msgs_py.time import time_to_ns
 from rbot_registration.icp import KERNELS, METHODS, IcpResult, IcpSettings, Target, icp, prepare_target
 from rbot_registration.models import load_target
 from rbot_registration.nodes.tf_output import RegistrationTf, TfLookupError
+from rbot_registration.projective import NotPinholeError, ProjectiveTracker, organized_points
 from rbot_registration.sanity import icp_problems, points_problems, scene_bounds
 from rbot_registration.sensor_noise import NOISE_MODELS
 from rbot_registration.spacing import lost_reasons
@@ -63,6 +73,7 @@ _DEFAULTS = IcpSettings()  # the core's defaults are the node's defaults
 #: Parameters that change how the model is prepared (normals, downsampling): the target is rebuilt for them.
 _TARGET_PARAMS = {"method", "voxel_size", "downsample_target", "normal_k", "normal_radius", "model_path"}
 _SCAN_QOS = sensor_qos(1)
+ASSOCIATIONS = ("nearest", "projective")
 MIN_SCAN_POINTS = 10  # fewer finite points than this cannot vouch for a 6-DOF pose (issue 13's quality rule)
 
 
@@ -121,6 +132,12 @@ class IcpNode(Node):
                   "(x y z roll pitch yaw, metres/radians, URDF rpy).",
                   check=lambda v: _reason(initial_guess_matrix, v))
         p.declare("tracking", True, "Start each scan from the last good result (else always from initial_guess).")
+        p.declare("constant_velocity", True, "With tracking: start from the last good result moved on by the motion "
+                  "between the last two good results (consecutive scans only).")
+        p.declare("association", "nearest", "nearest: kd-tree nearest points (rbot_registration.icp); projective: "
+                  "organized depth scans matched by projection into the model rendered at the start pose, coarse to "
+                  "fine (rbot_registration.projective; method point_to_plane; unorganized scans: nearest).",
+                  choices=ASSOCIATIONS)
         p.declare("min_fitness", 0.3, "A result is good when ICP converged, fitness (matched fraction) is at "
                   "least this and the inlier RMSE at most 0.2 of the correspondence distance (a lost frame fails "
                   "one of them); only good results are published and used for tracking.", floating_range=(0.0, 1.0))
@@ -141,7 +158,11 @@ class IcpNode(Node):
         self._bounds = None  # the target's SceneBounds, set with it by the worker
         self._target_dirty = False
         self._last_good: np.ndarray | None = None
-        self._dropped = 0
+        self._motion: np.ndarray | None = None  # last good frame-to-frame motion (constant_velocity)
+        self._tracker: ProjectiveTracker | None = None
+        self._skipped = {"superseded": 0, "no_model": 0, "rejected": 0}
+        self._last_ns: int | None = None
+        self._used = "nearest"  # the association the last scan took (diagnostics)
         self._processed = 0
         self._stop = False
         path = p.value("model_path")
@@ -179,6 +200,9 @@ class IcpNode(Node):
             self._next_settings = self._make_settings(changes)
         except ValueError as exc:
             return str(exc)
+        if changes.get("association", self._params.value("association")) == "projective" and \
+                self._next_settings.method != "point_to_plane":
+            return f"association 'projective' is point-to-plane; method is {self._next_settings.method!r}"
         path = changes.get("model_path")
         if path and not pathlib.Path(path).is_file():
             return f"model_path {path!r} is not a file"
@@ -192,7 +216,8 @@ class IcpNode(Node):
             if "model_path" in names:
                 self._model_points = None  # the file now wins over an earlier ~/model message
             if "initial_guess" in names or "model_path" in names:
-                self._last_good = None
+                self._last_good = self._motion = None
+            self._tracker = None  # made again with the new settings
             self._lock.notify()
 
     # ------------------------------------------------------------------------------------------- callbacks
@@ -206,14 +231,14 @@ class IcpNode(Node):
             return
         with self._lock:
             self._model_points, self._model_frame = xyz, msg.header.frame_id or "model"
-            self._target_dirty, self._last_good = True, None
+            self._target_dirty, self._last_good, self._motion = True, None, None
             self._lock.notify()
 
     def _on_scan(self, msg: PointCloud2) -> None:
         """Only keep the newest scan; the worker takes it when it is free."""
         with self._lock:
             if self._latest is not None:
-                self._dropped += 1
+                self._skipped["superseded"] += 1
             self._latest = (msg, time.monotonic_ns())
             self._lock.notify()
 
@@ -234,8 +259,7 @@ class IcpNode(Node):
             with self._lock:
                 item, self._latest = self._latest, None
                 settings, target = self._settings, self._target
-                init = self._last_good if (self._last_good is not None and self._params.value("tracking")) \
-                    else initial_guess_matrix(self._params.value("initial_guess"))
+                init = self._start()
             if item is not None:
                 try:
                     self._process(item[0], item[1], settings, target, init)
@@ -259,7 +283,7 @@ class IcpNode(Node):
             return
         _warm_up(target, settings)
         with self._lock:
-            self._target, self._model_frame = target, frame
+            self._target, self._model_frame, self._tracker = target, frame, None
             self._bounds = scene_bounds(target.points)  # only the worker reads it, with this target
         self.get_logger().info(f"model prepared: {target.kind}, {target.points.shape[0]} points"
                                f"{', normals' if target.has_normals else ''} in {time.monotonic() - t0:.2f} s")
@@ -267,15 +291,15 @@ class IcpNode(Node):
     def _process(self, msg: PointCloud2, received_ns: int, settings: IcpSettings, target: Target | None,
                  init: np.ndarray) -> None:
         if target is None:
+            self._skipped["no_model"] += 1
             self._diag.publish(WARN, "no model yet (model_path or latched ~/model); scan skipped",
                                stamp=msg.header.stamp)
             return
         try:
             stamp_ns = time_to_ns(msg.header.stamp)
-            xyz, _ = cloud_to_xyz(msg)
-            bad_input = points_problems(xyz, MIN_SCAN_POINTS)
-            result = None if bad_input else icp(xyz, target, settings, init)
+            xyz, bad_input, result = self._register(msg, settings, target, init(stamp_ns))
         except ValueError as exc:  # PointCloudError, RegistrationError (empty, all-NaN, too few matches)
+            self._skipped["rejected"] += 1
             self._diag.reject("scan", exc, msg.header.stamp)
             return
         # The output-quality rule (rbot_registration.sanity): a result the scene cannot vouch for is an ERROR,
@@ -284,8 +308,10 @@ class IcpNode(Node):
                                              max_correspondence_distance=result.max_correspondence_distance)
         if problems:
             self._processed += 1
+            self._skipped["rejected"] += 1
+            values = _values(result, 0.0, self._skipped, self._processed, self._used) if result else None
             self._diag.reject("scan", "result not vouched for: " + "; ".join(problems), msg.header.stamp,
-                              dict(_values(result, 0.0, self._dropped, self._processed)) if result else None)
+                              dict(values) if values else None)
             return
         lost = lost_reasons(result.fitness, result.inlier_rmse, result.max_correspondence_distance,
                             self._params.value("min_fitness"))
@@ -296,8 +322,7 @@ class IcpNode(Node):
             scan_frame = msg.header.frame_id or "scan"
             self._pub_tf.publish(matrix_to_transform_stamped(T, frame, scan_frame, stamp_ns))
             self._publish_pose(T, result.covariance, frame, scan_frame, stamp_ns, msg.header.stamp)
-            with self._lock:
-                self._last_good = np.array(T)
+            self._remember(np.array(T), stamp_ns)
             if self._params.value("publish_aligned"):
                 self._pub_aligned.publish(create_cloud_xyz(xyz @ T[:3, :3].T + T[:3, 3], frame, stamp_ns))
         self._processed += 1
@@ -305,8 +330,59 @@ class IcpNode(Node):
         level, message = (OK, "ok") if good else (WARN, (
             f"not converged ({result.stop_reason})" if not result.converged else "lost: " + "; ".join(lost)) +
             ": transform flagged, not published")
-        self._diag.publish(level, message, _values(result, latency_ms, self._dropped, self._processed),
+        self._diag.publish(level, message, _values(result, latency_ms, self._skipped, self._processed, self._used),
                            msg.header.stamp)
+
+    def _register(self, msg: PointCloud2, settings: IcpSettings, target: Target, init: np.ndarray):
+        """(finite points the output rule checks, their problems, the IcpResult or None when they have some)."""
+        if self._params.value("association") == "projective" and msg.height > 1 and target.kind == "points":
+            arr = cloud_to_array(msg)
+            if arr.dtype.names is None or not {"x", "y", "z"} <= set(arr.dtype.names):
+                raise ValueError(f"scan has no x, y, z fields: {arr.dtype.names}")
+            org = np.empty(arr.shape + (3,), dtype=np.float32)
+            for i, name in enumerate("xyz"):
+                org[..., i] = arr[name]
+            xyz = organized_points(org, 2)  # the rule's checks are fractions and bounds: every 4th pixel will do
+            bad_input = points_problems(xyz, MIN_SCAN_POINTS)
+            if bad_input:
+                return xyz, bad_input, None
+            if self._tracker is None or self._tracker.target is not target:
+                self._tracker = ProjectiveTracker(target, settings)
+            try:
+                result = self._tracker.register(org, init)
+                self._used = "projective"
+                return xyz, bad_input, result
+            except NotPinholeError:  # e.g. a moved copy of a scan: its pixels are not a camera's; match by kd-tree
+                pass
+        xyz, _ = cloud_to_xyz(msg)
+        bad_input = points_problems(xyz, MIN_SCAN_POINTS)
+        self._used = "nearest"
+        return xyz, bad_input, (None if bad_input else icp(xyz, target, settings, init))
+
+    def _start(self):
+        """``init(stamp_ns)``: the start of the next scan (the last good result, moved on at its velocity)."""
+        tracking = self._last_good is not None and self._params.value("tracking")
+        if not tracking:
+            guess = initial_guess_matrix(self._params.value("initial_guess"))
+            return lambda stamp_ns: guess
+        last, motion = self._last_good, self._motion if self._params.value("constant_velocity") else None
+        if motion is None:
+            return lambda stamp_ns: last
+        xi, last_ns, dt_ns = motion
+
+        def predict(stamp_ns: int) -> np.ndarray:
+            scale = (stamp_ns - last_ns) / dt_ns
+            return last if not 0 < scale <= 3 else last @ se3.exp(scale * xi)  # gaps beyond 3 frames: no guess
+        return predict
+
+    def _remember(self, T: np.ndarray, stamp_ns: int) -> None:
+        """Keep a good result as the tracking seed, and the body-frame motion since the previous one per ns."""
+        with self._lock:
+            prev, prev_ns = self._last_good, getattr(self, "_last_ns", None)
+            self._motion = None
+            if prev is not None and prev_ns is not None and stamp_ns > prev_ns:
+                self._motion = (se3.log(se3.inverse(prev) @ T), stamp_ns, stamp_ns - prev_ns)
+            self._last_good, self._last_ns = T, stamp_ns
 
     def _publish_pose(self, T: np.ndarray, cov: np.ndarray, frame: str, scan_frame: str, stamp_ns: int,
                       stamp) -> None:
@@ -346,14 +422,16 @@ def _reason(fn, value) -> str | None:
     return None
 
 
-def _values(r: IcpResult, latency_ms: float, dropped: int, processed: int) -> list[tuple[str, object]]:
+def _values(r: IcpResult, latency_ms: float, skipped: dict, processed: int, used: str) -> list[tuple[str, object]]:
     return [
+        ("association", used),
         ("fitness", r.fitness), ("inlier_rmse", r.inlier_rmse), ("iterations", r.iterations),
         ("converged", r.converged), ("stop_reason", r.stop_reason), ("num_inliers", r.num_inliers),
         ("num_source_points", r.num_source_points), ("degeneracy", r.degeneracy.classification),
         ("unconstrained", "; ".join(r.degeneracy.unconstrained) or "none"),
         ("condition_number", r.degeneracy.condition_number),
-        ("latency_ms", latency_ms), ("dropped_scans", dropped), ("processed_scans", processed),
+        ("latency_ms", latency_ms), ("dropped_scans", sum(skipped.values())), ("processed_scans", processed),
+        *((f"skipped_{why}", n) for why, n in skipped.items()),
         ("T_model_scan", r.T_target_source.ravel()),
         ("covariance", r.covariance.ravel()),  # (6, 6) row-major, [ω; v] left perturbation (CONVENTIONS.md)
         ("max_correspondence_distance", r.max_correspondence_distance),  # the gate used (derived when 0)

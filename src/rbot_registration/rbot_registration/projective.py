@@ -1,0 +1,245 @@
+"""Point-to-plane tracking of organized depth frames by projective data association, coarse to fine (the
+KinectFusion scheme: Newcombe et al. 2011, §3.5; Rusinkiewicz & Levoy 2001 call it "reverse calibration").
+
+A depth camera's frame is an image: its points sit on the pixels of a pinhole camera, whose intrinsics
+:func:`pinhole_from_organized` recovers from the points themselves (``u = fx·x/z + cx``, ``v = fy·y/z + cy``,
+least squares; a cloud that is not a pinhole image is refused). For each frame the model (a point cloud with
+normals, :class:`~rbot_registration.target.Target`) is rendered once into that camera at the starting pose
+``init`` (a z-buffer of model point indices, :func:`._projective_kernels.splat_loop`); then every iteration
+moves the frame's points by the current estimate ``T``, projects each into the rendered image and matches it
+with the nearest of the model points rendered within ``window`` pixels, gated by the correspondence distance
+(:func:`._projective_kernels.associate_loop`). No kd-tree is searched: a match costs a few memory reads, so
+a whole 640x480 frame is matched in about the time a kd-tree takes for a 160x120 one.
+
+The step is point-to-plane Gauss–Newton, as :func:`rbot_registration.solvers.gauss_newton_step` (linearised
+about the matched centroid, ``T ← U T``). The levels are pixel strides of a 640-wide frame (scaled to the
+frame's width, at least 1), coarse to fine: by default 4 and 2 (160x120 and 320x240 of a VGA frame; a 160x120
+frame is used whole at both) with 4 iterations each; a level stops early when its update is below
+``transform_epsilon``. The finest level is not the full frame: a quarter of a VGA frame's points fixes the pose
+to well under a tenth of a millimetre on the simulated frames, and every pixel would cost four times as much.
+The result is an :class:`~rbot_registration.icp.IcpResult` with the fields and quality figures of
+:func:`~rbot_registration.icp.icp` (:mod:`.quality`: Hessian, cluster-robust covariance, degeneracy) from the
+finest level's matches; ``converged`` says the last update was below ``settle``.
+
+The matches are not the nearest model points but the nearest among those visible near the pixel: a model
+point hidden behind another, or farther than ``window`` pixels, is not a candidate. From a start near the truth
+(tracking: the last pose and a constant-velocity prediction) the point-to-plane minimum is the same; from far
+off, use :func:`~rbot_registration.icp.icp`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from rbot_geometry import se3, so3
+
+from . import _kernels
+from . import _projective_kernels as _pk
+from .errors import ConvergenceError, EmptyInputError, RegistrationError
+from .icp import IcpIteration, IcpResult, _check_init, _update_norm
+from .matching import Matches
+from .quality import quality
+from .settings import IcpSettings
+from .solvers import solve_psd
+from .spacing import derived_max_correspondence_distance
+from .target import Target, readonly
+
+__all__ = ["Pinhole", "NotPinholeError", "pinhole_from_organized", "organized_points", "ProjectiveTracker", "LEVELS"]
+
+LEVELS = ((4, 4), (2, 4))  # (pixel stride in a 640-wide frame, iterations), coarse to fine
+PARALLEL_FROM = 50_000  # points; below, one thread beats a parallel region's start-up and barrier
+_CHUNKS = 16
+_NO_FEATURE = np.empty(0, dtype=np.int64)
+
+
+class NotPinholeError(RegistrationError):
+    """An organized cloud whose points do not sit on a pinhole camera's pixels (e.g. a moved copy of a scan):
+    projective association cannot use it; :func:`~rbot_registration.icp.icp` can."""
+
+
+@dataclass(frozen=True)
+class Pinhole:
+    """A pinhole camera: focal lengths and principal point in pixels, image size."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    scale: int = 1  # render pixels per frame pixel (:func:`_supersampled`)
+
+
+def pinhole_from_organized(xyz: np.ndarray, sample: int = 4000, max_pixel_error: float = 0.5) -> Pinhole:
+    """The pinhole intrinsics of an organized (H, W, 3) cloud in its camera's optical frame (z forward), by least
+    squares of ``u = fx·x/z + cx`` and ``v = fy·y/z + cy`` over up to ``sample`` valid pixels.
+
+    Raises:
+        RegistrationError: not (H, W, 3), or fewer than 10 points in front of the camera.
+        NotPinholeError: a fit whose worst pixel is off by more than ``max_pixel_error`` (an unorganized or
+            moved cloud).
+    """
+    a = np.asarray(xyz)
+    if a.ndim != 3 or a.shape[2] != 3 or a.shape[0] < 2:
+        raise RegistrationError(f"an organized cloud must be (H, W, 3) with H >= 2, got shape {a.shape}")
+    h, w = a.shape[:2]
+    flat = a.reshape(-1, 3)
+    ok = np.flatnonzero(np.isfinite(flat).all(axis=1) & (flat[:, 2] > 0))
+    if ok.size < 10:
+        raise RegistrationError(f"organized cloud has {ok.size} points in front of the camera (need >= 10)")
+    ok = ok[np.linspace(0, ok.size - 1, min(sample, ok.size)).astype(np.int64)]
+    p = flat[ok].astype(np.float64)
+    out = []
+    for coord, pix in ((p[:, 0] / p[:, 2], ok % w), (p[:, 1] / p[:, 2], ok // w)):
+        A = np.column_stack([coord, np.ones_like(coord)])
+        (f, c0), *_ = np.linalg.lstsq(A, pix.astype(np.float64), rcond=None)
+        err = float(np.abs(A @ [f, c0] - pix).max())
+        if not (err <= max_pixel_error and f > 0):
+            raise NotPinholeError(f"organized cloud is not a pinhole depth image: the fitted projection is off by "
+                                    f"{err:.3g} px (at most {max_pixel_error} allowed), focal length {f:.4g}")
+        out += [float(f), float(c0)]
+    return Pinhole(out[0], out[2], out[1], out[3], w, h)
+
+
+class ProjectiveTracker:
+    """Registers organized depth frames onto one model by projective association (module docstring).
+
+    Args:
+        target: a point-cloud :class:`Target` with normals (``prepare_target(points, settings=IcpSettings(
+            method="point_to_plane"))``).
+        settings: ``max_correspondence_distance`` (None: derived once, from the first frame, as icp derives it),
+            ``transform_epsilon`` (a level's early stop) and ``degeneracy_threshold``; the method is point-to-plane.
+        levels: ``(pixel stride in a 640-wide frame, iterations)`` pairs, coarse to fine; the last one's matches
+            give the quality figures.
+        window: candidates within this many pixels of the frame of a point's projection.
+        settle: ``converged`` when the last update's twist norm is below this (rad, m).
+        render_width: the model is rendered at least this wide (an integer multiple of the frame's resolution),
+            so that a small frame still sees model points at their own spacing, not one per (wide) pixel.
+    """
+
+    def __init__(self, target: Target, settings: IcpSettings = IcpSettings(method="point_to_plane"),
+                 levels=LEVELS, window: int = 1, settle: float = 1e-4, render_width: int = 640) -> None:
+        if target.kind != "points" or target.normals is None:
+            raise RegistrationError("projective tracking needs a point cloud model with normals (prepare_target("
+                                    f"points, settings=IcpSettings(method='point_to_plane'))), got a {target.kind} "
+                                    f"target{'' if target.normals is not None else ' without normals'}")
+        levels = tuple((int(s), int(k)) for s, k in levels)
+        if not levels or any(s < 1 or k < 1 for s, k in levels):
+            raise RegistrationError(f"levels must be (stride >= 1, iterations >= 1) pairs, got {levels}")
+        if int(window) != window or window < 0:
+            raise RegistrationError(f"window must be an integer >= 0 pixels, got {window!r}")
+        self.target, self.levels, self.window, self.settle = target, levels, int(window), float(settle)
+        self.render_width = int(render_width)
+        self.settings = replace(settings, method="point_to_plane", noise_model="none", bidirectional=False)
+        self.camera: Pinhole | None = None
+
+    def register(self, xyz: np.ndarray, init=np.eye(4)) -> IcpResult:
+        """``T_target_source`` of the organized frame ``xyz`` (H, W, 3), any float dtype, NaN = no depth,
+        starting from ``init`` (4, 4). Raises RegistrationError (and subclasses) for bad input or too few
+        matches (ConvergenceError)."""
+        T = _check_init(init)
+        a = np.asarray(xyz)
+        if a.ndim != 3 or a.shape[2] != 3:
+            raise RegistrationError(f"an organized cloud must be (H, W, 3), got shape {a.shape}")
+        cam = self.camera
+        if cam is None or (cam.height // cam.scale, cam.width // cam.scale) != a.shape[:2]:
+            cam = self.camera = _supersampled(pinhole_from_organized(a), self.render_width)
+        levels = [organized_points(a, max(1, round(stride * a.shape[1] / 640))) for stride, _ in self.levels]
+        if levels[-1].shape[0] == 0:
+            raise EmptyInputError(f"organized cloud {a.shape[:2]} has no finite points")
+        if self.settings.max_correspondence_distance is None:
+            gate = derived_max_correspondence_distance(levels[0], self.target.points, self.target.tree)
+            self.settings = replace(self.settings, max_correspondence_distance=gate)
+        index = self._render(cam, T)
+        T_render_model = se3.inverse(T)
+        history: list[IcpIteration] = []
+        for src, (_, iterations) in zip(levels, self.levels):
+            for _ in range(iterations):
+                U, mse, fitness = self._step(src, T, T_render_model, cam, index)
+                T = U @ T
+                delta = _update_norm(U)
+                history.append(IcpIteration(mse, fitness, delta))
+                if delta < self.settings.transform_epsilon:
+                    break
+        return self._result(levels[-1], T, T_render_model, cam, index, history)
+
+    def _render(self, cam: Pinhole, T: np.ndarray) -> np.ndarray:
+        depth = np.full(cam.width * cam.height, np.inf)
+        index = np.full(cam.width * cam.height, -1, dtype=np.int64)
+        splat = _pk.splat if _pk.splat is not None else _pk.splat_loop
+        splat(self.target.points, se3.inverse(T), cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, depth,
+              index)
+        image = np.empty((index.size, 3))
+        (_pk.fill if _pk.fill is not None else _pk.fill_loop)(self.target.points, index, image)
+        return index, image
+
+    def _associate(self, src, T, T_render_model, cam, index, feature=_NO_FEATURE):
+        c = T[:3, :3] @ (np.ones(src.shape[0]) @ src / src.shape[0]) + T[:3, 3]
+        parallel = src.shape[0] >= PARALLEL_FROM
+        run = _pk.associate if parallel else _pk.associate_serial
+        run = run if run is not None else _pk.associate_loop
+        gate = self.settings.max_correspondence_distance
+        return c, run(src, T, T_render_model @ T, cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, *index,
+                      self.target.normals, gate * gate if math.isfinite(gate) else np.inf, self.window * cam.scale, c,
+                      _CHUNKS if parallel else 1, feature)
+
+    def _step(self, src, T, T_render_model, cam, index):
+        c, (H, g, tot) = self._associate(src, T, T_render_model, cam, index)
+        count = int(tot[0])
+        if count < 6:
+            raise ConvergenceError(f"projective association found {count} matches (need >= 6) among {src.shape[0]} "
+                                   f"points within {self.settings.max_correspondence_distance} m: the start is too "
+                                   "far off, or the model is not in view")
+        xi = -solve_psd(H, g)
+        R = so3.exp(xi[:3])
+        U = np.eye(4)
+        U[:3, :3] = R
+        U[:3, 3] = c - R @ c + xi[3:]
+        return U, float(tot[1]) / count, count / src.shape[0]
+
+    def _result(self, src, T, T_render_model, cam, index, history) -> IcpResult:
+        feature = np.empty(src.shape[0], dtype=np.int64)
+        self._associate(src, T, T_render_model, cam, index, feature)
+        M = self.target.points.shape[0]
+        sel = np.flatnonzero(feature < M)
+        if sel.size < 6:
+            raise ConvergenceError(f"projective association found {sel.size} matches (need >= 6) at the solution")
+        P = src @ T[:3, :3].T + T[:3, 3]
+        feat = feature[sel]
+        if _kernels.plane_rows is not None:
+            rows, pT, r = _kernels.plane_rows(P, feat, sel, self.target.stacked)
+        else:
+            rows = np.empty((9, sel.size))
+            rows[3:] = self.target.stacked[:, feat]
+            pT = np.ascontiguousarray(P[sel].T)
+            rows[:3] = pT - rows[6:]
+            r = np.einsum("ij,ij->j", rows[:3], rows[3:6])
+        d2 = np.einsum("ij,ij->j", rows[:3], rows[:3])
+        m = Matches(sel, feat, d2, q=rows[6:].T, rows=rows, pT=pT, r=r, mse=float(r @ r) / r.size,
+                    fitness=r.size / src.shape[0])
+        q = quality(P, m, self.target, self.settings)
+        converged = bool(history) and history[-1].delta < self.settle
+        return IcpResult(
+            T_target_source=readonly(T), converged=converged, iterations=len(history),
+            stop_reason="transform_epsilon" if converged else "max_iterations", fitness=m.fitness,
+            inlier_rmse=math.sqrt(float(d2.mean())), num_inliers=int(sel.size), num_source_points=int(src.shape[0]),
+            history=tuple(history), hessian=readonly(q.hessian), covariance=readonly(q.covariance),
+            degeneracy=q.report, sigma2=q.sigma2,
+            max_correspondence_distance=float(self.settings.max_correspondence_distance))
+
+
+def _supersampled(cam: Pinhole, width: int) -> Pinhole:
+    """``cam`` with ``s = ceil(width / cam.width)`` render pixels per pixel: pixel ``u`` spans ``s·u … s·u + s − 1``,
+    so ``cx' = s·cx + (s − 1)/2``."""
+    k = max(1, -(-width // cam.width))
+    return Pinhole(k * cam.fx, k * cam.fy, k * cam.cx + (k - 1) / 2, k * cam.cy + (k - 1) / 2, k * cam.width,
+                   k * cam.height, k)
+
+
+def organized_points(xyz: np.ndarray, stride: int = 1) -> np.ndarray:
+    """(n, 3) float64 finite points of every ``stride``-th row and column, in row-major order."""
+    sub = xyz[::stride, ::stride].reshape(-1, 3)
+    ok = np.isfinite(sub).all(axis=1) & (sub[:, 2] > 0)
+    return np.ascontiguousarray(sub[ok], dtype=np.float64)

@@ -1,0 +1,121 @@
+"""Projective-association tracking (rbot_registration.projective) against what we did not write: a pinhole camera
+we set up, the simulator's truth (rendered depth frames, Kinect noise), the χ²(6) law an honest covariance gives,
+and kd-tree ICP's nearest-point matches (itself held to Open3D in test_icp.py) on the same frames."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from scipy.stats import binom, chi2
+
+from rbot_registration.accuracy import angle_mm, chi2_bound, mahalanobis2, pose_error
+from rbot_registration.errors import ConvergenceError, RegistrationError
+from rbot_registration.icp import IcpSettings, icp, prepare_target
+from rbot_registration.projective import (
+    NotPinholeError,
+    Pinhole,
+    ProjectiveTracker,
+    _supersampled,
+    pinhole_from_organized,
+)
+
+N_FRAMES = 48
+
+
+def _pinhole_image(cam: Pinhole, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    v, u = np.mgrid[0:cam.height, 0:cam.width].astype(np.float64)
+    z = rng.uniform(0.5, 4.0, u.shape)
+    xyz = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], axis=-1).astype(np.float32)
+    xyz[rng.random(u.shape) < 0.3] = np.nan  # holes, as a depth camera has
+    return xyz
+
+
+def test_pinhole_intrinsics_are_recovered_from_an_organized_cloud():
+    cam = Pinhole(500.0, 510.0, 321.3, 239.7, 640, 480)
+    got = pinhole_from_organized(_pinhole_image(cam))
+    np.testing.assert_allclose([got.fx, got.fy, got.cx, got.cy], [cam.fx, cam.fy, cam.cx, cam.cy], rtol=1e-5)
+    assert (got.width, got.height) == (640, 480)
+
+
+def test_a_cloud_that_is_not_a_pinhole_image_is_refused():
+    xyz = _pinhole_image(Pinhole(500.0, 500.0, 320.0, 240.0, 64, 48))
+    shuffled = np.random.default_rng(1).permutation(xyz.reshape(-1, 3)).reshape(xyz.shape)
+    with pytest.raises(NotPinholeError, match="not a pinhole"):
+        pinhole_from_organized(shuffled)
+    with pytest.raises(RegistrationError, match=r"\(H, W, 3\)"):
+        pinhole_from_organized(xyz.reshape(-1, 3))
+
+
+def test_a_supersampled_camera_puts_a_point_in_the_sub_pixels_of_its_frame_pixel():
+    cam = Pinhole(145.0, 145.0, 79.875, 59.875, 160, 120)
+    fine = _supersampled(cam, 640)
+    assert fine.scale == 4 and (fine.width, fine.height) == (640, 480)
+    rng = np.random.default_rng(2)
+    p = rng.uniform([-0.5, -0.4, 1.0], [0.5, 0.4, 2.0], (1000, 3))
+    x = cam.fx * p[:, 0] / p[:, 2] + cam.cx + 0.5
+    u = np.floor(x)
+    uf = np.floor(fine.fx * p[:, 0] / p[:, 2] + fine.cx + 0.5)
+    inside = np.abs(x - np.round(x)) > 1e-6  # not on a pixel border, where rounding may go either way
+    np.testing.assert_array_equal(np.floor(uf[inside] / 4), u[inside])
+
+
+def test_a_mesh_or_a_target_without_normals_is_refused():
+    pts = np.random.default_rng(0).normal(size=(100, 3))
+    with pytest.raises(RegistrationError, match="normals"):
+        ProjectiveTracker(prepare_target(pts))
+
+
+@pytest.fixture(scope="module")
+def frames():
+    from rbot_sim.depth_camera import frame_rng
+    from rbot_sim.scene import sample_model
+    from rbot_sim.sim_depth import MODEL_SEED, MODEL_SPACING, SimulatedDepth
+
+    sim = SimulatedDepth(seed=21, decimation=4)
+    points, normals = sample_model(sim.mesh, MODEL_SPACING, MODEL_SEED)
+    target = prepare_target(points, normals, IcpSettings(method="point_to_plane"))
+    out = []
+    for k in range(N_FRAMES):
+        T = sim.path.at(0.66 * k)
+        start = np.eye(4)
+        start[:3, :3] = Rotation.from_rotvec(np.radians(1.0) * np.array([1, -2, 2]) / 3).as_matrix() @ T[:3, :3]
+        start[:3, 3] = T[:3, 3] + np.array([1.0, -1.0, 0.5]) / 100
+        out.append((sim.camera.render(T, frame_rng(sim.seed, k)).points, T, start))
+    return target, out
+
+
+@pytest.mark.slow
+def test_tracking_rendered_frames_is_as_accurate_as_nearest_point_icp_and_its_covariance_is_honest(frames):
+    """48 rendered frames (160x120, Kinect noise) from the truth moved by 1° and 1.4 cm (a tracking start): the
+    errors' p50 and p95 within 15 % (+ 0.01 mm / 0.002°) of kd-tree ICP's on the same frames and settings, every
+    frame converged and locked on, and the covariance's 99 % ellipsoid holding at least binomial(48, 0.99)'s 1 %
+    quantile of the frames with the median d² inside χ²(6)'s quartiles (test_accuracy_sim's rule)."""
+    target, rendered = frames
+    settings = IcpSettings(method="point_to_plane", max_correspondence_distance=None)
+    tracker = ProjectiveTracker(target, settings)
+    ours, ref, d2 = [], [], []
+    for xyz, T, start in rendered:
+        r = tracker.register(xyz, start)
+        assert r.converged and r.fitness > 0.95, (r.history, r.fitness)
+        ours.append(angle_mm(r.T_target_source @ np.linalg.inv(T)))
+        d2.append(mahalanobis2(pose_error(r.T_target_source, T), r.covariance))
+        flat = xyz.reshape(-1, 3)
+        ri = icp(flat[np.isfinite(flat).all(axis=1)].astype(np.float64), target, settings, start)
+        ref.append(angle_mm(ri.T_target_source @ np.linalg.inv(T)))
+    for q in (50, 95):
+        mine, theirs = np.percentile(ours, q, axis=0), np.percentile(ref, q, axis=0)
+        assert np.all(mine <= 1.15 * theirs + [0.002, 0.01]), (q, mine, theirs)
+    d2 = np.array(d2)
+    assert np.sum(d2 <= chi2_bound(0.99)) >= binom.ppf(0.01, N_FRAMES, 0.99), np.sort(d2)
+    assert chi2.ppf(0.25, 6) < np.median(d2) < chi2.ppf(0.75, 6), np.median(d2)
+
+
+def test_a_start_with_the_model_out_of_view_raises(frames):
+    target, rendered = frames
+    xyz, T, _ = rendered[0]
+    away = T.copy()
+    away[:3, 3] += [0.0, 0.0, 50.0]  # the camera 50 m off: nothing is rendered near its points
+    with pytest.raises(ConvergenceError):
+        ProjectiveTracker(target, IcpSettings(method="point_to_plane", max_correspondence_distance=0.05)).register(
+            xyz, away)
