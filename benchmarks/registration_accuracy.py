@@ -22,8 +22,11 @@ file is not named ``bench_*`` so that ``make bench`` runs it once, there); run a
    **Scan to scan** (:func:`scan_pair_errors`): rendered frame k+1 onto frame k, the first 40 such pairs, with
    the truth between the two cameras; ours one way and both ways against the same peers, and ours GICP
    (``method="gicp"``, rbot_registration.gicp: the peers' estimator, 20 neighbours' covariances of its own)
-   against their GICP; with the time per pair of ours GICP and small_gicp's GICP (its source covariances and
-   its registration; the target prepared beforehand for both; 2 threads each), and their ratio.
+   against their GICP, alone (the same estimator as small_gicp's) and with Huber's kernel on the Mahalanobis
+   distances (``kernel="huber"``, the textbook 1.345·MAD scale, as the point-to-plane table uses it: frame k+1
+   overlaps frame k only in part, and the gate lets its unseen parts pull); with the time per pair of ours and
+   small_gicp's GICP (the source's covariances and the registration; the target prepared beforehand for both;
+   2 threads each), and their ratio.
 2. **Cycle.** kinect_seq_0/1/2 at full resolution, point-to-plane, 5 cm correspondences, from identity:
    ``T_0←2 · T_2←1 · T_1←0`` against the identity, and forward/backward ``T_1←0 · T_0←1``, in degrees and mm,
    for each of ours, ours with correspondences both ways (``bidirectional=True``, rbot_registration.both_ways:
@@ -224,10 +227,11 @@ def scan_pair_errors(frames) -> dict:
     gate = derived_max_correspondence_distance(targets[0].points, targets[0].points, targets[0].tree)
     settings = {name: replace(st, max_correspondence_distance=gate) for name, st in settings.items()}
     settings["ours GICP"] = replace(GICP, max_correspondence_distance=gate)
+    settings["ours GICP huber"] = replace(GICP, max_correspondence_distance=gate, kernel="huber")
     gicp_targets = [prepare_target(f, settings=GICP) for f, _ in frames]  # its own 20 neighbours' normals
     errors = {name: [] for name in (*settings, "Open3D point-to-plane", "Open3D GICP", "small_gicp PLANE_ICP",
                                     "small_gicp GICP")}
-    seconds = {"ours GICP": [], "small_gicp GICP": []}
+    seconds = {"ours GICP": [], "ours GICP huber": [], "small_gicp GICP": []}
     for k in range(len(frames) - 1):
         peers = _Peers(np.array(targets[k].points), np.array(targets[k].normals), gate)  # writable copies
         T_true = np.linalg.inv(frames[k][1]) @ frames[k + 1][1]
@@ -251,14 +255,16 @@ def scan_pair_errors(frames) -> dict:
         print(f"  {name:<30} {_percentiles(e)}")
     figures = {name: np.percentile(np.asarray(e), [50, 95], axis=0) for name, e in errors.items()}
     _verdicts(figures, tuple(settings), ("p50 deg", "p50 mm", "p95 deg", "p95 mm"))
-    gicp_peers = {k: v for k, v in figures.items() if k.endswith("GICP") and k != "ours GICP"}
-    _verdicts({"ours GICP": figures["ours GICP"], **gicp_peers}, ("ours GICP",),
-              ("GICP vs GICP: p50 deg", "p50 mm", "p95 deg", "p95 mm"))
-    ours_s, sg_s = (np.asarray(seconds[n]) for n in ("ours GICP", "small_gicp GICP"))
-    print(f"  time per pair (2 threads each), ours GICP p50 {np.median(ours_s) * 1e3:.2f} ms, total "
-          f"{ours_s.sum() * 1e3:.1f} ms; small_gicp GICP p50 {np.median(sg_s) * 1e3:.2f} ms, total "
-          f"{sg_s.sum() * 1e3:.1f} ms; ratio of totals {ours_s.sum() / sg_s.sum():.2f} "
-          f"({'met' if ours_s.sum() <= sg_s.sum() else 'NOT met'}: <= 1); load {os.getloadavg()[0]:.2f}")
+    ours_gicp = ("ours GICP", "ours GICP huber")
+    _verdicts({**{n: figures[n] for n in ours_gicp}, "small_gicp GICP": figures["small_gicp GICP"]}, ours_gicp,
+              ("issue 21's target, against small_gicp GICP: p50 deg", "p50 mm", "p95 deg", "p95 mm"))
+    sg_s = np.asarray(seconds["small_gicp GICP"])
+    for name in ours_gicp:
+        ours_s = np.asarray(seconds[name])
+        print(f"  time per pair (2 threads each), {name} p50 {np.median(ours_s) * 1e3:.2f} ms, total "
+              f"{ours_s.sum() * 1e3:.1f} ms; small_gicp GICP p50 {np.median(sg_s) * 1e3:.2f} ms, total "
+              f"{sg_s.sum() * 1e3:.1f} ms; ratio of totals {ours_s.sum() / sg_s.sum():.2f} "
+              f"({'met' if ours_s.sum() <= sg_s.sum() else 'NOT met'}: <= 1); load {os.getloadavg()[0]:.2f}")
     return figures
 
 
