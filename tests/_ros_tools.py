@@ -142,3 +142,19 @@ def ros2(*args: str, timeout: float = 30.0, check: bool = True) -> subprocess.Co
     if check and proc.returncode != 0:
         raise AssertionError(f"ros2 {shlex.join(args)} exited {proc.returncode}\n{proc.stdout}\n{proc.stderr}")
     return proc
+
+
+def run_launch_test(path: pathlib.Path, timeout: float = 300.0) -> str:
+    """``launch_test PATH`` (a launch_testing file) in a process group of its own, as ``colcon test`` or a user runs
+    it; fails with its output unless it exits 0 within ``timeout`` s. Returns the output."""
+    with subprocess.Popen(sourced(f"launch_test {shlex.quote(str(path))}"), stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, text=True, cwd=REPO, start_new_session=True,
+                          env=dict(os.environ, PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0")) as proc:
+        try:
+            out, _ = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            out, _ = proc.communicate()
+            raise AssertionError(f"launch_test {path.name} ran over {timeout} s\n{out[-6000:]}") from None
+    assert proc.returncode == 0, f"launch_test {path.name} exited {proc.returncode}\n{out[-8000:]}"
+    return out

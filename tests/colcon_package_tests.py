@@ -22,8 +22,9 @@ TESTS = REPO / "tests"
 OWNERS: dict[str, list[str]] = {
     "rbot_geometry": ["geometry/**/test_*.py"],
     "rbot_msgs_py": ["msgs/**/test_*.py", "nodes/test_node_utils.py"],
-    "rbot_kinematics": ["kinematics/**/test_*.py", "nodes/test_fk_*.py"],
-    "rbot_registration": ["registration/**/test_*.py", "nodes/test_icp_*.py", "nodes/test_paired_*.py"],
+    "rbot_kinematics": ["kinematics/**/test_*.py", "nodes/test_fk_*.py", "launch/test_launch_testing_kinematics.py"],
+    "rbot_registration": ["registration/**/test_*.py", "nodes/test_icp_*.py", "nodes/test_paired_*.py",
+                          "launch/test_launch_testing_registration.py"],
     "rbot_bag": ["bags/**/test_*.py"],
     "rbot_calibration": ["calibration/**/test_*.py"],
     "rbot_sim": ["sim/**/test_*.py"],
