@@ -107,3 +107,18 @@ def test_truth_report_counts_missing_and_unknown_stamps():
     assert "1 messages had no truth at their stamp" in str(report)
     with pytest.raises(ValueError, match="tolerances"):
         compare_to_truth(msgs, truth, deg=0, mm=1)
+
+
+def test_invert_compares_the_inverse_at_the_other_origin():
+    """A 0.5 degree error about the model's origin, 1.5 m from the tracker: ~0 mm at the model's origin (invert),
+    the chord of the tracker's origin about the rotation axis at the other."""
+    T_tracker_model = _T([0.2, -1.4, 0.1], [0.1, -0.05, 1.5])
+    est = T_tracker_model @ _T([math.radians(0.5), 0, 0], [0, 0, 0])  # rotated about the model's origin
+    msg = _stamped(np.linalg.inv(est), 5)  # the node publishes T_model_tracker
+    report = compare_to_truth([msg], {5: T_tracker_model}, deg=1.0, mm=1.0, invert=True)
+    assert report.ok and report.max_mm < 1e-9 and report.max_deg == pytest.approx(0.5), report
+    flipped = compare_to_truth([msg], {5: np.linalg.inv(T_tracker_model)}, deg=1.0, mm=1.0)
+    t = np.linalg.inv(T_tracker_model)[:3, 3]  # the tracker's origin in the model frame, moved by the rotation
+    lever = np.linalg.norm(t - t[0] * np.array([1.0, 0, 0]))  # its distance from the rotation's (x) axis
+    chord = 2 * lever * math.sin(math.radians(0.5) / 2) * 1000
+    assert not flipped.ok and flipped.max_mm == pytest.approx(chord, rel=1e-9), flipped

@@ -77,6 +77,18 @@ class TopicCollector:
             self.qos[topic] = qos
         self._subscribe_new()
 
+    def add_recorded(self, bag: pathlib.Path | str, topics: Sequence[str] | None = None) -> None:
+        """Collect every topic of ``bag`` (or ``topics`` of it) now, with the QoS the bag recorded: as the player
+        of that bag publishes them. In a launch test this makes the test one of the subscribers a
+        :class:`~rbot_testing.launch.PlayBag` waits for (``expect=2``: the node and the test)."""
+        from rbot_bag.storage import open_bag
+        from rbot_bag.typesupport import message_class
+
+        with open_bag(bag) as contents:
+            types = {t: info.msgtype for t, info in contents.topics.items() if topics is None or t in topics}
+        for topic in sorted(types):
+            self.add(topic, message_class(types[topic]), qos=recorded_qos(bag, topic))
+
     def _subscribe_new(self) -> None:
         for topic, cls in self.topics.items():
             if topic in self.subscribed:

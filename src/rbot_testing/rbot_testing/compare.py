@@ -68,7 +68,7 @@ def assert_transform_close(actual: Any, expected: Any, *, deg: float, mm: float,
         raise AssertionError(f"{what} is off by {e_deg:.4g} deg (limit {deg}) and {e_mm:.4g} mm (limit {mm})")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class TruthReport:
     """How a topic's messages compare with the truth; ``ok`` when every message had a truth frame at its stamp,
     each is within both limits and at least ``min_matched`` truth frames were answered. ``str()`` says how."""
@@ -116,13 +116,20 @@ class TruthReport:
                          f"{self.errors_mm[worst]:.4g} mm")
         return "\n".join(lines)
 
+    __repr__ = __str__  # pytest shows an assertion message object by its repr: `assert report.ok, report`
+
 
 def compare_to_truth(
-    items: Sequence[Any], truth: Mapping[int, Any], *, deg: float, mm: float, min_fraction: float = 1.0
+    items: Sequence[Any], truth: Mapping[int, Any], *, deg: float, mm: float, min_fraction: float = 1.0,
+    invert: bool = False,
 ) -> TruthReport:
     """Compare each message of ``items`` (messages, or a collector's ``(receive_ns, msg)`` pairs) with
     ``truth[stamp_ns(msg)]`` (``{stamp ns: 4x4 or message}``). ``min_fraction`` of the truth's frames must be
-    matched (1.0: every frame answered); a message whose stamp is not in the truth is counted, never skipped."""
+    matched (1.0: every frame answered); a message whose stamp is not in the truth is counted, never skipped.
+
+    ``invert``: compare the inverse of each message with the truth. The translation error is that of the
+    transform's own translation, so compare in the direction whose origin matters: a tracker 1.5 m away puts
+    0.5 degree of rotation error into 13 mm at its own origin, but into well under 1 mm at the model's."""
     if deg <= 0 or mm <= 0:
         raise ValueError(f"tolerances must be > 0, got deg={deg}, mm={mm}")
     msgs = [m[1] if isinstance(m, tuple) else m for m in items]
@@ -132,7 +139,8 @@ def compare_to_truth(
         if stamp not in truth:
             unmatched.append(stamp)
             continue
-        e_deg, e_mm = transform_error(msg, truth[stamp])
+        T = as_matrix(msg)
+        e_deg, e_mm = transform_error(np.linalg.inv(T) if invert else T, truth[stamp])
         errs_deg.append(e_deg)
         errs_mm.append(e_mm)
         stamps.append(stamp)
