@@ -170,7 +170,7 @@ class Recorder(Node):
             self.counts[topic] = 0
             put, seen = self._queue.put, self.stats.setdefault(topic, TopicStats(self.late_ns)).seen
 
-            def callback(data: bytes, info: dict, conn: Any = conn) -> None:
+            def callback(data: bytes, info: dict, conn: Any = conn, seen: Any = seen) -> None:
                 recv = info.get("received_timestamp") or time.time_ns()
                 seen(info)
                 put((conn, recv, info.get("source_timestamp") or recv, data))
