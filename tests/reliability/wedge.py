@@ -1,6 +1,7 @@
 """The shared-memory wedge after a SIGKILLed reader (eProsima/Fast-DDS#5469), reproduced with nothing of rbot's.
 
     python wedge.py --rounds 10 [--profile FILE | --builtin UDPv4] [--model-kb 100] [--scan-kb 300] [--rate 10]
+                    [--range SUBNET|LOCALHOST] [--early]
 
 A writer process holds one latched (reliable, transient-local, depth 1) sample of ``--model-kb`` and streams
 ``--scan-kb`` samples at ``--rate`` Hz on a second reliable topic, as the restart test's probe does for icp_node.
@@ -152,11 +153,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scan-kb", type=int, default=300)
     ap.add_argument("--rate", type=float, default=10.0)
     ap.add_argument("--timeout", type=float, default=10.0)
+    ap.add_argument("--range", default="SUBNET", help="ROS_AUTOMATIC_DISCOVERY_RANGE (default SUBNET)")
     ap.add_argument("--early", action="store_true", help="kill each victim 0-1.5 s after it subscribed")
     args = ap.parse_args(argv)
     env = {k: v for k, v in os.environ.items() if k not in ("FASTRTPS_DEFAULT_PROFILES_FILE",
                                                            "FASTDDS_BUILTIN_TRANSPORTS")}
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    # LOCALHOST would make rmw_fastrtps put shared memory back into every participant, whatever the profile says
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = args.range
     env["PYTHONUNBUFFERED"] = "1"
     if args.profile:
         env["FASTRTPS_DEFAULT_PROFILES_FILE"] = args.profile
@@ -166,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     took.sort()
     median = f"{took[len(took) // 2]:.2f} s" if took else "-"
     print(f"wedged {wedged} of {args.rounds} (profile={args.profile or '-'}, builtin={args.builtin or 'default'}, "
+          f"range {args.range}, "
           f"{'early kills, ' if args.early else ''}model {args.model_kb} kB, scans {args.scan_kb} kB at "
           f"{args.rate:g} Hz); median time to the sample "
           f"{median}")
