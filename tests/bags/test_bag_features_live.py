@@ -18,10 +18,12 @@ import re
 import select
 import signal
 import subprocess
+import threading
 import time
 
 import pytest
 from geometry_msgs.msg import PoseArray
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
@@ -118,6 +120,54 @@ def test_each_loop_pass_publishes_the_latched_model_first_once() -> None:
     assert order[0] == "/tracker/model_fiducials"  # the model is first, before any fiducials of the offset pass
     runs = "".join("m" if t == "/tracker/model_fiducials" else "f" for t in order)
     assert "mm" not in runs, runs  # once per pass: never two models in a row
+
+
+def _call_seek(stamp_ns: int) -> bool:
+    from rosbag2_interfaces.srv import Seek
+
+    with own_node("seek_client") as n:
+        client = n.node.create_client(Seek, "/rbot_bag_player/seek")
+        assert client.wait_for_service(timeout_sec=30), "/rbot_bag_player/seek is not offered"
+        request = Seek.Request()
+        request.time.sec, request.time.nanosec = divmod(stamp_ns, 10**9)
+        future = client.call_async(request)
+        n.executor.spin_until_future_complete(future, timeout_sec=30)
+        return bool(future.result() and future.result().success)
+
+
+def test_a_seek_publishes_the_latched_model_again_first() -> None:
+    with open_bag(TRACKER) as bag:
+        start = bag.start_ns
+        target = start + 3 * 10**9
+        first_after = next(m for m in bag.messages(["/tracker/fiducials"]) if m.log_time >= target)
+        stamp_after = _stamp_ns(deserialize_message(first_after.data, PoseArray))  # what the seek plays first
+    topics = {"/tracker/fiducials": PoseArray, "/tracker/model_fiducials": PoseArray}
+    argv = bag_cli("play", TRACKER, "--rate", "0.5", "--wait-for-subscribers", "1")
+    with TopicCollector(topics) as probe, running(argv):
+        probe.wait_for_publishers(60)
+        probe.wait_for("/tracker/fiducials", 5, timeout=60)
+        assert len(probe.out["/tracker/model_fiducials"]) == 1
+        n_before = len(probe.out["/tracker/fiducials"])
+        asked: dict[str, bool] = {}  # ask from a thread: the probe keeps taking (a KEEP_ALL reader that does not
+        caller = threading.Thread(target=lambda: asked.setdefault("ok", _call_seek(target)))  # take stalls the
+        caller.start()  # player's reliable writer)
+        while caller.is_alive():
+            probe.spin(0.02)
+        assert asked.get("ok")
+        probe.wait_for("/tracker/model_fiducials", 2, timeout=30)
+        deadline = time.monotonic() + 30
+        while not any(_stamp_ns(m) == stamp_after for _, m in probe.out["/tracker/fiducials"]):
+            assert time.monotonic() < deadline, "the seek target's first message never came"
+            probe.spin(0.02)
+        probe.spin_for(0.5)
+        models = [r for r, _ in probe.out["/tracker/model_fiducials"]]
+        (seek_data,) = [r for r, m in probe.out["/tracker/fiducials"] if _stamp_ns(m) == stamp_after]
+    assert n_before < len(probe.out["/tracker/fiducials"])
+    assert len(models) == 2 and models[1] <= seek_data  # again, once, before the seek's first message
+
+
+def _stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
 
 
 def test_order_header_delivers_by_header_stamp(tmp_path: pathlib.Path) -> None:
