@@ -50,6 +50,7 @@ from rbot_bag.play_options import (
     parse_remaps,
     publisher_qos,
 )
+from rbot_bag.play_session import PlaySession
 from rbot_bag.progress import show_progress
 from rbot_bag.storage import BagContents
 from rbot_bag.typesupport import UnknownMessageType, message_class
@@ -355,7 +356,7 @@ def play(
     ``services`` offers the ``~/pause`` ... ``~/seek`` services; ``keyboard`` reads keys from a terminal stdin;
     ``progress`` is a terminal stream for the progress line (None: quiet).
     """
-    with _Session(args, keyboard) as session, open_bags(bag_path) as bag:
+    with PlaySession(args, keyboard) as session, open_bags(bag_path) as bag:
         player = Player(
             session.make_node(),
             bag,
@@ -385,64 +386,3 @@ def play(
             progress=progress,
             late_ms=late_ms,
         )
-
-
-class _Session:
-    """The player's own rclpy context, node, service executor thread and keyboard, torn down in reverse."""
-
-    def __init__(self, args: list[str] | None, keyboard: bool) -> None:
-        from rclpy.context import Context
-
-        self.context = Context()
-        self.args, self.keyboard = args, keyboard
-        self.node: Node | None = None
-        self.executor = self.keys = self.spinner = None
-        self.spinning = threading.Event()
-
-    def __enter__(self) -> _Session:
-        rclpy.init(args=self.args, context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        return self
-
-    def make_node(self) -> Node:
-        self.node = Node("rbot_bag_player", context=self.context)
-        return self.node
-
-    def serve(self, player: Player, services: bool) -> None:
-        """Offer the ``~/...`` services (spun on a thread of their own) and read the keyboard if asked."""
-        if services:
-            from rclpy.executors import SingleThreadedExecutor
-
-            from rbot_bag.controls import create_services
-
-            self.node._rbot_services = create_services(self.node, player.control)  # type: ignore[union-attr]  # noqa: SLF001
-            self.executor = SingleThreadedExecutor(context=self.context)
-            self.executor.add_node(self.node)
-            self.spinning.set()
-            self.spinner = threading.Thread(target=_spin, args=(self.executor, self.spinning), daemon=True)
-            self.spinner.start()
-        if self.keyboard:
-            from rbot_bag.controls import Keyboard
-
-            self.keys = Keyboard(player.control)
-
-    def __exit__(self, *exc: object) -> None:
-        if self.keys is not None:
-            self.keys.close()
-        self.spinning.clear()
-        if self.spinner is not None:
-            self.spinner.join(timeout=5.0)
-        if self.executor is not None:
-            self.executor.shutdown(timeout_sec=1.0)
-        if self.node is not None:
-            self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-
-def _spin(executor: Any, spinning: threading.Event) -> None:
-    from rclpy.executors import ExternalShutdownException
-
-    try:
-        while spinning.is_set():
-            executor.spin_once(timeout_sec=0.05)
-    except (ExternalShutdownException, RuntimeError, Exception):  # noqa: BLE001 - shutting down under us
-        return
