@@ -397,6 +397,50 @@ def bench_read_formats(tmp: pathlib.Path, n: int = 20_000) -> None:
               f"{best['mcap library']:.3f} s, library/rbot time ratio {best['mcap library'] / best['rbot scan']:.2f}")
 
 
+def bench_merge(fixtures: pathlib.Path) -> None:
+    """``play -i A -i B``'s merged index (rbot_bag.merge.open_bags) against rosbags' AnyReader, which merges
+    several bags by time too: open + every payload, best of 3; and ``--order header``'s sort against a
+    deserialize-and-sort with rclpy."""
+    from geometry_msgs.msg import PoseArray
+    from rosbags.highlevel import AnyReader
+
+    from rbot_bag.merge import header_order, open_bags
+
+    paths = [fixtures / "tracker", fixtures / "arm"]
+
+    def ours():
+        with open_bags(paths) as bags:
+            return sum(len(bags.data(e)) for e in bags.entries)
+
+    def peer():
+        with AnyReader(paths, default_typestore=TYPESTORE) as reader:
+            return sum(len(raw) for _c, _t, raw in reader.messages())
+
+    def order_ours():
+        with open_bags(paths) as bags:
+            return len(header_order(bags, ["/tracker/fiducials"]))
+
+    def order_brute():
+        with open_bags(paths) as bags:
+            items = [(deserialize_message(bags.data(e), PoseArray).header.stamp, e) for e in bags.entries
+                     if bags.channel_topics[e[1]] == "/tracker/fiducials"]
+            return len(sorted(items, key=lambda x: (x[0].sec, x[0].nanosec)))
+
+    best = {}
+    for name, fn in (("rbot open_bags", ours), ("rosbags AnyReader", peer), ("rbot header_order", order_ours),
+                     ("deserialize + sort", order_brute)):
+        times = []
+        for _ in range(3):
+            t = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t)
+        best[name] = min(times)
+    print(f"merge tracker + arm: rbot {best['rbot open_bags']:.4f} s, rosbags AnyReader {best['rosbags AnyReader']:.4f}"
+          f" s, AnyReader/rbot time ratio {best['rosbags AnyReader'] / best['rbot open_bags']:.2f}")
+    print(f"--order header on /tracker/fiducials: rbot {best['rbot header_order']:.4f} s, rclpy deserialize + sort "
+          f"{best['deserialize + sort']:.4f} s, ratio {best['deserialize + sort'] / best['rbot header_order']:.2f}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--record-duration", type=float, default=30.0, help="seconds of recording (default 30)")
@@ -416,7 +460,13 @@ def main() -> int:
         help="also play once with the player's SCHED_FIFO option (not used to judge the target)",
     )
     parser.add_argument("--only-record", action="store_true")
+    parser.add_argument("--only-merge", action="store_true", help="only the merge / --order header figures")
     args = parser.parse_args()
+    fixtures = pathlib.Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "bags"
+    if args.only_merge:
+        print(f"rbot-bag benchmarks ({load()})")
+        bench_merge(fixtures)
+        return 0
     print(f"rbot-bag benchmarks ({load()}, ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']})")
     with tempfile.TemporaryDirectory(prefix="bench_bags_") as d:
         tmp = pathlib.Path(d)
@@ -430,9 +480,9 @@ def main() -> int:
                 for hz in (500.0, 1000.0):
                     bench_play_timing(tmp, args.timing_seconds, realtime=args.realtime, hz=hz)
                     print(f"  ({load()})")
-            fixtures = pathlib.Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "bags"
             bench_read(fixtures / "arm", "fixture arm (small JointState)")
             bench_read_formats(tmp)
+            bench_merge(fixtures)
         if not args.skip_record:
             big = bench_record(tmp, args.record_duration)
             print(f"  ({load()})")
