@@ -5,6 +5,7 @@ where ROS 2's ``launch`` is not installed (the kit's pytest fixtures need only r
 from __future__ import annotations
 
 import pathlib
+import shutil
 import threading
 import time
 
@@ -76,3 +77,29 @@ def test_the_bag_is_played_losslessly_and_reported_done():
         counts = {t: len(collector.out[t]) for t in want}
     assert got["done"] == [0], got
     assert counts == want, (counts, got["output"])
+
+
+def _players_of(bag: pathlib.Path) -> list[str]:
+    """Command lines of the live processes that play ``bag`` (a path of this test's own)."""
+    out = []
+    for cmdline in pathlib.Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            text = cmdline.read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if str(bag) in text:
+            out.append(text)
+    return out
+
+
+def test_a_shutdown_while_playing_stops_the_player_too(tmp_path):
+    bag = tmp_path / "tracker"
+    shutil.copytree(TRACKER, bag)  # a path of its own: no other run's player has it on its command line
+    with TopicCollector() as collector:
+        collector.add_recorded(bag)  # subscribers, so that the play starts; at half rate the bag lasts 10 s
+        got = _launch(PlayBag(bag, expect=1, rate=0.5), bound=4.0)
+    assert got["done"] and got["done"][0] != 0, got  # interrupted, and said so
+    deadline = time.monotonic() + 1.5  # launch returned once PlayBag's process exited, which stops its player first
+    while _players_of(bag) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _players_of(bag), _players_of(bag)
