@@ -3,6 +3,7 @@ session prefers the environment's domain only when it is free (rbot_testing.doma
 sessions on one host never share a ROS_DOMAIN_ID)."""
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -68,3 +69,12 @@ def test_plugin_imports_no_ros():
                           "print(sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'launch', 'numpy')))"],
                          capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_this_session_runs_on_its_lease(ros_domain, pytestconfig):
+    """The plugin's lease is what the session uses (tests/conftest.py's setdefault keeps it), and it is held."""
+    if pytestconfig.getoption("ros_domain") == "keep":
+        pytest.skip("--ros-domain=keep: the session runs on the environment's domain, unleased")
+    assert os.environ["ROS_DOMAIN_ID"] == str(ros_domain)
+    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert domain.try_lease(ros_domain) is None, f"domain {ros_domain} is not held by this session"
