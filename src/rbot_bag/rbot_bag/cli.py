@@ -140,6 +140,11 @@ def _play_parser(sub: argparse._SubParsersAction) -> None:
         metavar="HZ",
         help="publish /clock (rosgraph_msgs/Clock) at HZ (default 40) in bag time",
     )
+    _play_output_args(play)
+
+
+def _play_output_args(play: argparse.ArgumentParser) -> None:
+    """How the messages go out: clock, QoS, remaps, waiting, speed, scheduling."""
     play.add_argument("--qos-profile-overrides-path", default=None, metavar="YAML")
     play.add_argument("--remap", "-m", nargs="+", default=[], metavar="OLD:=NEW")
     play.add_argument(

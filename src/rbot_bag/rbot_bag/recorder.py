@@ -22,6 +22,7 @@ publisher's history (1000 messages = 1 s at 1 kHz) is a drop. See the profile's 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import pathlib
 import queue
@@ -29,7 +30,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import rclpy
@@ -264,25 +265,18 @@ def record(
         chunk_compression=chunk_compression,
     )
     writer.open()
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     start = time.monotonic()
-    try:
-        node = Recorder(writer, select=select, progress=progress, qos_overrides=qos_overrides, late_ms=late_ms)
-        _spin_until(node, stop, stop_after, start)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        counts, skipped, drops, error = _finish(node, writer, late_ms)
-        rclpy.try_shutdown()
-        for s, h in previous.items():
-            signal.signal(s, h)
+    with _stop_on_signals() as stop:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            node = Recorder(writer, select=select, progress=progress, qos_overrides=qos_overrides, late_ms=late_ms)
+            _spin_until(node, stop, stop_after, start)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            counts, skipped, drops, error = _finish(node, writer, late_ms)
+            rclpy.try_shutdown()
     if error is not None:
         reason = error.strerror if isinstance(error, OSError) and error.strerror else repr(error)
         raise RecordError(
@@ -291,6 +285,18 @@ def record(
             f"(on a disk with space) closes it"
         ) from error
     return RecordSummary(output, counts, skipped, time.monotonic() - start, drops, late_ms)
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[threading.Event]:
+    """An event SIGINT/SIGTERM set while the block runs (the previous handlers come back afterwards)."""
+    stop = threading.Event()
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def _spin_until(node: Recorder, stop: threading.Event, stop_after: float | None, start: float) -> None:

@@ -26,6 +26,7 @@ from rbot_bag.bagdir import BagError, BagLayout, resolve
 from rbot_bag.damage import metadata_mismatches
 from rbot_bag.damage import resolve as resolve_copies
 from rbot_bag.mcap_scan import MCAP_MAGIC, Scan, UnknownCompression, library_scan, schema_text
+from rbot_bag.split_copies import drop_split_copies
 from rbot_bag.typesupport import UnknownMessageType, message_class
 from rbot_bag.writer import StreamingWriter, qos_to_rosbags
 
@@ -333,33 +334,6 @@ def _qos_dicts(topic: str, candidates: tuple, problems: list[str]) -> tuple[dict
     return ()
 
 
-def _drop_split_copies(
-    entries: list, infos: dict[str, TopicInfo], channel_topics: dict[int, str]
-) -> tuple[list, dict[str, TopicInfo]]:
-    """Drop the copies of latched messages a split wrote at the start of each later file (rbot_bag.writer): the
-    same topic, sequence number and publish time seen again. Each file alone keeps its copy."""
-    latched = {
-        t for t, i in infos.items() if i.qos and all(q.get("durability") == "transient_local" for q in i.qos)
-    }
-    if not latched:
-        return entries, infos
-    seen: set[tuple] = set()
-    dropped: dict[str, int] = {}
-    kept = []
-    for e in entries:
-        topic = channel_topics[e[1]]
-        if topic in latched and e[6]:
-            key = (topic, e[6], e[2])
-            if key in seen:
-                dropped[topic] = dropped.get(topic, 0) + 1
-                continue
-            seen.add(key)
-        kept.append(e)
-    for topic, n in dropped.items():
-        infos[topic] = dataclasses.replace(infos[topic], count=infos[topic].count - n)
-    return kept, infos
-
-
 def open_bag(path: pathlib.Path | str, *, topics: Sequence[str] | None = None) -> BagContents:
     """Index a bag directory (or one bag file) and return its topics and message index.
 
@@ -390,7 +364,7 @@ def open_bag(path: pathlib.Path | str, *, topics: Sequence[str] | None = None) -
     ]
     entries.sort(key=lambda e: e[0])
     if len(layout.files) > 1:
-        entries, infos = _drop_split_copies(entries, infos, channel_topics)
+        entries, infos = drop_split_copies(entries, infos, channel_topics)
     differ = []
     meta_topics = layout.topics_metadata
     for topic, info in infos.items():
