@@ -95,16 +95,22 @@ def _cores_enabled() -> None:
     resource.setrlimit(resource.RLIMIT_CORE, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
 
 
-def _find_cores(since: float) -> list[pathlib.Path]:
-    """Core files (kernel.core_pattern ``core``: in the crashed process's working directory) made since ``since``."""
+def _find_cores(since: float, max_depth: int = 5) -> list[pathlib.Path]:
+    """Core files (kernel.core_pattern ``core``: in the crashed process's working directory, which for a test's
+    process may be a pytest tmp dir) made since ``since``, in the repository and /tmp."""
+    skip = {".venv", ".git", "ros2_ws", "node_modules", "out"}
     found = []
     for root in (REPO, pathlib.Path("/tmp")):
-        for path in list(root.glob("core*")) + list(root.glob("*/core*")) + list(root.glob("*/*/core*")):
-            try:
-                if path.is_file() and re.fullmatch(r"core(\.\d+)?", path.name) and path.stat().st_mtime >= since:
-                    found.append(path)
-            except OSError:
-                continue
+        for here, dirs, files in os.walk(root):
+            depth = len(pathlib.Path(here).relative_to(root).parts)
+            dirs[:] = [] if depth >= max_depth else [d for d in dirs if d not in skip]
+            for name in files:
+                path = pathlib.Path(here) / name
+                try:
+                    if re.fullmatch(r"core(\.\d+)?", name) and path.stat().st_mtime >= since:
+                        found.append(path)
+                except OSError:
+                    continue
     return found
 
 
