@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_nodes.py [--fk-seconds 10] [--fk-rate 1000] [--fk-rounds 1]
                                                [--icp-seconds 10] [--skip-fk] [--skip-icp]
+                                               [--vga-seconds 10] [--skip-vga]
 
 fk      fk_node (the shipped UR5e URDF as model_path, ignore_timestamp: every JointState goes to /tf) fed
         JointState at 1 kHz for 10 s by a paced thread here, with /tf on (this process subscribes to ~/ee_pose,
@@ -25,6 +26,8 @@ icp     icp_node (point-to-plane, model = the real scan kinect_seq_0.pcd, 271k p
         ROS, the same frames paced at 10 Hz in a process of its own (finish time - scheduled time): what the
         machine adds at p99 without any ROS.
         Target (issue 6): <= 100 ms per frame end to end.
+vga     icp_node on full 640x480 organized Kinect frames at 30 Hz (issue 21), beside a bare relay floor and the
+        per-frame work of ours, Open3D and small_gicp in the same run: nodes_vga.py (its docstring).
 The machine is shared (2 cores, several engineers): the 1-min load average is printed with each figure.
 """
 from __future__ import annotations
@@ -504,6 +507,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--icp-seconds", type=float, default=10.0)
     ap.add_argument("--skip-fk", action="store_true")
     ap.add_argument("--skip-icp", action="store_true")
+    ap.add_argument("--vga-seconds", type=float, default=10.0)
+    ap.add_argument("--skip-vga", action="store_true")
     ap.add_argument("--data-dir", type=pathlib.Path, default=None,
                     help="folder of the real scans (default: $RBOT_DATA_DIR, else the repository's data/pcl)")
     ap.add_argument("--peer", nargs="+", help=argparse.SUPPRESS)  # internal: run one no-ROS peer, print JSON
@@ -523,6 +528,11 @@ def main(argv: list[str] | None = None) -> int:
         if not args.skip_icp:
             print(f"icp_node at 10 Hz for {args.icp_seconds:.0f} s")
             bench_icp(rx, args.icp_seconds, args.data_dir or data_dir())
+        if not args.skip_vga:
+            import nodes_vga
+
+            print(f"icp_node on 640x480 frames at 30 Hz for {args.vga_seconds:.0f} s")
+            nodes_vga.bench_vga(sys.modules[__name__], rx, args.vga_seconds, args.data_dir or data_dir())
     finally:
         rx.close()
     return 0 if ok else 1

@@ -16,8 +16,10 @@ __all__ = ["splat", "fill", "associate", "associate_serial"]
 
 def splat_loop(points, T, fx, fy, cx, cy, width, height, depth, index):
     """Render the model ``points`` (M, 3) into the camera ``T`` (4, 4, camera ← model): for each pixel the nearest
-    model point in front of the camera (a z-buffer, ``depth`` (H·W,) initialised to inf by the caller, ``index``
-    (H·W,) to -1). Serial: two points may fall in one pixel."""
+    model point in front of the camera (a z-buffer: ``depth`` (H·W,) and ``index`` (H·W,), set here to inf and
+    -1 first). Serial: two points may fall in one pixel."""
+    depth[:] = np.inf
+    index[:] = -1
     for j in range(points.shape[0]):
         p0, p1, p2 = points[j, 0], points[j, 1], points[j, 2]
         z = T[2, 0] * p0 + T[2, 1] * p1 + T[2, 2] * p2 + T[2, 3]

@@ -14,12 +14,13 @@ a whole 640x480 frame is matched in about the time a kd-tree takes for a 160x120
 The step is point-to-plane Gauss–Newton, as :func:`rbot_registration.solvers.gauss_newton_step` (linearised
 about the matched centroid, ``T ← U T``). The levels are pixel strides of a 640-wide frame (scaled to the
 frame's width, at least 1), coarse to fine: by default 4 and 2 (160x120 and 320x240 of a VGA frame; a 160x120
-frame is used whole at both) with 4 iterations each; a level stops early when its update is below
-``transform_epsilon``. The finest level is not the full frame: a quarter of a VGA frame's points fixes the pose
-to well under a tenth of a millimetre on the simulated frames, and every pixel would cost four times as much.
-The result is an :class:`~rbot_registration.icp.IcpResult` with the fields and quality figures of
-:func:`~rbot_registration.icp.icp` (:mod:`.quality`: Hessian, cluster-robust covariance, degeneracy) from the
-finest level's matches; ``converged`` says the last update was below ``settle``.
+frame is used whole at both) with 4 and 3 iterations; a level stops early when its update is below
+``transform_epsilon`` or 1e-5 (rad, m). The finest level is not the full frame: a quarter of a VGA frame's points
+fixes the pose to well under a tenth of a millimetre on the simulated frames, and every pixel would cost four
+times as much. The result is an :class:`~rbot_registration.icp.IcpResult` with the fields and quality figures
+of :func:`~rbot_registration.icp.icp` (:mod:`.quality`: Hessian, cluster-robust covariance, degeneracy) from
+the matches at the solution of a 160x120 sampling of the frame (``quality_stride``); ``converged`` says the
+last update was below ``settle``.
 
 The matches are not the nearest model points but the nearest among those visible near the pixel: a model
 point hidden behind another, or farther than ``window`` pixels, is not a candidate. From a start near the truth
@@ -48,7 +49,8 @@ from .target import Target, readonly
 
 __all__ = ["Pinhole", "NotPinholeError", "pinhole_from_organized", "organized_points", "ProjectiveTracker", "LEVELS"]
 
-LEVELS = ((4, 4), (2, 4))  # (pixel stride in a 640-wide frame, iterations), coarse to fine
+LEVELS = ((4, 4), (2, 3))  # (pixel stride in a 640-wide frame, iterations), coarse to fine
+LEVEL_DONE = 1e-5  # rad, m: a level stops when its update is below this (or transform_epsilon if larger)
 PARALLEL_FROM = 50_000  # points; below, one thread beats a parallel region's start-up and barrier
 _CHUNKS = 16
 _NO_FEATURE = np.empty(0, dtype=np.int64)
@@ -117,10 +119,14 @@ class ProjectiveTracker:
         settle: ``converged`` when the last update's twist norm is below this (rad, m).
         render_width: the model is rendered at least this wide (an integer multiple of the frame's resolution),
             so that a small frame still sees model points at their own spacing, not one per (wide) pixel.
+        quality_stride: the quality figures (fitness, inlier RMSE, Hessian, covariance, degeneracy) come from the
+            matches at the solution of every this-many-th pixel of a 640-wide frame (scaled like the levels):
+            4 gives 160x120 of a VGA frame, the resolution whose covariance tests/registration holds to the truth.
     """
 
     def __init__(self, target: Target, settings: IcpSettings = IcpSettings(method="point_to_plane"),
-                 levels=LEVELS, window: int = 1, settle: float = 1e-4, render_width: int = 640) -> None:
+                 levels=LEVELS, window: int = 1, settle: float = 1e-4, render_width: int = 640,
+                 quality_stride: int = 4) -> None:
         if target.kind != "points" or target.normals is None:
             raise RegistrationError("projective tracking needs a point cloud model with normals (prepare_target("
                                     f"points, settings=IcpSettings(method='point_to_plane'))), got a {target.kind} "
@@ -131,7 +137,7 @@ class ProjectiveTracker:
         if int(window) != window or window < 0:
             raise RegistrationError(f"window must be an integer >= 0 pixels, got {window!r}")
         self.target, self.levels, self.window, self.settle = target, levels, int(window), float(settle)
-        self.render_width = int(render_width)
+        self.render_width, self.quality_stride = int(render_width), int(quality_stride)
         self.settings = replace(settings, method="point_to_plane", noise_model="none", bidirectional=False)
         self.camera: Pinhole | None = None
 
@@ -161,13 +167,14 @@ class ProjectiveTracker:
                 T = U @ T
                 delta = _update_norm(U)
                 history.append(IcpIteration(mse, fitness, delta))
-                if delta < self.settings.transform_epsilon:
+                if delta < max(self.settings.transform_epsilon, LEVEL_DONE):
                     break
-        return self._result(levels[-1], T, T_render_model, cam, index, history)
+        quality_points = organized_points(a, max(1, round(self.quality_stride * a.shape[1] / 640)))
+        return self._result(quality_points, T, T_render_model, cam, index, history)
 
     def _render(self, cam: Pinhole, T: np.ndarray) -> np.ndarray:
-        depth = np.full(cam.width * cam.height, np.inf)
-        index = np.full(cam.width * cam.height, -1, dtype=np.int64)
+        depth = np.empty(cam.width * cam.height)  # the splat initialises both
+        index = np.empty(cam.width * cam.height, dtype=np.int64)
         splat = _pk.splat if _pk.splat is not None else _pk.splat_loop
         splat(self.target.points, se3.inverse(T), cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, depth,
               index)

@@ -130,13 +130,15 @@ class IcpNode(Node):
                   "normal_k nearest only.", floating_range=(0.0, 10.0))
         p.declare("initial_guess", [0.0] * 6, "T_model_scan to start from: 16 values (4x4 row-major) or 6 "
                   "(x y z roll pitch yaw, metres/radians, URDF rpy).",
+                  constraints="16 finite values (a rigid 4x4) or 6 finite values",
                   check=lambda v: _reason(initial_guess_matrix, v))
         p.declare("tracking", True, "Start each scan from the last good result (else always from initial_guess).")
         p.declare("constant_velocity", True, "With tracking: start from the last good result moved on by the motion "
                   "between the last two good results (consecutive scans only).")
         p.declare("association", "nearest", "nearest: kd-tree nearest points (rbot_registration.icp); projective: "
                   "organized depth scans matched by projection into the model rendered at the start pose, coarse to "
-                  "fine (rbot_registration.projective; method point_to_plane; unorganized scans: nearest).",
+                  "fine (rbot_registration.projective; plain point_to_plane; unorganized or non-pinhole scans: "
+                  "nearest).",
                   choices=ASSOCIATIONS)
         p.declare("min_fitness", 0.3, "A result is good when ICP converged, fitness (matched fraction) is at "
                   "least this and the inlier RMSE at most 0.2 of the correspondence distance (a lost frame fails "
@@ -150,6 +152,9 @@ class IcpNode(Node):
             self._settings = self._make_settings({})
         except ValueError as exc:
             raise NodeConfigError(f"icp_node settings: {exc}") from None
+        reason = self._check({})
+        if reason:
+            raise NodeConfigError(f"icp_node settings: {reason}")
         self._lock = threading.Condition()
         self._latest: tuple[PointCloud2, int] | None = None  # (scan, receive time ns)
         self._model_points: np.ndarray | None = None  # a ~/model cloud, kept to re-prepare it
@@ -200,9 +205,11 @@ class IcpNode(Node):
             self._next_settings = self._make_settings(changes)
         except ValueError as exc:
             return str(exc)
-        if changes.get("association", self._params.value("association")) == "projective" and \
-                self._next_settings.method != "point_to_plane":
-            return f"association 'projective' is point-to-plane; method is {self._next_settings.method!r}"
+        st = self._next_settings
+        if changes.get("association", self._params.value("association")) == "projective" and (
+                st.method != "point_to_plane" or st.noise_model != "none" or st.kernel != "none"):
+            return (f"association 'projective' is plain point-to-plane (no noise_model, no kernel); got method "
+                    f"{st.method!r}, noise_model {st.noise_model!r}, kernel {st.kernel!r}")
         path = changes.get("model_path")
         if path and not pathlib.Path(path).is_file():
             return f"model_path {path!r} is not a file"
@@ -342,7 +349,7 @@ class IcpNode(Node):
             org = np.empty(arr.shape + (3,), dtype=np.float32)
             for i, name in enumerate("xyz"):
                 org[..., i] = arr[name]
-            xyz = organized_points(org, 2)  # the rule's checks are fractions and bounds: every 4th pixel will do
+            xyz = organized_points(org, 4)  # the rule's checks are fractions and bounds: 1 pixel in 16 will do
             bad_input = points_problems(xyz, MIN_SCAN_POINTS)
             if bad_input:
                 return xyz, bad_input, None
