@@ -18,6 +18,7 @@ from geometry_msgs.msg import PoseArray  # noqa: E402
 from launch.actions import EmitEvent, RegisterEventHandler, TimerAction  # noqa: E402
 from launch.event_handlers import OnProcessIO  # noqa: E402
 from launch.events import Shutdown  # noqa: E402
+from launch.substitutions import LaunchConfiguration  # noqa: E402
 from rosbags.highlevel import AnyReader  # noqa: E402
 
 from rbot_testing.collect import TopicCollector, recorded_qos  # noqa: E402
@@ -54,8 +55,9 @@ def _launch(play: PlayBag, bound: float) -> dict:
 
 
 def test_a_missing_subscriber_stops_the_play_naming_it():
+    bag = LaunchConfiguration("bag", default=str(TRACKER))  # the bag as a launch argument would give it
     with TopicCollector({MODEL: PoseArray}, qos=recorded_qos(TRACKER, MODEL)):  # only the model is listened to
-        got = _launch(PlayBag(TRACKER, expect=1, wait_timeout=6.0), bound=60)
+        got = _launch(PlayBag(bag, expect=1, wait_timeout=6.0), bound=60)
     assert got["done"] == [2], got
     assert f"{FIDUCIALS} has 0 of 1" in got["output"] and f"{MODEL} has" not in got["output"], got["output"]
     assert got["took"] < 30, got

@@ -30,7 +30,7 @@ from launch.event_handlers import OnProcessExit
 
 
 def play_command(
-    bag: pathlib.Path | str,
+    bag: pathlib.Path | str | Any,
     *,
     expect: int | Mapping[str, int] = 1,
     wait_timeout: float = 30.0,
@@ -41,7 +41,8 @@ def play_command(
     clock_hz: float | None = None,
 ) -> list[str]:
     """The ``python -m rbot_testing.play`` argv for these options (see :class:`PlayBag`)."""
-    cmd = [sys.executable, "-m", "rbot_testing.play", str(bag), "--wait-timeout", str(wait_timeout),
+    bag_arg = str(bag) if isinstance(bag, str | pathlib.Path) else bag  # a substitution is resolved by launch
+    cmd = [sys.executable, "-m", "rbot_testing.play", bag_arg, "--wait-timeout", str(wait_timeout),
            "--timeout", str(timeout), "--rate", str(rate)]
     if isinstance(expect, Mapping):
         if expect:
@@ -58,13 +59,14 @@ def play_command(
 
 
 class PlayBag(ExecuteProcess):
-    """Play ``bag`` once its topics have their subscribers: ``expect`` is a count for every played topic, or
-    ``{published topic: n}`` (topics it does not name wait for 1). ``timeout`` bounds the whole run.
-    ``on_done``: actions or a callable, run when the player exits. Other keywords go to ``ExecuteProcess``."""
+    """Play ``bag`` (a path, or a substitution such as ``LaunchConfiguration("bag")``) once its topics have their
+    subscribers: ``expect`` is a count for every played topic, or ``{published topic: n}`` (topics it does not name
+    wait for 1). ``timeout`` bounds the whole run. ``on_done``: actions or a callable, run when the player exits.
+    Other keywords go to ``ExecuteProcess``."""
 
     def __init__(
         self,
-        bag: pathlib.Path | str,
+        bag: pathlib.Path | str | Any,
         *,
         expect: int | Mapping[str, int] = 1,
         wait_timeout: float = 30.0,
@@ -81,7 +83,7 @@ class PlayBag(ExecuteProcess):
         cmd = play_command(bag, expect=expect, wait_timeout=wait_timeout, timeout=timeout, rate=rate, remap=remap,
                            topics=topics, clock_hz=clock_hz)
         super().__init__(cmd=cmd, name=name, output=output, sigterm_timeout="10", **kwargs)
-        self.bag = pathlib.Path(bag)
+        self.bag = bag
         self._on_done = on_done
 
     def execute(self, context: Any) -> Any:
