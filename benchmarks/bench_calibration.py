@@ -1,19 +1,21 @@
-"""Hand-eye calibration: accuracy against the truth and agreement with OpenCV, per method, and time per solve.
+"""Hand-eye calibration on both set-ups: rbot's refined result against OpenCV's closed forms and the truth.
 
-    .venv/bin/python benchmarks/bench_calibration.py [--trials 50] [--samples 20]
+    .venv/bin/python benchmarks/bench_calibration.py [--trials 40] [--samples 20] [--setups eye_to_hand eye_in_hand]
 
-Each trial simulates an eye-to-hand cell (rbot_sim.calibration_scenario's UR5e stations, its 4-fiducial marker
-with FLE 0.25 mm per axis, the tracker's pose of the marker from rbot_registration's paired core, 20 µrad joint
-noise; no spoiled stations), then solves it with every closed form (ours and OpenCV's on the same samples) and
-with our refinement.  Printed per method: median and p95 error of ``T_base_tracker`` against the truth (degrees,
-mm), the largest difference from OpenCV's answer, the chi-square coverage of the refined covariance (fraction of
-trials whose 12-d error is inside the 99 % ellipsoid), and the median time per solve beside OpenCV's.
+Each trial is a seeded set of rbot_calibration.simulate (a tracker seeing a marker on the flange, or a depth camera
+on the flange seeing a target; ``wide``, ``narrow`` = poorly excited, ``spoiled`` = two stations with a bad robot
+pose). OpenCV 5's calibrateHandEye (Tsai, Park, Horaud, Daniilidis) and calibrateRobotWorldHandEye (Shah, Li) get
+the same samples with the spoiled stations removed; rbot gets them all and sets aside what it finds. Printed per
+kind of set: the median error of X and Y against the truth (rotation °, translation mm) of OpenCV's best method
+for that figure, of rbot's refinement and the ratio (rbot / best; at most 1 is the goal), then the outlier test:
+good stations set aside on clean sets (and the rate the bound promises), spoiled stations caught, and the
+chi-square coverage of the refined covariance.
 """
 from __future__ import annotations
 
 import argparse
 import math
-import resource
+import os
 import time
 
 import cv2
@@ -22,88 +24,91 @@ from scipy.stats import chi2
 
 from rbot_calibration import calibrate
 from rbot_calibration import closed_form as cf
+from rbot_calibration.calibrate import FALSE_REJECTION
+from rbot_calibration.simulate import KINDS, sample_set
 from rbot_geometry import se3
-from rbot_registration.paired import register_paired
-from rbot_sim.calibration_scenario import make_scenario
 
-CV_HAND_EYE = {"tsai": cv2.CALIB_HAND_EYE_TSAI, "park": cv2.CALIB_HAND_EYE_PARK,
-               "horaud": cv2.CALIB_HAND_EYE_HORAUD, "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS}
-CV_ROBOT_WORLD = {"shah": cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH, "li": cv2.CALIB_ROBOT_WORLD_HAND_EYE_LI}
-
-
-def _samples(seed: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    sc = make_scenario(seed=seed, stations=n, bad=0)
-    rng = np.random.default_rng(seed)
-    A, B = [], []
-    for k, q in enumerate(sc.stations):
-        pts = sc.fiducials_in_tracker(q, k, True, rng)
-        A.append(sc.T_base_flange(sc.reported_joints(q, k, True, rng)))
-        B.append(se3.inverse(register_paired(sc.marker_fiducials, pts).T_model_measured))
-    return np.array(A), np.array(B), sc.T_flange_marker, sc.T_base_tracker
-
-
-def _err(T, T_true) -> tuple[float, float]:
-    d = se3.log(se3.inverse(T_true) @ T)
-    return math.degrees(np.linalg.norm(d[:3])), 1e3 * np.linalg.norm(d[3:])
+CV = {"tsai": cv2.CALIB_HAND_EYE_TSAI, "park": cv2.CALIB_HAND_EYE_PARK, "horaud": cv2.CALIB_HAND_EYE_HORAUD,
+      "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS, "shah": cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH,
+      "li": cv2.CALIB_ROBOT_WORLD_HAND_EYE_LI}
+FIGURES = ("X rot °", "X mm", "Y rot °", "Y mm")
 
 
 def _cv(T):
     return list(T[:, :3, :3]), [t.reshape(3, 1) for t in T[:, :3, 3]]
 
 
-def _opencv(method: str, A, B) -> tuple[np.ndarray, float]:
-    """OpenCV's (X or Y as ours, seconds): our A X = Y B is its eye-in-hand A X C = const with C = B⁻¹, and its
-    robot-world A X = Z B as it is."""
-    t0 = time.perf_counter()
-    if method in CV_HAND_EYE:
-        R, t = cv2.calibrateHandEye(*_cv(A), *_cv(se3.inverse(B)), method=CV_HAND_EYE[method])
-        X = se3.from_rotation_translation(R, t.ravel())
-        dt = time.perf_counter() - t0
-        return cf.y_from_x(A, B, X), dt
-    _, _, R, t = cv2.calibrateRobotWorldHandEye(*_cv(A), *_cv(B), method=CV_ROBOT_WORLD[method])
-    return se3.from_rotation_translation(R, t.ravel()), time.perf_counter() - t0
+def opencv(method: str, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV's (X, Y) of ``A X = Y B`` (B as calibrate uses it: the reading, inverted for eye-in-hand): its
+    calibrateHandEye solves A X C = const with C = B⁻¹; its calibrateRobotWorldHandEye takes A and B as they are."""
+    if method in ("shah", "li"):
+        Rx, tx, Ry, ty = cv2.calibrateRobotWorldHandEye(*_cv(A), *_cv(B), method=CV[method])
+        return se3.from_rotation_translation(Rx, tx.ravel()), se3.from_rotation_translation(Ry, ty.ravel())
+    R, t = cv2.calibrateHandEye(*_cv(A), *_cv(se3.inverse(B)), method=CV[method])
+    X = se3.from_rotation_translation(R, t.ravel())
+    return X, cf.y_from_x(A, B, X)
+
+
+def errors(X, Y, s) -> np.ndarray:
+    """(4,) X rotation °, X translation mm, Y rotation °, Y translation mm against the truth."""
+    out = []
+    for T, T_true in ((X, s.X), (Y, s.Y)):
+        d = se3.log(se3.inverse(T_true) @ T)
+        out += [math.degrees(np.linalg.norm(d[:3])), 1e3 * np.linalg.norm(d[3:])]
+    return np.array(out)
+
+
+def run(setup: str, kind: str, trials: int, n: int) -> dict:
+    cv_err = {m: [] for m in CV}
+    ours, aside_good, caught, inside, t_ours = [], [], [], [], []
+    for trial in range(trials):
+        s = sample_set(setup, kind, seed=7000 + trial, n=n)
+        keep = np.setdiff1d(np.arange(n), s.spoiled)
+        B = s.readings if setup == "eye_to_hand" else se3.inverse(s.readings)
+        for m in CV:
+            cv_err[m].append(errors(*opencv(m, s.A[keep], B[keep]), s))
+        t0 = time.perf_counter()
+        res = calibrate(s.A, s.readings, setup=setup, method="park", leave_one_out=False)
+        t_ours.append(time.perf_counter() - t0)
+        ours.append(errors(res.X, res.Y, s))
+        aside = {b.index for b in res.bad_samples}
+        aside_good.append(len(aside - set(s.spoiled)))
+        caught.append(len(aside & set(s.spoiled)))
+        e = np.concatenate([se3.log(se3.inverse(res.X) @ s.X), se3.log(se3.inverse(res.Y) @ s.Y)])
+        inside.append(float(e @ np.linalg.solve(res.covariance, e) <= chi2.ppf(0.99, 12)))
+    med = {m: np.median(np.array(v), axis=0) for m, v in cv_err.items()}
+    best = np.min(np.array(list(med.values())), axis=0)
+    best_name = [min(med, key=lambda m: med[m][k]) for k in range(4)]
+    return {"best": best, "best_name": best_name, "ours": np.median(np.array(ours), axis=0),
+            "aside_good": np.array(aside_good), "caught": np.array(caught), "n_spoiled": len(s.spoiled),
+            "inside": np.mean(inside), "ms": 1e3 * np.median(t_ours), "n": n}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--trials", type=int, default=50)
+    ap.add_argument("--trials", type=int, default=40)
     ap.add_argument("--samples", type=int, default=20)
+    ap.add_argument("--setups", nargs="+", default=["eye_to_hand", "eye_in_hand"])
     args = ap.parse_args()
-    methods = list(CV_HAND_EYE) + list(CV_ROBOT_WORLD)
-    rows = {m: {"ours": [], "cv": [], "diff": [], "refined": [], "t_ours": [], "t_cv": [], "inside": []}
-            for m in methods}
-    bound = chi2.ppf(0.99, 12)
-    for trial in range(args.trials):
-        A, B, X_true, Y_true = _samples(1000 + trial, args.samples)
-        for m in methods:
-            t0 = time.perf_counter()
-            res = calibrate(A, B, method=m, reject_outliers=False, leave_one_out=False)
-            rows[m]["t_ours"].append(time.perf_counter() - t0)
-            Y_cv, dt = _opencv(m, A, B)
-            rows[m]["t_cv"].append(dt)
-            rows[m]["ours"].append(_err(res.Y_closed_form, Y_true))
-            rows[m]["cv"].append(_err(Y_cv, Y_true))
-            rows[m]["diff"].append(_err(res.Y_closed_form, Y_cv))
-            rows[m]["refined"].append(_err(res.Y, Y_true))
-            e = np.concatenate([se3.log(se3.inverse(res.X) @ X_true), se3.log(se3.inverse(res.Y) @ Y_true)])
-            rows[m]["inside"].append(float(e @ np.linalg.solve(res.covariance, e) <= bound))
-    print(f"hand-eye calibration, {args.trials} trials of {args.samples} samples; T_base_tracker error vs truth "
-          "(median / p95: degrees, mm)")
-    print(f"{'method':11s} {'ours closed form':>26s} {'OpenCV':>26s} {'max |ours-OpenCV|':>22s} "
-          f"{'ours refined':>26s} {'3σ cover':>9s} {'solve ms ours/cv':>17s}")
-    for m in methods:
-        r = {k: np.array(v) for k, v in rows[m].items()}
-
-        def stat(a):
-            return f"{np.median(a[:, 0]):.4f}/{np.percentile(a[:, 0], 95):.4f}° {np.median(a[:, 1]):.3f}/" \
-                   f"{np.percentile(a[:, 1], 95):.3f}mm"
-        diff = f"{r['diff'][:, 0].max():.1e}° {r['diff'][:, 1].max():.1e}mm"
-        print(f"{m:11s} {stat(r['ours']):>26s} {stat(r['cv']):>26s} {diff:>22s} {stat(r['refined']):>26s} "
-              f"{r['inside'].mean():9.2f} {1e3 * np.median(r['t_ours']):7.2f}/{1e3 * np.median(r['t_cv']):.2f}")
-    print("(ours refined: our Gauss-Newton on SE(3) over all samples, started from that closed form; "
-          "'solve ms ours' includes the refinement and the covariance)")
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"peak RSS {rss:.0f} MiB (one process: ours and OpenCV)")
+    print(f"hand-eye calibration: {args.trials} seeded sets of {args.samples} stations per kind; median error vs "
+          f"truth; load {os.getloadavg()[0]:.1f}")
+    print(f"{'set':22s} " + " ".join(f"{f:>22s}" for f in FIGURES) + f" {'good aside':>11s} {'caught':>7s} "
+          f"{'99% cover':>9s} {'ms':>6s}")
+    worst = 0.0
+    for setup in args.setups:
+        for kind in KINDS:
+            r = run(setup, kind, args.trials, args.samples)
+            ratio = r["ours"] / r["best"]
+            worst = max(worst, ratio.max())
+            cells = [f"{o:.4f}/{b:.4f}={q:.2f}" for o, b, q in zip(r["ours"], r["best"], ratio)]
+            good = r["aside_good"].sum() / (args.trials * (args.samples - r["n_spoiled"]))
+            caught = f"{r['caught'].sum()}/{args.trials * r['n_spoiled']}" if r["n_spoiled"] else "-"
+            print(f"{setup + ' ' + kind:22s} " + " ".join(f"{c:>22s}" for c in cells) +
+                  f" {100 * good:10.2f}% {caught:>7s} {r['inside']:9.2f} {r['ms']:6.1f}")
+            print(f"{'':22s} " + " ".join(f"{'(best: ' + b + ')':>22s}" for b in r["best_name"]))
+    print(f"cells: rbot refined / OpenCV's best = ratio; worst ratio {worst:.2f}. 'good aside': good stations set "
+          f"aside; the bound promises at most {100 * FALSE_REJECTION / args.samples:.2f}% of them "
+          f"({FALSE_REJECTION:.0%} of clean sets lose one)")
 
 
 if __name__ == "__main__":

@@ -110,8 +110,7 @@ def test_eye_in_hand_matches_opencv_documented_use():
     assert res.names == ("T_flange_camera", "T_base_target")
     rot, trans = _err(res.X_closed_form, se3.from_rotation_translation(R, t.ravel()))
     assert rot < 1e-9 and trans < 1e-9
-    e = np.concatenate([se3.log(se3.inverse(res.X) @ T_flange_camera), se3.log(se3.inverse(res.Y) @ T_base_target)])
-    assert np.all(np.abs(e) <= 4 * res.std)
+    # the refined result's error against its covariance: over many seeds, in test_handeye_seeds.py
 
 
 def test_covariance_is_honest_over_many_trials():
@@ -202,7 +201,7 @@ def test_refinement_jacobian_matches_finite_differences_near_the_solution():
 
     A, B = _samples(21, n=10)
     res = calibrate(A, B, leave_one_out=False)
-    w = np.repeat([1.0 / res.sigma_rot, 1.0 / res.sigma_trans], 3)
+    w = refine.whitening(res.noise_covariance)
     J, Jn = refine._jacobian(A, B, res.X, res.Y, w), refine.numeric_jacobian(A, B, res.X, res.Y, w)
     # first order in the residual (|r| ~ 1e-3): the two agree to that order
     assert np.abs(J - Jn).max() <= 5e-3 * np.abs(Jn).max()

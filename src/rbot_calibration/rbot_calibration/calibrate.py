@@ -11,9 +11,15 @@ For ``eye_in_hand`` the reading is inverted (``B_i = T_target_camera``) so that 
 ``T_base_flange · T_flange_camera = T_base_target · T_target_camera``.
 
 The closed form (any method of :data:`METHODS`) starts a Gauss–Newton refinement over every sample
-(:mod:`rbot_calibration.refine`); samples whose whitened residual is beyond the chi-square bound are set aside
-one at a time, and the result says which and why.  Set-ups that cannot determine the answer (too few samples,
-no rotation, all rotation axes parallel, or a singular Hessian) are refused with :class:`CalibrationError`.
+(:mod:`rbot_calibration.refine`). Its residuals are written in the frame of the object the sensor measured (the
+marker, the target: :data:`FRAME`), where a sensor's pose error is about the same at every station, and weighted
+by a (6, 6) covariance estimated from them (:func:`_noise`: the error is anisotropic and couples rotation with
+translation). Issue 23 found the refinement behind the best closed form on eye-in-hand sets: their residuals
+were in the camera frame, weighted by one scale for rotation and one for translation. A sample whose Mahalanobis
+distance under the robust covariance of the others is beyond :func:`_bound` (Bonferroni over the N samples, so
+that a clean set loses one with probability :data:`FALSE_REJECTION`) is set aside, one at a time, each after a
+refinement, and the result says which and why.  Set-ups that cannot determine the answer (too few samples, no
+rotation, all rotation axes parallel, or a singular Hessian) are refused with :class:`CalibrationError`.
 """
 from __future__ import annotations
 
@@ -22,7 +28,7 @@ import math
 
 import numpy as np
 
-from rbot_geometry import se3
+from rbot_geometry import se3, so3
 from rbot_geometry.errors import NotRigidError
 
 from . import closed_form, refine
@@ -32,14 +38,18 @@ __all__ = ["calibrate", "CalibrationResult", "BadSample", "CalibrationError", "M
 METHODS = tuple(closed_form.HAND_EYE_METHODS) + tuple(closed_form.ROBOT_WORLD_METHODS)
 SETUPS = ("eye_to_hand", "eye_in_hand")
 _NAMES = {"eye_to_hand": ("T_flange_marker", "T_base_tracker"), "eye_in_hand": ("T_flange_camera", "T_base_target")}
+#: The frame a sample's residual is written in: the measured object's (marker, target), where its error is about
+#: the same at every station (:func:`rbot_calibration.refine.residuals`).
+FRAME = {"eye_to_hand": "child", "eye_in_hand": "parent"}
 #: Chance that a set of good samples loses one to the outlier test (the per-sample bound is Bonferroni's).
 FALSE_REJECTION = 0.01
 #: a motion rotating less than this carries no rotation-axis information.
 MIN_MOTION_DEG = 2.0
 #: two rotation axes closer than this (degrees) count as parallel.
 PARALLEL_DEG = 5.0
-# median |r| of a 3-D isotropic Gaussian with unit σ: sqrt(chi2(3).ppf(0.5)).
-_MEDIAN_NORM_3D = 1.5382
+#: the residuals' covariance is trimmed at this chi-square(6) quantile while it is estimated robustly.
+_TRIM = 0.975
+_FLOOR = 1e-24  # rad², m²: keeps the estimated covariance positive definite on noise-free samples
 
 
 class CalibrationError(ValueError):
@@ -60,8 +70,10 @@ class CalibrationResult:
 
     ``X``, ``Y``: (4, 4) of ``A_i X = Y B_i`` (named by :attr:`names`: e.g. ``T_flange_marker``,
     ``T_base_tracker``).  ``covariance``: (12, 12) over the right perturbations ``[δx; δy]``, each ``[ω; v]``
-    (rad, m).  ``residuals``: (N, 6) ``[ω; v]`` of every input sample under the final estimate.  ``used``: (N,)
-    bool.  ``loo_rot_deg`` / ``loo_trans_mm``: RMS change of the estimate when one used sample is left out.
+    (rad, m).  ``noise_covariance``: (6, 6) of one sample's residual (what the fit was weighted with);
+    ``sigma_rot`` / ``sigma_trans``: its RMS per axis, rad and m.  ``residuals``: (N, 6) ``[ω; v]`` of every
+    input sample under the final estimate, in the frame :data:`FRAME` names.  ``used``: (N,) bool.
+    ``loo_rot_deg`` / ``loo_trans_mm``: RMS change of the estimate when one used sample is left out.
     """
 
     setup: str
@@ -71,6 +83,7 @@ class CalibrationResult:
     X_closed_form: np.ndarray
     Y_closed_form: np.ndarray
     covariance: np.ndarray
+    noise_covariance: np.ndarray
     sigma_rot: float
     sigma_trans: float
     residuals: np.ndarray
@@ -133,19 +146,57 @@ def _check_motions(A: np.ndarray) -> None:
             "add samples rotated about a second axis")
 
 
-def _sigmas(r: np.ndarray, robust: bool) -> tuple[float, float]:
-    """Noise scales (rad, m) of the residual's rotation and translation parts (a floor keeps them positive)."""
-    n_rot, n_tr = np.linalg.norm(r[:, :3], axis=1), np.linalg.norm(r[:, 3:], axis=1)
-    if robust:
-        s_rot, s_tr = np.median(n_rot) / _MEDIAN_NORM_3D, np.median(n_tr) / _MEDIAN_NORM_3D
-    else:
-        dof = max(3 * len(r) - 6, 1)  # 12 parameters shared between the two parts
-        s_rot, s_tr = math.sqrt((n_rot**2).sum() / dof), math.sqrt((n_tr**2).sum() / dof)
-    return max(s_rot, 1e-12), max(s_tr, 1e-12)
+def _noise(r: np.ndarray, shrink: float | None = None) -> np.ndarray:
+    """(6, 6) covariance of one sample's residual ``[ω; v]`` from the residuals of a fit, in the form a rigid
+    pose error takes: a rotation error ``ω`` about a centre ``c`` (where the sensor measured: the fiducials', the
+    target's middle) and a translation error ``u`` there, independent. Then ``v = u + c × ω`` and
+
+        ``Σ = [[D_ω, D_ω [c]ᵀ], [[c] D_ω, D_u + [c] D_ω [c]ᵀ]]``.
+
+    Twelve numbers (``c`` by least squares of ``v ≈ c × ω``, ``D_ω`` full: a marker's fiducials need not lie along
+    its axes; ``D_u`` diagonal) rather than a full matrix's 21: from 20 samples a full estimate is so uneven that
+    the weighted fit chases its small directions and its covariance is overconfident. For the same reason each
+    block is shrunk toward its mean variance by ``shrink`` (default ``min(1, 20 / N)``, 1: one scale for rotation
+    and one for translation; the lever ``c`` is what matters most, and is kept). Variances are scaled by
+    N / (N - 2) (the fit took 12 of the 6N numbers) and
+    floored to stay positive definite."""
+    w, v = r[:, :3], r[:, 3:]
+    c = np.linalg.lstsq(-so3.hat(w).reshape(-1, 3), v.reshape(-1), rcond=None)[0]  # c × ω = -[ω] c
+    u = v - np.cross(c, w)
+    scale = 1.0 / max(len(r) - 2, 1)
+    lam = min(1.0, 20.0 / len(r)) if shrink is None else shrink
+    D_w, D_u = w.T @ w * scale, np.diag((u**2).sum(axis=0) * scale)
+    D_w, D_u = ((1.0 - lam) * D + lam * np.trace(D) / 3.0 * np.eye(3) + _FLOOR * np.eye(3) for D in (D_w, D_u))
+    C = so3.hat(c)
+    return np.block([[D_w, D_w @ C.T], [C @ D_w, D_u + C @ D_w @ C.T]])
 
 
-def _d2(r: np.ndarray, s_rot: float, s_tr: float) -> np.ndarray:
-    return (r[:, :3] ** 2).sum(axis=1) / s_rot**2 + (r[:, 3:] ** 2).sum(axis=1) / s_tr**2
+def _d2(r: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """(N,) squared Mahalanobis distance of each residual under ``noise``."""
+    return np.einsum("ni,ij,nj->n", r, np.linalg.inv(noise), r)
+
+
+def _robust_noise(r: np.ndarray) -> np.ndarray:
+    """The residuals' covariance, not inflated by the outliers among them: scaled so that the median distance is
+    chi-square(6)'s, then re-estimated three times from the residuals within its :data:`_TRIM` quantile, each time
+    divided by a Gaussian's second-moment loss to that cut, F₈(q) / F₆(q)."""
+    from scipy.stats import chi2  # here, not at the top: the package's slowest import, which only the bounds need
+
+    S = _noise(r, 0.0)  # the test needs the anisotropy; no fit is weighted with it
+    S = S * max(np.median(_d2(r, S)) / chi2.ppf(0.5, 6), 1e-12)
+    q = chi2.ppf(_TRIM, 6)
+    loss = chi2.cdf(q, 8) / chi2.cdf(q, 6)
+    for _ in range(3):
+        keep = _d2(r, S) <= q
+        if keep.sum() < 8:
+            break
+        S = _noise(r[keep], 0.0) / loss
+    return S
+
+
+def _sigmas(noise: np.ndarray) -> tuple[float, float]:
+    """RMS per axis (rad, m) of the rotation and translation parts of a residual covariance."""
+    return math.sqrt(np.trace(noise[:3, :3]) / 3.0), math.sqrt(np.trace(noise[3:, 3:]) / 3.0)
 
 
 def _closed_form(A, B, method: str) -> tuple[np.ndarray, np.ndarray]:
@@ -157,35 +208,52 @@ def _closed_form(A, B, method: str) -> tuple[np.ndarray, np.ndarray]:
     raise CalibrationError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
 
 
-def _reject(A, B, X, Y, used: np.ndarray, max_rejected: int, min_samples: int) -> list[BadSample]:
-    """Set aside, one at a time, the worst sample beyond the chi-square bound (robust noise scale)."""
-    from scipy.stats import chi2  # here, not at the top: the package's slowest import, which only this bound needs
+def _bound(n_samples: int, n_others: int) -> float:
+    """The squared distance a good sample exceeds with probability ``FALSE_REJECTION / n_samples`` when the
+    covariance it is judged by was estimated from ``n_others`` other residuals: its variances have
+    ``ν = n_others - 2`` degrees of freedom each, so ``d² / 6 ~ F(6, ν)`` (chi-square(6) / 6 as ν grows).
+    Chi-square(6)'s bound, which takes the covariance as known, failed 1-6 % of the good stations of 20-sample sets
+    instead of the 0.05 % it promised."""
+    from scipy.stats import f  # here, not at the top: the package's slowest import, which only the bounds need
 
+    return float(6.0 * f.ppf(1.0 - FALSE_REJECTION / n_samples, 6, max(n_others - 2, 1)))
+
+
+def _reject(A, B, X, Y, used: np.ndarray, max_rejected: int, min_samples: int, frame: str) -> list[BadSample]:
+    """Set aside, one at a time, the worst sample if it is beyond :func:`_bound` under the robust covariance of the
+    others, each test made on a fit refined with the robust covariance (a closed form's residuals are larger than
+    the noise, and would fail good samples)."""
     bad: list[BadSample] = []
-    bound = float(chi2.ppf(1.0 - FALSE_REJECTION / len(A), 6))
+    fit = refine.refine(A, B, X, Y, _robust_noise(refine.residuals(A, B, X, Y, frame)), frame=frame,
+                        max_iterations=10)
+    X, Y = fit.X, fit.Y
     while len(bad) < max_rejected and used.sum() > min_samples:
-        r = refine.residuals(A, B, X, Y)
-        s_rot, s_tr = _sigmas(r[used], robust=True)
-        d2 = np.where(used, _d2(r, s_rot, s_tr), -1.0)
+        r = refine.residuals(A, B, X, Y, frame)
+        noise = _robust_noise(r[used])
+        d2 = np.where(used, _d2(r, noise), -1.0)
         k = int(np.argmax(d2))
+        others = used.copy()
+        others[k] = False
+        d2[k] = _d2(r[k:k + 1], _robust_noise(r[others]))[0]
+        bound = _bound(len(A), int(others.sum()))
         if d2[k] <= bound:
             break
         used[k] = False
         bad.append(BadSample(k, f"sample {k}: residual {math.degrees(np.linalg.norm(r[k, :3])):.3f}° / "
                                 f"{1e3 * np.linalg.norm(r[k, 3:]):.2f} mm is {math.sqrt(d2[k]):.1f}σ from the fit "
-                                f"of the others (bound {math.sqrt(bound):.1f}σ)"))
-        fit = refine.refine(A[used], B[used], X, Y, s_rot, s_tr, max_iterations=5)
+                                f"(bound {math.sqrt(bound):.1f}σ)"))
+        fit = refine.refine(A[used], B[used], X, Y, noise, frame=frame, max_iterations=5)
         X, Y = fit.X, fit.Y
     return bad
 
 
-def _leave_one_out(A, B, fit: refine.Refined, s_rot: float, s_tr: float) -> tuple[float, float]:
+def _leave_one_out(A, B, fit: refine.Refined, noise: np.ndarray, frame: str) -> tuple[float, float]:
     if len(A) <= 3:
         return math.nan, math.nan
     rot, tr = [], []
     for k in range(len(A)):
         keep = np.arange(len(A)) != k
-        f = refine.refine(A[keep], B[keep], fit.X, fit.Y, s_rot, s_tr, max_iterations=3)
+        f = refine.refine(A[keep], B[keep], fit.X, fit.Y, noise, frame=frame, max_iterations=3)
         d = np.concatenate([se3.log(se3.inverse(fit.X) @ f.X), se3.log(se3.inverse(fit.Y) @ f.Y)])
         rot.append(np.linalg.norm(d[[0, 1, 2, 6, 7, 8]]))
         tr.append(np.linalg.norm(d[[3, 4, 5, 9, 10, 11]]))
@@ -210,20 +278,24 @@ def calibrate(T_base_flange, T_sensor_target, *, setup: str = "eye_to_hand", met
     _check_motions(A)
     X0, Y0 = _closed_form(A, B, method)
     used = np.ones(len(A), dtype=bool)
-    bad = _reject(A, B, X0, Y0, used, len(A) // 5, min_samples) if reject_outliers else []
+    frame = FRAME[setup]
+    bad = _reject(A, B, X0, Y0, used, len(A) // 5, min_samples, frame) if reject_outliers else []
     if bad:
         _check_motions(A[used])
-    s_rot, s_tr = _sigmas(refine.residuals(A[used], B[used], X0, Y0), robust=False)
-    fit = refine.refine(A[used], B[used], X0, Y0, s_rot, s_tr)
-    s_rot, s_tr = _sigmas(fit.residuals, robust=False)
-    fit = refine.refine(A[used], B[used], fit.X, fit.Y, s_rot, s_tr, max_iterations=5)
+    # One scale per part first, then the structured weights from that fit's residuals, once: weights re-estimated
+    # from their own fit's residuals over and over chase the directions they happened to make small.
+    fit = refine.refine(A[used], B[used], X0, Y0, _noise(refine.residuals(A[used], B[used], X0, Y0, frame), 1.0),
+                        frame=frame)
+    noise = _noise(fit.residuals)
+    fit = refine.refine(A[used], B[used], fit.X, fit.Y, noise, frame=frame, max_iterations=10)
+    s_rot, s_tr = _sigmas(noise)
     lost = refine.unobservable_directions(fit.H)
     if lost:
         raise CalibrationError("the samples do not determine " + "; ".join(lost) +
                                " (the Hessian is singular there): add samples that move along those directions")
-    loo_rot, loo_tr = _leave_one_out(A[used], B[used], fit, s_rot, s_tr) if leave_one_out else (math.nan, math.nan)
+    loo_rot, loo_tr = _leave_one_out(A[used], B[used], fit, noise, frame) if leave_one_out else (math.nan, math.nan)
     return CalibrationResult(
         setup=setup, method=method, X=fit.X, Y=fit.Y, X_closed_form=X0, Y_closed_form=Y0,
-        covariance=np.linalg.inv(fit.H), sigma_rot=s_rot, sigma_trans=s_tr,
-        residuals=refine.residuals(A, B, fit.X, fit.Y), used=used, bad_samples=tuple(bad),
+        covariance=np.linalg.inv(fit.H), noise_covariance=noise, sigma_rot=s_rot, sigma_trans=s_tr,
+        residuals=refine.residuals(A, B, fit.X, fit.Y, frame), used=used, bad_samples=tuple(bad),
         loo_rot_deg=loo_rot, loo_trans_mm=loo_tr, iterations=fit.iterations)
