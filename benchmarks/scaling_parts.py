@@ -4,7 +4,11 @@ icp: one point-to-plane registration (kd-tree, normals k = 20, 10 fixed iteratio
 threads) of kinect_seq_1 onto kinect_seq_0 (271k finite points each), both resampled to n points in scan order
 (a subset below 271k; above it every point plus jittered copies, 0.5 mm), for rbot, Open3D and small_gicp; each
 run in a process of its own, which reports its peak RSS (ru_maxrss: loading the scan, the library and the ICP;
-the loading is the same for all three).  Plots: scaling_icp.png, scaling_icp_memory.png.
+the loading is the same for all three).  Plots: scaling_icp.png, scaling_icp_memory.png.  The memory part also
+prints, side by side for the three: the ICP's own increment on the Kinect pair (every finite point of both
+scans; the process's peak RSS minus its RSS just before the registration, after loading, importing and a small
+warm-up run), and the RSS of a process that only imports numpy, and numpy and numba: what numba costs on its
+own, which rbot pays and the peers do not (the rest of rbot's figure is ours).
 
 paired: one Kabsch problem of n fiducials (3 to 10k), rbot's register_paired against scipy's
 Rotation.align_vectors on the centred points (the same rotation; align_vectors gives no translation, FRE or
@@ -34,12 +38,16 @@ _ICP_CHILD = r"""
 import json, os, resource, sys, time
 import numpy as np
 who, n = sys.argv[1], int(sys.argv[2])
+def rss_now():
+    return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 from rbot_msgs_py.data import data_file
 from rbot_msgs_py.files import read_points, structured_to_xyz
 def cloud(name, seed):
     xyz = structured_to_xyz(read_points(data_file(name)))[0]
     xyz = xyz[np.isfinite(xyz).all(axis=1)]
     rng = np.random.default_rng(seed)
+    if n == 0:  # the Kinect pair as it is
+        return xyz
     if n <= len(xyz):
         idx = np.sort(rng.choice(len(xyz), n, replace=False))
         return xyz[idx]
@@ -70,8 +78,9 @@ else:
         small_gicp.estimate_normals(t, tree, num_neighbors=20, num_threads=2)
         return small_gicp.align(t, s_, tree, registration_type="PLANE_ICP", max_correspondence_distance=0.05,
                                 num_threads=2, max_iterations=10, rotation_epsilon=0.0, translation_epsilon=0.0)
+base = rss_now()
 t0 = time.perf_counter(); run(); dt = time.perf_counter() - t0
-print(json.dumps({"s": dt, "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+print(json.dumps({"s": dt, "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "base_mb": base}))
 """
 
 
@@ -106,7 +115,41 @@ def icp_time(repeat: int) -> list[Curve]:
 
 
 def icp_memory(repeat: int) -> list[Curve]:
-    return getattr(icp_time, "memory", None) or icp_scaling(repeat)[1]
+    curves = getattr(icp_time, "memory", None) or icp_scaling(repeat)[1]
+    _memory_notes(repeat)
+    return curves
+
+
+_IMPORT_CHILD = r"""
+import resource, sys
+for name in sys.argv[1:]:
+    __import__(name)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+"""
+
+
+def _memory_notes(repeat: int) -> None:
+    """The Kinect pair's ICP increment for the three, and what importing numba costs on its own (module doc)."""
+    import os
+
+    env = {**os.environ, "OMP_NUM_THREADS": "2", "NUMBA_NUM_THREADS": "2", "OMP_WAIT_POLICY": "PASSIVE"}
+    parts = []
+    for who in ("rbot", "open3d", "small_gicp"):
+        runs = [json.loads(subprocess.run([sys.executable, "-c", _ICP_CHILD, who, "0"], capture_output=True,
+                                          text=True, env=env, timeout=600, check=True).stdout.strip().splitlines()[-1])
+                for _ in range(max(1, min(repeat, 3)))]
+        best = min(runs, key=lambda r: r["rss_mb"] - r["base_mb"])
+        parts.append(f"{who} +{best['rss_mb'] - best['base_mb']:.0f} MB (peak {best['rss_mb']:.0f} MB)")
+    print("  ICP's own increment on the Kinect pair (271k points each, peak minus the RSS just before): "
+          + "; ".join(parts))
+    sizes = {}
+    for label, mods in (("numpy", ["numpy"]), ("numpy + numba", ["numpy", "numba"]),
+                        ("numpy + rbot_registration.icp", ["numpy", "rbot_registration.icp"])):
+        out = subprocess.run([sys.executable, "-c", _IMPORT_CHILD, *mods], capture_output=True, text=True, env=env,
+                             timeout=120, check=True)
+        sizes[label] = float(out.stdout.strip().splitlines()[-1])
+    print("  peak RSS of a process that only imports: " + "; ".join(f"{k} {v:.0f} MB" for k, v in sizes.items())
+          + f"  (a bare import numba costs {sizes['numpy + numba'] - sizes['numpy']:.0f} MB)")
 
 
 def paired_scaling(repeat: int = 7, sizes: tuple[int, ...] = PAIRED_SIZES) -> list[Curve]:

@@ -21,7 +21,7 @@ except ImportError:  # pragma: no cover
     numba = None
 
 __all__ = ["numba", "transform_points", "gather_matches", "plane_rows", "cross_covariance", "plane_normal_equations",
-           "certify", "normals", "voxel_groups"]
+           "certify", "normals", "voxel_groups", "cell_keys", "cluster_scores"]
 
 prange = numba.prange if numba is not None else range
 
@@ -291,6 +291,40 @@ def voxel_groups_loop(arr, origin, voxel_size, dims):
 
 
 
+def cell_keys_loop(p, cell):
+    """One int64 per row of ``p`` (n, 3): its cubic cell ``floor(p / cell)``, the three integers shifted to start at
+    0 and packed (the packing of :func:`rbot_registration.quality._cell_labels`); empty when they do not fit."""
+    n = p.shape[0]
+    lo = np.full(3, np.iinfo(np.int64).max)
+    hi = np.full(3, np.iinfo(np.int64).min)
+    for i in range(n):
+        for a in range(3):
+            k = np.int64(math.floor(p[i, a] / cell))
+            lo[a] = min(lo[a], k)
+            hi[a] = max(hi[a], k)
+    span = hi - lo + 1
+    if float(span[0]) * float(span[1]) * float(span[2]) >= 2.0 ** 63:
+        return np.empty(0, dtype=np.int64)
+    keys = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        k0 = np.int64(math.floor(p[i, 0] / cell)) - lo[0]
+        k1 = np.int64(math.floor(p[i, 1] / cell)) - lo[1]
+        k2 = np.int64(math.floor(p[i, 2] / cell)) - lo[2]
+        keys[i] = (k0 * span[1] + k1) * span[2] + k2
+    return keys
+
+
+def cluster_scores_loop(J, wr, label, clusters):
+    """``(clusters, 6)`` sums of the scores ``J[:, i] · wr[i]`` over the matches of each cluster ``label[i]``,
+    without the (6, n) array of scores (as ``np.bincount`` sums them, match by match in order)."""
+    out = np.zeros((clusters, 6))
+    for i in range(wr.size):
+        c = label[i]
+        for a in range(6):
+            out[c, a] += J[a, i] * wr[i]
+    return out
+
+
 def _compiled(loop, parallel: bool = False):
     return numba.njit(cache=True, nogil=True, parallel=parallel)(loop) if numba is not None else None
 
@@ -303,3 +337,5 @@ plane_normal_equations = _compiled(plane_normal_equations_loop)
 certify = _compiled(certify_loop)
 normals = _compiled(normals_loop, parallel=True)
 voxel_groups = _compiled(voxel_groups_loop)
+cell_keys = _compiled(cell_keys_loop)
+cluster_scores = _compiled(cluster_scores_loop)

@@ -49,7 +49,7 @@ from .errors import EmptyInputError, NonFiniteError, RegistrationError
 from .gicp import GicpMatcher, GicpMatches, gicp_quality, gicp_step
 from .kdtree import TrackedNearest, single_threaded_blas
 from .matching import match
-from .preprocess import remove_nonfinite, voxel_downsample
+from .preprocess import as_points, finite_rows, voxel_downsample
 from .quality import quality
 from .settings import KERNELS, METHODS, IcpSettings
 from .solvers import gauss_newton_step, kabsch_step, mean_rows
@@ -166,7 +166,10 @@ def _prepare_source(source, settings: IcpSettings) -> np.ndarray:
             raise RegistrationError("a Target source (a point cloud with normals) is for bidirectional ICP; "
                                     "otherwise pass the (N, 3) points")
         return source.points
-    src = remove_nonfinite(source)
+    arr = as_points(source, "source")
+    finite = finite_rows(arr)
+    # icp never writes to the source: the caller's finite float64 rows are used as they are, not copied
+    src = np.ascontiguousarray(arr) if finite.all() else arr[finite]
     if src.shape[0] == 0:
         raise EmptyInputError(f"source has no finite points (received {np.shape(source)})")
     if settings.voxel_size > 0:

@@ -31,6 +31,7 @@ import numpy as np
 
 from rbot_geometry import so3
 
+from . import _kernels
 from .degeneracy import DegeneracyReport, degeneracy_report
 from .matching import Matches
 from .settings import IcpSettings
@@ -49,14 +50,18 @@ class Quality(NamedTuple):
 
 def quality(P: np.ndarray, m: Matches, tgt: Target, settings: IcpSettings) -> Quality:
     """The quality figures of the matches ``m`` of the moved source ``P`` (N, 3) at the solution."""
-    p = P if m.sel is None else P[m.sel]
+    p = P if m.sel is None else (m.pT.T if m.pT is not None else P[m.sel])  # no copy where one is at hand
     w = np.ones(p.shape[0]) if m.w is None else m.w
     # the sandwich's bread: a kernel's curvature ψ', not its IRLS weights (module docstring)
     wh = w if m.wh is None or m.rows is None else m.wh
     wsum = float(wh.sum())
     centroid = wh @ p / wsum
-    e = p - centroid
-    length = math.sqrt(max(float(wh @ np.einsum("ij,ij->i", e, e)) / wsum, 1e-24))
+    # Σ wᵢ|pᵢ − c|² = Σ wᵢ|pᵢ|² − wsum |c|², after centring on a point of the cloud (no cancellation far from
+    # the origin, no (n, 3) array of differences)
+    ref = p[0]
+    sq = np.einsum("ij,ij->i", p, p) - 2.0 * (p @ ref) + float(ref @ ref)  # |pᵢ − ref|²
+    d = centroid - ref
+    length = math.sqrt(max((float(wh @ sq) - wsum * float(d @ d)) / wsum, 1e-24))
     H, r, dof, basis = _hessian(p, wh, m, tgt)
     H = 0.5 * (H + H.T)
     n_match = p.shape[0]
@@ -100,15 +105,18 @@ def _sandwich(h_pinv: np.ndarray, J: np.ndarray, wr: np.ndarray, p: np.ndarray, 
     """Cluster-robust ``H⁺ B H⁺`` (module docstring) of the (6, n) Jacobian rows ``J``, weighted residuals ``wr``
     (n,) and matched points ``p`` (n, 3), clustered in cubic cells of edge ``cell`` (metres)."""
     n = wr.size
-    scores = J * wr
-    clusters = n
+    clusters, scores = n, None
     if math.isfinite(cell):
         label = _cell_labels(p, cell)
         clusters = int(label.max()) + 1
-        if clusters >= MIN_CLUSTERS:
-            scores = np.stack([np.bincount(label, weights=scores[j], minlength=clusters) for j in range(6)])
-        else:
+        if clusters < MIN_CLUSTERS:
             clusters = n
+        elif _kernels.cluster_scores is not None:
+            scores = _kernels.cluster_scores(J, np.ascontiguousarray(wr), label, clusters).T
+        else:
+            scores = np.stack([np.bincount(label, weights=J[j] * wr, minlength=clusters) for j in range(6)])
+    if scores is None:
+        scores = J * wr
     B = scores @ scores.T * (clusters / max(clusters - 1, 1)) * ((n - 1) / max(n - 6, 1))
     cov = h_pinv @ B @ h_pinv
     return 0.5 * (cov + cov.T)
@@ -118,6 +126,10 @@ def _cell_labels(p: np.ndarray, cell: float) -> np.ndarray:
     """(n,) number of each point's cubic cell of edge ``cell``, the cells numbered in the lexicographic order of their
     integer coordinates, as ``np.unique(axis=0)`` numbers them. The three coordinates are packed into one int64 when
     they fit: a 1-D unique sorts numbers, where ``axis=0`` sorts rows as byte records, far more slowly."""
+    if _kernels.cell_keys is not None:
+        keys = _kernels.cell_keys(p, float(cell))  # one pass, no (n, 3) temporaries
+        if keys.size == p.shape[0]:
+            return np.unique(keys, return_inverse=True)[1]
     key = np.floor(p / cell).astype(np.int64)
     key -= key.min(axis=0)
     span = key.max(axis=0) + 1
