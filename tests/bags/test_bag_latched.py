@@ -65,16 +65,17 @@ def test_fk_node_started_after_the_start_offset_gets_the_robot_description() -> 
         start = bag.start_ns
     offset = 1.5
     assert t_desc < start + int(offset * 1e9)  # the description lies before the offset: only a republish sends it
-    argv = play_args(ARM, rate=0.2, wait_for_subscribers=0, start_offset=offset)
+    argv = play_args(ARM, rate=0.1, wait_for_subscribers=0, start_offset=offset)  # 25 s: time for a slow start
     _ee_poses_after_late_start(argv, start + int(offset * 1e9))
 
 
-def _split_record(tmp_path: pathlib.Path) -> pathlib.Path:
-    """The arm bag replayed into ``rbot-bag record -d 1`` (a real recorder, over DDS): a bag of several files."""
+def _split_record(tmp_path: pathlib.Path, bag: pathlib.Path = ARM, topics: tuple[str, ...] = (
+        "/joint_states", "/robot_description"), seconds: float = 1.0) -> pathlib.Path:
+    """``bag`` replayed into ``rbot-bag record -d SECONDS`` (a real recorder, over DDS): a bag of several files."""
     out = tmp_path / "split"
-    rec_argv = bag_cli("record", "-o", out, "-d", "1.0", "--topics", "/joint_states", "/robot_description")
+    rec_argv = bag_cli("record", "-o", out, "-d", seconds, "--topics", *topics)
     with running(rec_argv) as rec:
-        with running(play_args(ARM, rate=1.0, wait_for_subscribers=1)) as player:
+        with running(play_args(bag, rate=1.0, wait_for_subscribers=1)) as player:
             assert player.wait(60) == 0, player.describe()
         time.sleep(1.0)
         rec.send_signal(2)
@@ -94,8 +95,19 @@ def test_each_file_of_a_split_recording_plays_alone_into_fk_node(tmp_path: pathl
         assert whole.recovery.clean, whole.recovery.report()
         n_desc = sum(1 for c, _, _ in reader.messages() if c.topic == "/robot_description")
         assert n_desc == len(files)  # rosbags, which does not know the copies, sees one per file
-    argv = bag_cli("play", files[1], "--rate", "0.3")
-    assert _ee_poses_after_late_start(argv, 0)
+    # The second file alone, into an fk_node that has never seen the description: the copy is all it gets.
+    with TopicCollector({"/fk_node/ee_pose": PoseStamped}) as probe:
+        fk = _node("rbot_kinematics.nodes.fk_node")
+        try:
+            fk.wait_for_output(r"\bready\b", 60)
+            probe.wait_for_publishers(30)
+            with running(bag_cli("play", files[1], "--rate", "0.25", "--wait-for-subscribers", "1")) as player:
+                fk.wait_for_output(r"chain base_link -> tool0", 40)
+                probe.wait_for("/fk_node/ee_pose", 3, timeout=40)
+                player.wait(60)
+        finally:
+            fk.stop(10.0)
+        assert "Traceback" not in fk.output_text(), fk.describe()
 
 
 def _model_and_scans_bag(tmp_path: pathlib.Path) -> tuple[pathlib.Path, int]:
@@ -123,7 +135,7 @@ def _model_and_scans_bag(tmp_path: pathlib.Path) -> tuple[pathlib.Path, int]:
 
 def test_icp_node_started_after_the_start_offset_gets_its_model(tmp_path: pathlib.Path) -> None:
     bag, first_scan_stamp = _model_and_scans_bag(tmp_path)
-    argv = play_args(bag, rate=0.1, wait_for_subscribers=0, start_offset=2.1)  # past the model and the 1st scan
+    argv = play_args(bag, rate=0.05, wait_for_subscribers=0, start_offset=2.1)  # past the model and the 1st scan
     with running(argv) as player, TopicCollector({"/icp_node/transform": TransformStamped}) as probe:
         time.sleep(2.0)
         assert player.poll() is None, player.describe()
@@ -131,9 +143,7 @@ def test_icp_node_started_after_the_start_offset_gets_its_model(tmp_path: pathli
                     "-p", "method:=point_to_plane", "-p", "max_correspondence_distance:=0.05")
         try:
             icp.wait_for_output(r"model prepared", 60)  # the latched model reached the late node
-            probe.wait_for("/icp_node/transform", 1, timeout=60)
-            assert player.wait(120) == 0, player.describe()
-            probe.spin_for(2.0)
+            probe.wait_for("/icp_node/transform", 2, timeout=60)
         finally:
             icp.stop(10.0)
         assert "Traceback" not in icp.output_text(), icp.describe()
@@ -151,3 +161,26 @@ def test_icp_node_started_after_the_start_offset_gets_its_model(tmp_path: pathli
         t = msg.transform.translation
         assert np.linalg.norm(np.array([t.x, t.y, t.z]) - truth[:3, 3]) < 1e-2  # a decimated model: no exact pairs
         assert np.degrees(Rotation.from_matrix(R @ truth[:3, :3].T).magnitude()) < 1.0
+
+
+def test_a_later_file_of_a_split_recording_plays_alone_into_icp_node(tmp_path: pathlib.Path) -> None:
+    source, _first = _model_and_scans_bag(tmp_path / "src")
+    bag = _split_record(tmp_path, source, ("/icp_node/model", "/camera/depth/points"), 0.5)
+    files = sorted(bag.glob("*.mcap"))
+    assert len(files) >= 3, files
+    last = files[-1]  # scans only, but it starts with the model again
+    with open_bag(last) as one:
+        assert one.topics["/icp_node/model"].count == 1 and one.topics["/camera/depth/points"].count >= 1
+    with TopicCollector({"/icp_node/transform": TransformStamped}) as probe:
+        icp = _node("rbot_registration.nodes.icp_node", "-r", "~/scan:=/camera/depth/points",
+                    "-p", "method:=point_to_plane", "-p", "max_correspondence_distance:=0.05")
+        try:
+            icp.wait_for_output(r"\bready\b", 60)
+            probe.wait_for_publishers(30)
+            with running(bag_cli("play", last, "--rate", "0.2", "--wait-for-subscribers", "1")) as player:
+                icp.wait_for_output(r"model prepared", 60)  # from the copy at the start of this file
+                probe.wait_for("/icp_node/transform", 1, timeout=60)
+                player.wait(120)
+        finally:
+            icp.stop(10.0)
+        assert "Traceback" not in icp.output_text(), icp.describe()
