@@ -89,6 +89,9 @@ class MergedBags:
     def data(self, entry: tuple) -> bytes:
         return self.bags[entry[1] >> BAG_KEY_SHIFT].data(entry)
 
+    def head(self, entry: tuple, n: int) -> bytes:
+        return self.bags[entry[1] >> BAG_KEY_SHIFT].head(entry, n)
+
     @property
     def message_count(self) -> int:
         return len(self.entries)
@@ -155,7 +158,7 @@ def header_order(bag: Any, topics: Sequence[str]) -> list[tuple]:
         topic = bag.channel_topics[entry[1]]
         if topic not in keep:
             continue
-        stamp = header_stamp_ns(bag.data(entry)) if topic in stamped else None
+        stamp = header_stamp_ns(bag.head(entry, 12)) if topic in stamped else None
         out.append((stamp, *entry[1:]) if stamp else entry)  # an unset (zero) stamp: receive time
     out.sort(key=lambda e: e[0])
     return out

@@ -159,6 +159,13 @@ class BagContents:
         raw = bytes(self._sources[src][off : off + length])
         return self._codec(raw) if self._codec is not None else raw
 
+    def head(self, entry: tuple, n: int) -> bytes:
+        """The first ``n`` bytes of one entry's payload, without copying the rest (``--order header`` reads stamps)."""
+        if self._codec is not None:
+            return self.data(entry)[:n]
+        src, off, length = entry[3], entry[4], entry[5]
+        return bytes(self._sources[src][off : off + min(n, length)])
+
     def messages(self, topics: Sequence[str] | None = None) -> Iterator[Message]:
         """Every message (or those of ``topics``) in log-time order."""
         keep = set(topics) if topics else None
