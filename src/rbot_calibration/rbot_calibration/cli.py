@@ -2,9 +2,15 @@
 
     rbot-handeye samples.csv [--setup eye_to_hand] [--method park] [--out result.yaml] [--plot residuals.png]
     rbot-handeye BAG [--robot-topic /joint_states] [--sensor-topic /tracker/marker_fiducials] [--still-time 0.5] ...
+    rbot-handeye --validate more_samples.csv cell.yaml
 
-Exit status 0 with the result, 1 with one ``error: ...`` line on bad input or samples that cannot determine the
-calibration.  ``--json`` prints the result as JSON instead of the text report.
+``--validate`` checks a saved calibration (``cell.yaml``, from ``--out``) on new stations: the prediction error of
+each (degrees, millimetres) beside what the calibration's covariance predicts, and whether it still holds
+(rbot_calibration.validate).
+
+Exit status 0 with the result (with ``--validate``: the calibration holds), 1 with one ``error: ...`` line on bad
+input or samples that cannot determine the calibration, 3 when ``--validate`` finds that it no longer holds.
+``--json`` prints the result as JSON instead of the text report.
 """
 from __future__ import annotations
 
@@ -27,6 +33,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", type=pathlib.Path, help="write the result as YAML (with its covariance)")
     ap.add_argument("--plot", type=pathlib.Path, help="write a PNG of the residual of every sample")
     ap.add_argument("--json", action="store_true", help="print the result as JSON")
+    ap.add_argument("--validate", type=pathlib.Path, metavar="SAMPLES",
+                    help="new stations (.csv / .yaml) to check the calibration file given as the positional on")
     bag = ap.add_argument_group("bag input")
     bag.add_argument("--robot-topic", default="/joint_states",
                      help="PoseStamped T_base_flange, or JointState (FK of the bag's /robot_description or --model)")
@@ -91,8 +99,31 @@ def _load(args):
     return read_samples(args.samples)
 
 
+def _validate(args) -> int:
+    from .calibrate import CalibrationError
+    from .io import load_result, read_samples
+    from .validate import validate
+
+    try:
+        A, B, _setup = read_samples(args.validate)
+        v = validate(load_result(args.samples), A, B)
+    except (CalibrationError, ValueError, OSError, KeyError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps({"holds": v.holds, "out": list(v.out), "rot_deg": v.rot_deg.tolist(),
+                          "trans_mm": v.trans_mm.tolist(), "expected_rot_deg": v.expected_rot_deg.tolist(),
+                          "expected_trans_mm": v.expected_trans_mm.tolist(), "sigmas": v.sigmas.tolist(),
+                          "bound_sigmas": v.bound_sigmas}))
+    else:
+        print(v.report())
+    return 0 if v.holds else 3
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    if args.validate:
+        return _validate(args)
     from .calibrate import CalibrationError, calibrate
     from .io import save_result
 

@@ -8,8 +8,9 @@ sensor_x, sensor_y, sensor_z, sensor_qw, sensor_qx, sensor_qy, sensor_qz``
 Sample YAML: ``{setup: eye_to_hand, samples: [{T_base_flange: [16 row-major], T_sensor_target: [16]}, ...]}``.
 
 Result YAML: the two transforms (matrix, translation, quaternion_wxyz), the frames they join, the covariance
-(12 x 12 over ``[δx; δy]``, each ``[ω; v]``, rad and m), the noise scales, per-sample residuals and the samples
-set aside.  :func:`load_result` reads it back to the matrices and the covariance.
+(12 x 12 over ``[δx; δy]``, each ``[ω; v]``, rad and m), the noise scales and one reading's (6, 6) noise covariance
+with the number of samples it came from (what :mod:`rbot_calibration.validate` needs), per-sample residuals and
+the samples set aside.  :func:`load_result` reads it back to the matrices and the covariance.
 """
 from __future__ import annotations
 
@@ -94,6 +95,7 @@ def save_result(path, res: CalibrationResult, frames: dict[str, str] | None = No
         "covariance_order": "[dX; dY], each [rot_x rot_y rot_z x y z], right perturbations, rad and m",
         "covariance": res.covariance.tolist(),
         "sigma_rot_rad": res.sigma_rot, "sigma_trans_m": res.sigma_trans,
+        "noise_covariance": res.noise_covariance.tolist(), "samples_used": int(res.used.sum()),
         "loo_rot_deg": res.loo_rot_deg, "loo_trans_mm": res.loo_trans_mm,
         "residual_rot_deg": res.residual_rot_deg.tolist(), "residual_trans_mm": res.residual_trans_mm.tolist(),
         "bad_samples": [{"index": b.index, "reason": b.reason} for b in res.bad_samples],
@@ -110,6 +112,9 @@ def load_result(path) -> dict:
     if not isinstance(doc, dict) or doc.get("rbot_calibration") != 1:
         raise CalibrationError(f"{path}: not an rbot calibration result (no 'rbot_calibration: 1')")
     out = {"setup": doc["setup"], "frames": doc["frames"], "covariance": np.array(doc["covariance"]), "transforms": []}
+    if "noise_covariance" in doc:  # results saved before validation existed lack it
+        out["noise_covariance"] = np.array(doc["noise_covariance"])
+        out["samples_used"] = int(doc["samples_used"])
     for name in ("T_flange_marker", "T_base_tracker", "T_flange_camera", "T_base_target"):
         if name in doc:
             T = se3.check_rigid(np.array(doc[name]["matrix"]), name=name)

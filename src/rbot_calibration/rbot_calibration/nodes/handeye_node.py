@@ -13,6 +13,12 @@ From ``min_samples`` on, every sample updates the estimate: ``~/estimate`` (tf2_
 transforms), its quality on ``/diagnostics``, and with ``publish_tf_static`` the result on ``/tf_static``.
 ``~/compute`` runs the full solve (with leave-one-out), ``~/save`` writes ``result_path`` (YAML with covariance),
 ``~/reset`` forgets the samples.
+
+``~/validate`` (std_srvs/Trigger) checks a calibration on stations it was not solved from (issue 23,
+easy_handeye #53, #117): the one in ``calibration_path`` against every sample taken, or else the last ``~/compute``
+result against the samples taken after it. The answer gives the worst prediction error (degrees, mm) beside the
+covariance's prediction and whether the calibration still holds (success); every station's figures are on
+/diagnostics (rbot_calibration.validate).
 """
 from __future__ import annotations
 
@@ -27,18 +33,42 @@ from std_srvs.srv import Trigger
 
 from rbot_geometry import se3
 from rbot_msgs_py.geometry import fiducials_from_pose_array, matrix_to_transform_stamped, pose_stamped_to_matrix
-from rbot_msgs_py.node_utils import ERROR, LATCHED_QOS, OK, WARN, Diagnostics, Parameters, run_node, sensor_qos
+from rbot_msgs_py.node_utils import (
+    ERROR,
+    LATCHED_QOS,
+    OK,
+    WARN,
+    Diagnostics,
+    NodeConfigError,
+    Parameters,
+    run_node,
+    sensor_qos,
+)
 from rbot_msgs_py.time import ns_to_time, time_to_ns
 from rbot_registration.paired import register_paired
 
 from ..calibrate import METHODS, SETUPS, CalibrationError, calibrate
-from ..io import save_result
+from ..io import load_result, save_result
 from ..samples import StillSampler
+from ..validate import calibration_of, validate
 
 
 class HandEyeNode(Node):
     def __init__(self) -> None:
         super().__init__("handeye_node")
+        self._declare_parameters()
+        self.diag = Diagnostics(self, "hand-eye calibration")
+        self._lock = threading.Lock()
+        self._model: np.ndarray | None = None
+        self._result = None
+        self._held: tuple[dict, int] | None = self._load_held()  # (calibration, samples it was solved from)
+        self._tf = None
+        self._wire_inputs()
+        self._wire_outputs()
+        self.get_logger().info(f"handeye_node ready: {self.setup}, robot from {self.robot_source}, sensor from "
+                               f"{self.sensor_source}")
+
+    def _declare_parameters(self) -> None:
         p = self.params = Parameters(self)
         self.setup = p.declare("setup", "eye_to_hand", "eye_to_hand (tracker in the cell, marker on the flange) or "
                                "eye_in_hand (camera on the flange)", read_only=True, choices=SETUPS)
@@ -61,16 +91,22 @@ class HandEyeNode(Node):
                                  floating_range=(0.0, 1.0))
         self.publish_static = p.declare("publish_tf_static", False, "publish the estimate on /tf_static")
         self.result_path = p.declare("result_path", "", "YAML written by ~/save ('' = no file)")
+        self.calibration_path = p.declare("calibration_path", "", "a saved calibration (rbot-handeye --out, ~/save) "
+                                          "that ~/validate checks on every sample ('': the last ~/compute result, "
+                                          "on the samples taken after it)", read_only=True)
         p.ready()
-        self.diag = Diagnostics(self, "hand-eye calibration")
-        self._lock = threading.Lock()
-        self._model: np.ndarray | None = None
-        self._result = None
-        self._tf = None
-        self._wire_inputs()
-        self._wire_outputs()
-        self.get_logger().info(f"handeye_node ready: {self.setup}, robot from {self.robot_source}, sensor from "
-                               f"{self.sensor_source}")
+
+    def _load_held(self) -> tuple[dict, int] | None:
+        if not self.calibration_path:
+            return None
+        try:
+            cal = load_result(self.calibration_path)
+        except (CalibrationError, OSError, KeyError, ValueError) as exc:
+            raise NodeConfigError(f"calibration_path {self.calibration_path!r}: {exc}") from None
+        if cal["setup"] != self.setup:
+            raise NodeConfigError(f"calibration_path {self.calibration_path!r} is {cal['setup']}, the node "
+                                  f"{self.setup}")
+        return cal, 0
 
     # ------------------------------------------------------------------------------------------------ wiring
     def _wire_inputs(self) -> None:
@@ -96,7 +132,7 @@ class HandEyeNode(Node):
         self.estimate_pub = self.create_publisher(TFMessage, "~/estimate", LATCHED_QOS)
         self.static_pub = self.create_publisher(TFMessage, "/tf_static", LATCHED_QOS) if self.publish_static else None
         for name, fn in (("~/take_sample", self._srv_take), ("~/compute", self._srv_compute),
-                         ("~/save", self._srv_save), ("~/reset", self._srv_reset)):
+                         ("~/save", self._srv_save), ("~/reset", self._srv_reset), ("~/validate", self._srv_validate)):
             self.create_service(Trigger, name, fn)
         self._last_sensor: tuple[int, np.ndarray] | None = None
 
@@ -229,6 +265,36 @@ class HandEyeNode(Node):
     def _srv_compute(self, _req, resp):
         resp.message = self._estimate(full=True)
         resp.success = self._result is not None
+        if resp.success and not self.calibration_path:
+            self._held = (calibration_of(self._result), len(self._result.used))
+        return resp
+
+    def _srv_validate(self, _req, resp):
+        if self._held is None:
+            resp.success, resp.message = False, "nothing to validate: call ~/compute first or set calibration_path"
+            return resp
+        calibration, first = self._held
+        with self._lock:
+            A, B = self.sampler.arrays()
+            stamp = self.sampler.samples[-1].stamp_ns if self.sampler.samples else 0
+        if len(A) <= first:
+            resp.success, resp.message = False, f"no station taken since the calibration's {first} samples"
+            return resp
+        try:
+            v = validate(calibration, A[first:], B[first:])
+        except (CalibrationError, ValueError) as exc:
+            resp.success, resp.message = False, f"cannot validate: {exc}"
+            return resp
+        k = int(np.argmax(v.sigmas))
+        verdict = "holds" if v.holds else f"does not hold (stations {[first + i for i in v.out]} out)"
+        resp.success = v.holds
+        resp.message = (f"{len(v.sigmas)} new stations: the calibration {verdict}; worst station {first + k}: "
+                        f"{v.rot_deg[k]:.3f}° / {v.trans_mm[k]:.2f} mm, expected {v.expected_rot_deg[k]:.3f}° / "
+                        f"{v.expected_trans_mm[k]:.2f} mm ({v.sigmas[k]:.1f} σ, bound {v.bound_sigmas:.1f} σ)")
+        values = {f"station[{first + i}]": f"{v.rot_deg[i]:.4f} deg / {v.trans_mm[i]:.3f} mm, expected "
+                  f"{v.expected_rot_deg[i]:.4f} deg / {v.expected_trans_mm[i]:.3f} mm, {v.sigmas[i]:.2f} sigma"
+                  for i in range(len(v.sigmas))}
+        self.diag.publish(OK if v.holds else WARN, "validation: " + resp.message, values, ns_to_time(stamp))
         return resp
 
     def _srv_save(self, _req, resp):
