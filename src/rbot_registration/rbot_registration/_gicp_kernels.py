@@ -21,17 +21,17 @@ PARALLEL_FROM = 50_000  # matches; below, one thread finishes before a parallel 
 # (on a loaded 2-core machine a barrier can wait a whole scheduler slice)
 
 
-def gicp_terms_loop(P, R, src_normals, sel, feature, stacked, eps, e, M, r2):
+def gicp_terms_loop(P, R, src_normals, sel, feature, normals, points, eps, e, M, r2):
     """For match ``i`` (source row ``sel[i]``, target point ``feature[i]``): ``e[i] = P[s] − q``, the inverse of
     ``C = Σ_q + R Σ_p Rᵀ`` with ``Σ = I − (1 − eps) n nᵀ`` (a non-finite normal gives ``Σ = I``) into ``M[i]``, and
-    ``r2[i] = eᵀ M e``. ``stacked`` is the target's (6, M) ``[normals; points]``. Parallel over matches."""
+    ``r2[i] = eᵀ M e``. ``normals`` and ``points`` are the target's (M, 3). Parallel over matches."""
     a = 1.0 - eps
     for i in prange(sel.size):
         s = sel[i]
         j = feature[i]
         c00 = c11 = c22 = 2.0
         c01 = c02 = c12 = 0.0
-        n0, n1, n2 = stacked[0, j], stacked[1, j], stacked[2, j]
+        n0, n1, n2 = normals[j, 0], normals[j, 1], normals[j, 2]
         if math.isfinite(n0 + n1 + n2):
             c00 -= a * n0 * n0
             c01 -= a * n0 * n1
@@ -62,7 +62,7 @@ def gicp_terms_loop(P, R, src_normals, sel, feature, stacked, eps, e, M, r2):
         i11 = (c00 * c22 - c02 * c02) * inv
         i12 = (c01 * c02 - c00 * c12) * inv
         i22 = (c00 * c11 - c01 * c01) * inv
-        e0, e1, e2 = P[s, 0] - stacked[3, j], P[s, 1] - stacked[4, j], P[s, 2] - stacked[5, j]
+        e0, e1, e2 = P[s, 0] - points[j, 0], P[s, 1] - points[j, 1], P[s, 2] - points[j, 2]
         e[i, 0], e[i, 1], e[i, 2] = e0, e1, e2
         M[i, 0], M[i, 1], M[i, 2], M[i, 3], M[i, 4], M[i, 5] = i00, i01, i02, i11, i12, i22
         r2[i] = (i00 * e0 * e0 + i11 * e1 * e1 + i22 * e2 * e2

@@ -58,10 +58,10 @@ def gather_matches_loop(idx, d2, n, points):
     return sel, feature, d2k, q
 
 
-def plane_rows_loop(P, feature, sel, stacked):
+def plane_rows_loop(P, feature, sel, normals, points):
     """Point-to-plane work rows of the matches in one pass: ``rows`` (9, n) = [p - q; n; q] (the layout of
     :mod:`rbot_registration.matching`), ``pT`` (3, n) the moved source points, ``r`` (n,) = n · (p - q).
-    ``stacked`` is the target's (6, M) [normals; points]; ``sel`` the source rows of the matches, or empty
+    ``normals`` and ``points`` are the target's (M, 3); ``sel`` the source rows of the matches, or empty
     for all of them in order. The same numbers as the numpy twin (gather, difference, dot in axis order)."""
     m = feature.size
     rows = np.empty((9, m))
@@ -73,8 +73,8 @@ def plane_rows_loop(P, feature, sel, stacked):
         j = feature[i]
         acc = 0.0
         for a in range(3):
-            nv = stacked[a, j]
-            q = stacked[a + 3, j]
+            nv = normals[j, a]
+            q = points[j, a]
             p = P[s, a]
             e = p - q
             rows[a, i] = e

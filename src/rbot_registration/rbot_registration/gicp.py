@@ -77,13 +77,13 @@ def _full(M6: np.ndarray) -> np.ndarray:
     return M6[:, [[0, 1, 2], [1, 3, 4], [2, 4, 5]]]
 
 
-def terms_numpy(P, R, src_normals, sel, feature, stacked, eps):
+def terms_numpy(P, R, src_normals, sel, feature, normals, points, eps):
     """The numpy twin of :func:`._gicp_kernels.gicp_terms_loop`: ``(e, M, r2)``."""
-    C = plane_covariance(stacked[:3, feature].T, eps)
+    C = plane_covariance(normals[feature], eps)
     ns = src_normals[sel] @ R.T
     C += plane_covariance(ns, eps)
     M = np.linalg.inv(C)
-    e = P[sel] - stacked[3:, feature].T
+    e = P[sel] - points[feature]
     return e, _upper(M), np.einsum("ni,nij,nj->n", e, M, e)
 
 
@@ -137,12 +137,12 @@ class GicpMatcher:
         feature, d2 = idx[sel], d2[sel]
         R = np.ascontiguousarray(T[:3, :3])
         if _gicp_kernels.gicp_terms is None:
-            e, M, r2 = terms_numpy(P, R, self.src_normals, sel, feature, self.tgt.stacked, EPSILON)
+            e, M, r2 = terms_numpy(P, R, self.src_normals, sel, feature, self.tgt.normals, self.tgt.points, EPSILON)
         else:
             e, M, r2 = np.empty((sel.size, 3)), np.empty((sel.size, 6)), np.empty(sel.size)
             parallel = sel.size >= _gicp_kernels.PARALLEL_FROM
             terms = _gicp_kernels.gicp_terms if parallel else _gicp_kernels.gicp_terms_serial
-            terms(P, R, self.src_normals, sel, feature, self.tgt.stacked, EPSILON, e, M, r2)
+            terms(P, R, self.src_normals, sel, feature, self.tgt.normals, self.tgt.points, EPSILON, e, M, r2)
         m = GicpMatches(sel, feature, d2, e, M, np.sqrt(r2))
         m = _weigh(_trim(m, st), st)
         if m.sel.size < 6:

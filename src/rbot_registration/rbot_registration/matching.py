@@ -100,10 +100,11 @@ def _cloud_matches(P, tgt: Target, settings: IcpSettings, nearest, final: bool) 
     if not plane:
         return Matches(sel, feature, d2, q=np.take(tgt.points, feature, axis=0))
     if _kernels.plane_rows is not None and tgt.normals_all_valid:
-        rows, pT, r = _kernels.plane_rows(P, feature, _NO_SEL if sel is None else sel, tgt.stacked)
+        rows, pT, r = _kernels.plane_rows(P, feature, _NO_SEL if sel is None else sel, tgt.normals, tgt.points)
         return Matches(sel, feature, d2, rows=rows, pT=pT, r=r)
     rows = np.empty((9, feature.size))
-    np.take(tgt.stacked, feature, axis=1, out=rows[3:], mode="clip")  # n, q ("clip": no buffer)
+    rows[3:6] = np.take(tgt.normals, feature, axis=0).T
+    rows[6:] = np.take(tgt.points, feature, axis=0).T
     return _plane_residuals(P, tgt, Matches(sel, feature, d2, rows=rows))
 
 

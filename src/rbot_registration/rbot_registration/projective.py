@@ -216,10 +216,10 @@ class ProjectiveTracker:
         P = src @ T[:3, :3].T + T[:3, 3]
         feat = feature[sel]
         if _kernels.plane_rows is not None:
-            rows, pT, r = _kernels.plane_rows(P, feat, sel, self.target.stacked)
+            rows, pT, r = _kernels.plane_rows(P, feat, sel, self.target.normals, self.target.points)
         else:
             rows = np.empty((9, sel.size))
-            rows[3:] = self.target.stacked[:, feat]
+            rows[3:6], rows[6:] = self.target.normals[feat].T, self.target.points[feat].T
             pT = np.ascontiguousarray(P[sel].T)
             rows[:3] = pT - rows[6:]
             r = np.einsum("ij,ij->j", rows[:3], rows[3:6])

@@ -29,8 +29,6 @@ class Target:
         tree: :class:`~rbot_registration.kdtree.KdTree` over ``points`` (point clouds only).
         surface: the :class:`TriangleMesh` or :class:`SegmentSet` (surface targets only).
         directions: (S, 3) unit segment directions (segment sets only).
-        stacked: (6, M) rows ``[normals; points]`` (transposed), so that one gather fetches both as
-            contiguous rows of the point-to-plane work array (:mod:`rbot_registration.matching`).
         normals_all_valid: every normal is finite (point clouds with normals).
     """
 
@@ -40,7 +38,6 @@ class Target:
     tree: KdTree | None = field(default=None, repr=False)
     surface: TriangleMesh | SegmentSet | None = field(default=None, repr=False)
     directions: np.ndarray | None = field(default=None, repr=False)
-    stacked: np.ndarray | None = field(default=None, repr=False)
     normals_all_valid: bool = field(default=False, repr=False)
 
     @property
@@ -86,9 +83,7 @@ def prepare_target(model, normals=None, settings: IcpSettings = IcpSettings()) -
         nrm = estimate_normals(pts, k=settings.normal_k, radius=settings.normal_radius, tree=tree)
     if nrm is None:
         return Target(kind="points", points=readonly(pts), tree=tree)
-    stacked = np.empty((6, pts.shape[0]))
-    stacked[:3], stacked[3:] = nrm.T, pts.T
-    return Target(kind="points", points=readonly(pts), normals=readonly(nrm), tree=tree, stacked=readonly(stacked),
+    return Target(kind="points", points=readonly(pts), normals=readonly(np.ascontiguousarray(nrm)), tree=tree,
                   normals_all_valid=bool(np.isfinite(nrm).all()))
 
 
