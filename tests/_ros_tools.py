@@ -70,6 +70,7 @@ class Launch:
     def __init__(self, *args: str, log: pathlib.Path, command: str = "ros2 launch") -> None:
         """``command ARGS...`` (``args`` quoted for the shell; none: ``command`` is the whole command line)."""
         self.argv = sourced(f"{command} {shlex.join(args)}" if args else command)
+        self.is_launch = (args and command == "ros2 launch") or command.startswith("ros2 launch ")
         self.log_path = log
         self.proc: subprocess.Popen | None = None
 
@@ -125,12 +126,14 @@ class Launch:
         self._log.close()
 
     def assert_clean_exit(self, code: int) -> None:
-        """``ros2 launch`` exited 0, every process it started finished cleanly, and nothing printed a traceback."""
+        """Exit code 0, nothing printed a traceback, and (``ros2 launch``) every process it started finished
+        cleanly."""
         out = self.output()
         started = re.findall(r"\[INFO\] \[([\w.-]+)\]: process started with pid", out)
         clean = set(re.findall(r"\[INFO\] \[([\w.-]+)\]: process has finished cleanly", out))
-        assert code == 0, f"ros2 launch exited {code}\n{self.describe()}"
-        assert started and set(started) <= clean, f"not every process finished cleanly\n{self.describe()}"
+        assert code == 0, f"exit code {code}\n{self.describe()}"
+        if self.is_launch:
+            assert started and set(started) <= clean, f"not every process finished cleanly\n{self.describe()}"
         for bad in ("Traceback", "process has died", "Fatal Python error", "terminate called"):
             assert bad not in out, f"{bad!r} in the output\n{self.describe()}"
 

@@ -51,6 +51,7 @@ __all__ = [
     "NodeConfigError",
     "Parameters",
     "describe",
+    "describe_use_sim_time",
     "TF_QOS",
     "TF_STATIC_QOS",
     "run_node",
@@ -105,6 +106,13 @@ def describe(
     return d
 
 
+def describe_use_sim_time(node: Node) -> None:
+    """Give rclpy's own ``use_sim_time`` a description, so that ``ros2 param describe`` explains every parameter."""
+    node.set_descriptor("use_sim_time", ParameterDescriptor(
+        type=Parameter.Type.BOOL.value, description="Stamp with /clock (simulated or bag time) instead of the system "
+        "clock (rclpy's own parameter). Output stamps come from the input messages either way."))
+
+
 Check = Callable[[Any], "str | None"]
 
 
@@ -131,6 +139,7 @@ class Parameters:
         self._ready = False
         node.add_on_set_parameters_callback(self._validate)
         node.add_post_set_parameters_callback(self._changed)
+        describe_use_sim_time(node)
 
     def declare(self, name: str, default: Any, description: str, *, read_only: bool = False,
                 floating_range: tuple[float, float] | None = None,
@@ -154,11 +163,18 @@ class Parameters:
         descriptor = describe(description, read_only=read_only, floating_range=floating_range,
                               integer_range=integer_range, constraints=constraints)
         try:
-            return self._node.declare_parameter(name, default, descriptor).value
+            value = self._node.declare_parameter(name, default, descriptor).value
         except InvalidParameterValueException as exc:
             raise NodeConfigError(f"parameter {name!r}: {exc}") from None
         except TypeError as exc:  # a params-file value of the wrong type
             raise NodeConfigError(f"parameter {name!r}: {exc}") from None
+        if value is None and isinstance(default, Parameter.Type) and default.name.endswith("_ARRAY"):
+            # An array declared by its type alone has no value, and one such parameter makes rclpy's get_parameters
+            # service answer nothing for the whole node (`ros2 param dump` prints {}); ROS params files cannot carry
+            # an empty list either (rcl drops it). So it gets its empty value, of its type.
+            self._node.set_parameters([Parameter(name, default, [])])
+            value = []
+        return value
 
     def ready(self) -> None:
         """Enable ``cross_check`` and ``on_change`` (call at the end of the node's constructor)."""

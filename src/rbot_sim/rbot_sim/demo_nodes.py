@@ -33,7 +33,7 @@ from sensor_msgs.msg import PointCloud2
 
 from rbot_msgs_py.data import DataFileNotFoundError, data_file
 from rbot_msgs_py.files import PointFileError, read_points
-from rbot_msgs_py.node_utils import answer_help, ignore_further_interrupts
+from rbot_msgs_py.node_utils import answer_help, describe_use_sim_time, ignore_further_interrupts
 from rbot_msgs_py.pointcloud2 import PointCloudError, array_to_cloud, cloud_to_xyz
 from rbot_msgs_py.time import time_to_ns
 
@@ -70,6 +70,7 @@ class CloudPublisher(Node):
 
     def __init__(self) -> None:
         super().__init__("cloud_publisher")
+        describe_use_sim_time(self)
         self.declare_parameter("path", "", ParameterDescriptor(
             description=f"point file to publish (.pcd, .ply, .csv; '' = {DEFAULT_SCAN} from the data folder)",
             read_only=True))
@@ -122,6 +123,7 @@ class CloudSummary(Node):
 
     def __init__(self) -> None:
         super().__init__("cloud_summary")
+        describe_use_sim_time(self)
         self.declare_parameter("topic", "cloud", ParameterDescriptor(description="input topic", read_only=True))
         self.declare_parameter("reliable", False, ParameterDescriptor(
             description="reliable QoS instead of sensor-data (best effort)", read_only=True))

@@ -114,7 +114,8 @@ def _declare_parameters(p: Parameters) -> None:
     p.declare("fle", 0.0, "Metres: assumed RMS fiducial localisation error for the expected TRE (FWM 1998) "
               "in /diagnostics; 0 = do not report.", floating_range=(0.0, 1.0))
     p.declare("target_points", [0.0, 0.0, 0.0], "Flat [x, y, z, ...] targets in the model frame for the "
-              "expected TRE (needs fle > 0).", check=lambda v: None if len(v) % 3 == 0 and len(v) > 0
+              "expected TRE (needs fle > 0).", constraints="3k finite values (k >= 1), metres",
+              check=lambda v: None if len(v) % 3 == 0 and len(v) > 0
               and all(math.isfinite(x) for x in v) else f"needs 3k finite values, got {len(v)}")
     p.declare("model_points", "", "Model fiducials from a file (.csv with x,y,z columns, .pcd, .ply), row "
               "i = marker i. Empty: use the latched ~/model topic (a later ~/model message replaces it).")
