@@ -52,6 +52,8 @@ TRIED = {
         "measured_topic", "model_topic", "publish_tf", "invert_tf", "base_frame", "params_file"},
     ("rbot_registration", "icp_node.launch.py"): {
         "model_path", "model_topic", "scan_topic", "publish_tf", "invert_tf", "base_frame", "params_file"},
+    ("rbot_registration", "localize.launch.py"): {  # launched in tests/nodes/test_localization.py
+        "map_path", "initial_pose", "scan_topic", "map_frame", "base_frame", "recovery", "lost_after", "params_file"},
     ("rbot_sim", "sim.launch.py"): {"duration", "seed", "truth_path"},
     ("rbot_sim", "sim_calibration.launch.py"): {"seed", "stations", "truth_path"},
     ("rbot_sim", "demo_cloud.launch.py"): {"path", "topic", "rate_hz"},

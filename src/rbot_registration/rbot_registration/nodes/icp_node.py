@@ -62,6 +62,7 @@ from rbot_msgs_py.time import time_to_ns
 from rbot_registration.icp import KERNELS, METHODS, IcpResult, IcpSettings, Target, icp, prepare_target
 from rbot_registration.models import load_target
 from rbot_registration.nodes.tf_output import RegistrationTf, TfLookupError
+from rbot_registration.nodes.tracking import Recovery
 from rbot_registration.projective import NotPinholeError, ProjectiveTracker, organized_points
 from rbot_registration.sanity import icp_problems, points_problems, scene_bounds
 from rbot_registration.sensor_noise import NOISE_MODELS
@@ -180,6 +181,7 @@ class IcpNode(Node):
         self._pub_aligned = self.create_publisher(PointCloud2, "~/aligned", 2)
         self._pub_pose = self.create_publisher(PoseWithCovarianceStamped, "~/pose", 10)
         self._tf = RegistrationTf(self, p, "scan")
+        self._recovery = Recovery(self, p, self._tf)  # when tracking is lost (rbot_registration.nodes.tracking)
         self._diag = Diagnostics(self, "icp")
         self.create_subscription(PointCloud2, "~/model", self._on_model, LATCHED_QOS)
         self.create_subscription(PointCloud2, "~/scan", self._on_scan, _SCAN_QOS)
@@ -316,6 +318,7 @@ class IcpNode(Node):
         if problems:
             self._processed += 1
             self._skipped["rejected"] += 1
+            self._recovery.update(False, msg.header.frame_id)
             values = _values(result, 0.0, self._skipped, self._processed, self._used) if result else None
             self._diag.reject("scan", "result not vouched for: " + "; ".join(problems), msg.header.stamp,
                               dict(values) if values else None)
@@ -323,6 +326,7 @@ class IcpNode(Node):
         lost = lost_reasons(result.fitness, result.inlier_rmse, result.max_correspondence_distance,
                             self._params.value("min_fitness"))
         good = result.converged and not lost
+        recovery_note = self._recovery.update(good, msg.header.frame_id)
         frame = self._params.value("model_frame_id") or self._model_frame
         T = result.T_target_source
         if good:
@@ -337,8 +341,9 @@ class IcpNode(Node):
         level, message = (OK, "ok") if good else (WARN, (
             f"not converged ({result.stop_reason})" if not result.converged else "lost: " + "; ".join(lost)) +
             ": transform flagged, not published")
-        self._diag.publish(level, message, _values(result, latency_ms, self._skipped, self._processed, self._used),
-                           msg.header.stamp)
+        self._diag.publish(level, message + (f"; {recovery_note}" if recovery_note else ""),
+                           _values(result, latency_ms, self._skipped, self._processed, self._used)
+                           + self._recovery.values(), msg.header.stamp)
 
     def _register(self, msg: PointCloud2, settings: IcpSettings, target: Target, init: np.ndarray):
         """(finite points the output rule checks, their problems, the IcpResult or None when they have some)."""
@@ -368,6 +373,9 @@ class IcpNode(Node):
 
     def _start(self):
         """``init(stamp_ns)``: the start of the next scan (the last good result, moved on at its velocity)."""
+        seed = self._recovery.seed(self._last_good, initial_guess_matrix(self._params.value("initial_guess")))
+        if seed is not None:  # a pose on ~/initialpose, or tracking lost
+            return lambda stamp_ns: seed
         tracking = self._last_good is not None and self._params.value("tracking")
         if not tracking:
             guess = initial_guess_matrix(self._params.value("initial_guess"))
