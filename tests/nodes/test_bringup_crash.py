@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 
 import pytest
 
@@ -26,3 +27,25 @@ def test_a_segfault_prints_every_threads_python_stack() -> None:
     assert code == -signal.SIGSEGV, proc.describe()
     assert "Fatal Python error: Segmentation fault" in err, proc.describe()
     assert "rclpy/executors.py" in err, proc.describe()  # the main thread's stack: spinning the executor
+
+
+@pytest.mark.parametrize("argv", [
+    [sys.executable, "-m", "rbot_bringup.bringup"],
+    [sys.executable, "-m", "rbot_sim.sim_node", "--ros-args", "-p", "camera:=false"],
+], ids=["rbot-bringup", "rbot-sim"])
+def test_more_sigints_during_teardown_are_a_clean_exit(argv) -> None:
+    """A terminal's Ctrl-C, launch's own SIGINT after it, and an impatient user's third: exit 0, no traceback (they
+    used to land in destroy_node or a thread join as a KeyboardInterrupt, exit -2, or abort a native thread)."""
+    proc = NodeProcess(argv, name=argv[2]).start()
+    try:
+        proc.wait_for_output(r"composed in one process|rbot-sim ready", 120)
+        for _ in range(3):
+            proc.send_signal(signal.SIGINT)
+            time.sleep(0.05)  # the next one lands while the first is being handled, or in the teardown
+        code = proc.wait(60)
+    finally:
+        proc.stop(5.0)
+    err = proc.stderr_text()
+    assert code == 0, proc.describe()
+    for bad in ("Traceback", "Fatal Python error", "terminate called"):
+        assert bad not in err, proc.describe()
