@@ -26,7 +26,7 @@ OWNERS: dict[str, list[str]] = {
     "rbot_registration": ["registration/**/test_*.py", "nodes/test_icp_*.py", "nodes/test_paired_*.py",
                           "launch/test_launch_testing_registration.py"],
     "rbot_bag": ["bags/**/test_*.py"],
-    "rbot_calibration": ["calibration/**/test_*.py"],
+    "rbot_calibration": ["calibration/**/test_*.py", "launch/test_launch_testing_calibration.py"],
     "rbot_sim": ["sim/**/test_*.py"],
     "rbot_testing": ["testkit/**/test_*.py"],
 }

@@ -15,7 +15,7 @@ from node_probe import FIXTURES, pose_matrix, stamp_ns, tf_matrix, truth  # noqa
 
 import rbot_kinematics  # noqa: E402
 
-__all__ = ["FIXTURES", "check_tracker", "check_depth", "check_arm"]
+__all__ = ["FIXTURES", "tf_matrix", "check_tracker", "check_depth", "check_arm"]
 
 
 def check_tracker(got, topic: str) -> int:
