@@ -11,7 +11,8 @@ suite, since the scheduler gives it what the suite leaves), half of them spinnin
 Every worker stops at its deadline by itself, and when this script dies (it checks its parent), whatever happens.
 
 ``suite`` runs ``make demo`` (tools/demo.py) ``--demo-runs`` times and the live tests (``pytest -m live``)
-``--test-runs`` times under that load, one after another, and prints one line per run (exit code, seconds, the
+``--test-runs`` times under that load, one after another (a live-test run after each share of the demos, so that a
+run cut short by ``--max-minutes`` has some of both), and prints one line per run (exit code, seconds, the
 1-minute load average's min/mean/max while it ran, segfaults) and a summary. Core dumps are on
 (RLIMIT_CORE unlimited for every child); a core file that appears in the repository or /tmp is moved to
 ``OUT/cores`` and backtraced with gdb (``thread apply all bt``) into ``OUT/cores/*.bt.txt``. Output of each run:
@@ -168,26 +169,41 @@ def _line(r: dict) -> str:
 
 def suite(args: argparse.Namespace) -> int:
     py = sys.executable
-    runs = [(f"demo_{k + 1}", [py, "tools/demo.py", "--out", str(args.out / f"demo_{k + 1}")], 900.0)
-            for k in range(args.demo_runs)]
-    runs += [(f"live_tests_{k + 1}", [py, "-m", "pytest", "tests", "-m", "live", "-q", "-p", "no:cacheprovider"],
+    demos = [(f"demo_{k + 1}", [py, "tools/demo.py", "--out", str(args.out / f"demo_{k + 1}")], 900.0)
+             for k in range(args.demo_runs)]
+    tests = [(f"live_tests_{k + 1}", [py, "-m", "pytest", "tests", "-m", "live", "-q", "-p", "no:cacheprovider"],
               3600.0) for k in range(args.test_runs)]
+    # interleaved (a live-test run after each share of the demos), so that a run cut short has some of both
+    runs, every = [], max(1, -(-len(demos) // max(1, len(tests))))
+    for k, run in enumerate(demos):
+        runs.append(run)
+        if (k + 1) % every == 0 and tests:
+            runs.append(tests.pop(0))
+    runs += tests
     results, stop_at = [], time.monotonic() + args.max_minutes * 60
-    print(f"stress: {len(runs)} runs under {round(args.factor * (os.cpu_count() or 1))} busy processes "
-          f"({args.factor:g} x {os.cpu_count()} cores, normal priority, half memory traffic); logs in {args.out}",
-          flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    summary = open(args.out / "summary.txt", "a")  # noqa: SIM115 - closed at the end of suite()
+
+    def say(line: str) -> None:
+        print(line, flush=True)
+        summary.write(f"{time.strftime('%H:%M:%S', time.gmtime())} UTC {line}\n")
+        summary.flush()
+
+    say(f"stress: {len(runs)} runs under {round(args.factor * (os.cpu_count() or 1))} busy processes "
+        f"({args.factor:g} x {os.cpu_count()} cores, normal priority, half memory traffic); logs in {args.out}")
     with Load(args.factor, args.max_minutes * 60):
         for name, argv, timeout in runs:
             if time.monotonic() > stop_at:
-                print(f"{name}: not run (--max-minutes {args.max_minutes:g} reached)", flush=True)
+                say(f"{name}: not run (--max-minutes {args.max_minutes:g} reached)")
                 continue
             results.append(run_once(name, argv, args.out, min(timeout, stop_at - time.monotonic() + 60)))
-            print(_line(results[-1]), flush=True)
+            say(_line(results[-1]))
     for kind in ("demo", "live_tests"):
         mine = [r for r in results if r["name"].startswith(kind)]
         if mine:
-            print(f"{kind}: {sum(r['rc'] == 0 for r in mine)} of {len(mine)} passed, "
-                  f"{sum(r['segfault'] for r in mine)} segfaults", flush=True)
+            say(f"{kind}: {sum(r['rc'] == 0 for r in mine)} of {len(mine)} passed, "
+                f"{sum(r['segfault'] for r in mine)} segfaults")
+    summary.close()
     return 0 if results and all(r["rc"] == 0 for r in results) else 1
 
 
