@@ -20,6 +20,7 @@ from rbot_calibration.simulate import sample_set
 from rbot_geometry import se3
 
 cv2 = pytest.importorskip("cv2", reason="opencv-python-headless is a test requirement")
+pytestmark = pytest.mark.slow
 
 SEEDS = range(500, 530)
 SETUPS = ("eye_to_hand", "eye_in_hand")

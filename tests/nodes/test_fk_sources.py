@@ -129,3 +129,23 @@ def test_runtime_changes_and_a_publishing_topic_wins(panda, probe):
     gripper_tf = _send(probe, panda, "gripper", {FINGER: 0.03}, 202)
     assert "panda_link7" not in gripper_tf, sorted(gripper_tf)  # no longer constant: only the topic sends it
     assert panda["proc"].poll() is None, panda["proc"].describe()
+
+
+@pytest.mark.parametrize("args,why", [
+    (["-p", "source_list:=[a, b]", "-p", "source_qos:=[reliable, reliable, reliable]"], "3 entries for 2 topics"),
+    (["-p", "source_list:=[a, a]"], "lists a topic twice"),
+    (["-p", "source_qos:=[fast]"], "entries must be one of sensor_data, reliable, transient_local"),
+    (["-p", "source_list:=['bad topic!']"], "source_list"),
+    (["-p", "constant_positions:=['wheel=abc']"], "not 'joint=position'"),
+])
+def test_bad_source_parameters_stop_the_node_with_one_line(args, why):
+    from rbot_testing.processes import NodeProcess
+
+    proc = NodeProcess(node_argv("rbot_kinematics.nodes.fk_node", "-p", "model_path:=ur5e", *args)).start()
+    try:
+        code = proc.wait(30.0)
+    finally:
+        proc.stop(5.0)
+    err = proc.stderr_text()
+    line = next((ln for ln in err.splitlines() if ln.startswith("error: ")), "")
+    assert code == 1 and why in line and "Traceback" not in err, err

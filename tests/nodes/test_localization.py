@@ -24,7 +24,7 @@ from rbot_msgs_py.geometry import matrix_to_pose
 from rbot_registration.accuracy import angle_mm
 from rbot_testing.playback import play_and_collect
 
-pytestmark = [pytest.mark.live, requires_ros_tools]
+pytestmark = [pytest.mark.live, pytest.mark.slow, requires_ros_tools]
 
 NODE, SCAN = "icp_node", "/camera/depth/points"
 PARAMS = FIXTURES.parents[2] / "src" / "rbot_registration" / "config" / "localize.yaml"
