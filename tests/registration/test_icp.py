@@ -277,7 +277,7 @@ def test_tracked_nearest_neighbours_equal_a_fresh_scipy_search_at_every_step(max
 
 
 _COMPILED = ("plane_rows", "cross_covariance", "gather_matches", "plane_normal_equations", "transform_points",
-             "certify", "voxel_groups")
+             "certify", "voxel_groups", "cell_scores")
 
 
 @pytest.mark.parametrize("method", ["point_to_point", "point_to_plane", "point_to_plane both ways"])
@@ -301,5 +301,8 @@ def test_numpy_fallbacks_give_the_compiled_answer(monkeypatch, method):
     assert fallback.iterations == compiled.iterations and fallback.num_inliers == compiled.num_inliers
     np.testing.assert_allclose(fallback.T_target_source, compiled.T_target_source, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fallback.hessian, compiled.hessian, rtol=1e-9, atol=1e-12)
+    # the sandwich's per-cell scores: a hash table compiled, np.unique + bincount in the twin
+    np.testing.assert_allclose(fallback.covariance, compiled.covariance, rtol=1e-6, atol=1e-12 * np.abs(
+        compiled.covariance).max())
     rot, trans = _errors(compiled.T_target_source, T_true)
     assert rot < 0.1 and trans < 1e-3  # and the shared answer is right (0.5 mm noise, 4 mm voxels)

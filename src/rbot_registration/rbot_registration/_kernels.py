@@ -21,7 +21,7 @@ except ImportError:  # pragma: no cover
     numba = None
 
 __all__ = ["numba", "transform_points", "gather_matches", "plane_rows", "cross_covariance", "plane_normal_equations",
-           "certify", "normals", "voxel_groups", "cell_keys", "cluster_scores"]
+           "certify", "normals", "voxel_groups", "cell_scores"]
 
 prange = numba.prange if numba is not None else range
 
@@ -291,38 +291,54 @@ def voxel_groups_loop(arr, origin, voxel_size, dims):
 
 
 
-def cell_keys_loop(p, cell):
-    """One int64 per row of ``p`` (n, 3): its cubic cell ``floor(p / cell)``, the three integers shifted to start at
-    0 and packed (the packing of :func:`rbot_registration.quality._cell_labels`); empty when they do not fit."""
-    n = p.shape[0]
-    lo = np.full(3, np.iinfo(np.int64).max)
-    hi = np.full(3, np.iinfo(np.int64).min)
-    for i in range(n):
-        for a in range(3):
-            k = np.int64(math.floor(p[i, a] / cell))
-            lo[a] = min(lo[a], k)
-            hi[a] = max(hi[a], k)
-    span = hi - lo + 1
-    if float(span[0]) * float(span[1]) * float(span[2]) >= 2.0 ** 63:
-        return np.empty(0, dtype=np.int64)
-    keys = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        k0 = np.int64(math.floor(p[i, 0] / cell)) - lo[0]
-        k1 = np.int64(math.floor(p[i, 1] / cell)) - lo[1]
-        k2 = np.int64(math.floor(p[i, 2] / cell)) - lo[2]
-        keys[i] = (k0 * span[1] + k1) * span[2] + k2
-    return keys
-
-
-def cluster_scores_loop(J, wr, label, clusters):
-    """``(clusters, 6)`` sums of the scores ``J[:, i] · wr[i]`` over the matches of each cluster ``label[i]``,
-    without the (6, n) array of scores (as ``np.bincount`` sums them, match by match in order)."""
-    out = np.zeros((clusters, 6))
+def cell_scores_loop(p, cell, J, wr):
+    """The scores ``J[:, i] · wr[i]`` summed per cubic cell ``floor(p[i] / cell)`` (the clusters of
+    :func:`rbot_registration.quality._sandwich`) in one pass, the cells found in an open-addressing hash table
+    of their integer coordinates that doubles when half full: no per-match array at all. Returns
+    ``(clusters, 6)`` in order of first appearance (the order of the clusters does not change ``Σ g gᵀ``)."""
+    cap = 1024
+    keys = np.empty((cap, 3), dtype=np.int64)
+    used = np.zeros(cap, dtype=np.bool_)
+    ids = np.empty(cap, dtype=np.int64)
+    out = np.zeros((cap // 2, 6))
+    m = 0
     for i in range(wr.size):
-        c = label[i]
+        k0 = np.int64(math.floor(p[i, 0] / cell))
+        k1 = np.int64(math.floor(p[i, 1] / cell))
+        k2 = np.int64(math.floor(p[i, 2] / cell))
+        h = ((k0 * np.int64(73856093)) ^ (k1 * np.int64(19349663)) ^ (k2 * np.int64(83492791))) & (cap - 1)
+        while used[h] and not (keys[h, 0] == k0 and keys[h, 1] == k1 and keys[h, 2] == k2):
+            h = (h + 1) & (cap - 1)
+        if not used[h]:
+            used[h] = True
+            keys[h, 0], keys[h, 1], keys[h, 2] = k0, k1, k2
+            ids[h] = m
+            m += 1
+            if 2 * m > cap:  # grow: rehash into a table twice the size
+                cap *= 2
+                nkeys = np.empty((cap, 3), dtype=np.int64)
+                nused = np.zeros(cap, dtype=np.bool_)
+                nids = np.empty(cap, dtype=np.int64)
+                for s in range(cap // 2):
+                    if used[s]:
+                        g = ((keys[s, 0] * np.int64(73856093)) ^ (keys[s, 1] * np.int64(19349663))
+                             ^ (keys[s, 2] * np.int64(83492791))) & (cap - 1)
+                        while nused[g]:
+                            g = (g + 1) & (cap - 1)
+                        nused[g] = True
+                        nkeys[g, 0], nkeys[g, 1], nkeys[g, 2] = keys[s, 0], keys[s, 1], keys[s, 2]
+                        nids[g] = ids[s]
+                keys, used, ids = nkeys, nused, nids
+                grown = np.zeros((cap // 2, 6))
+                grown[: out.shape[0]] = out
+                out = grown
+                h = ((k0 * np.int64(73856093)) ^ (k1 * np.int64(19349663)) ^ (k2 * np.int64(83492791))) & (cap - 1)
+                while not (keys[h, 0] == k0 and keys[h, 1] == k1 and keys[h, 2] == k2):
+                    h = (h + 1) & (cap - 1)
+        c = ids[h]
         for a in range(6):
             out[c, a] += J[a, i] * wr[i]
-    return out
+    return out[:m]
 
 
 def _compiled(loop, parallel: bool = False):
@@ -337,5 +353,4 @@ plane_normal_equations = _compiled(plane_normal_equations_loop)
 certify = _compiled(certify_loop)
 normals = _compiled(normals_loop, parallel=True)
 voxel_groups = _compiled(voxel_groups_loop)
-cell_keys = _compiled(cell_keys_loop)
-cluster_scores = _compiled(cluster_scores_loop)
+cell_scores = _compiled(cell_scores_loop)

@@ -106,14 +106,17 @@ def _sandwich(h_pinv: np.ndarray, J: np.ndarray, wr: np.ndarray, p: np.ndarray, 
     (n,) and matched points ``p`` (n, 3), clustered in cubic cells of edge ``cell`` (metres)."""
     n = wr.size
     clusters, scores = n, None
-    if math.isfinite(cell):
+    if math.isfinite(cell) and _kernels.cell_scores is not None:
+        scores = _kernels.cell_scores(p, float(cell), J, np.ascontiguousarray(wr)).T
+        clusters = scores.shape[1]
+        if clusters < MIN_CLUSTERS:
+            clusters, scores = n, None
+    elif math.isfinite(cell):
         label = _cell_labels(p, cell)
         clusters = int(label.max()) + 1
         if clusters < MIN_CLUSTERS:
             clusters = n
-        elif _kernels.cluster_scores is not None:
-            scores = _kernels.cluster_scores(J, np.ascontiguousarray(wr), label, clusters).T
-        else:
+        else:  # the numpy twin of the compiled cell_scores
             scores = np.stack([np.bincount(label, weights=J[j] * wr, minlength=clusters) for j in range(6)])
     if scores is None:
         scores = J * wr
@@ -126,10 +129,6 @@ def _cell_labels(p: np.ndarray, cell: float) -> np.ndarray:
     """(n,) number of each point's cubic cell of edge ``cell``, the cells numbered in the lexicographic order of their
     integer coordinates, as ``np.unique(axis=0)`` numbers them. The three coordinates are packed into one int64 when
     they fit: a 1-D unique sorts numbers, where ``axis=0`` sorts rows as byte records, far more slowly."""
-    if _kernels.cell_keys is not None:
-        keys = _kernels.cell_keys(p, float(cell))  # one pass, no (n, 3) temporaries
-        if keys.size == p.shape[0]:
-            return np.unique(keys, return_inverse=True)[1]
     key = np.floor(p / cell).astype(np.int64)
     key -= key.min(axis=0)
     span = key.max(axis=0) + 1
