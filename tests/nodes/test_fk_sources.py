@@ -75,7 +75,8 @@ def _local(urdf: str, values: dict[str, float], parent: str, child: str) -> np.n
 def test_each_source_has_its_qos(panda, probe):
     for topic, want in (("/arm/joint_states", ReliabilityPolicy.BEST_EFFORT),
                         ("/gripper/joint_states", ReliabilityPolicy.RELIABLE)):
-        infos = [i for i in probe.node.get_subscriptions_info_by_topic(topic) if i.node_name == "fk_node"]
+        infos = probe.wait_for(lambda t=topic: [i for i in probe.node.get_subscriptions_info_by_topic(t)
+                                                if i.node_name == "fk_node"], 10, f"fk_node's reader on {topic}")
         assert [i.qos_profile.reliability for i in infos] == [want], (topic, infos)
 
 

@@ -66,6 +66,7 @@ from rbot_kinematics.nodes.fk_outputs import DescriptionRefused, jacobian_msg
 from rbot_kinematics.nodes.fk_params import MODEL_KEYS, declare_parameters
 from rbot_kinematics.nodes.fk_robot import Robot, build_robot
 from rbot_kinematics.nodes.fk_sources import (
+    ConstantJoints,
     UnknownNames,
     names,
     parse_constants,
@@ -108,11 +109,9 @@ class FkNode(Node):
         self._next: Robot | None = None
         self._topic_urdf = ""  # the last robot_description taken from the topic
         self._merger: JointStateMerger | None = None
-        self._constants: dict[str, float] = parse_constants(self._value("constant_positions"))
-        self._riding: tuple[int, ...] = ()  # constant joints no topic has set: sent on /tf with every JointState
+        self._constants = ConstantJoints(self.get_logger(), self._value("constant_positions"))
         self._unknown = UnknownNames(self.get_logger())
         self._last_tf = np.zeros(0, dtype=np.int64)  # per joint: stamp of its last /tf (publish_frequency)
-        self._last_state = time.monotonic()  # when the last JointState came (constants alone go out at 1 Hz)
         self._published = 0
         self._tf_rate = (self._params.value("publish_frequency"), self._params.value("ignore_timestamp"))
         self._make_outputs(self._params.value("qos_depth"))
@@ -211,24 +210,12 @@ class FkNode(Node):
     def _apply(self, changed: set[str]) -> None:
         self._tf_rate = (self._params.value("publish_frequency"), self._params.value("ignore_timestamp"))
         if "constant_positions" in changed:
-            self._constants = parse_constants(self._value("constant_positions"))
             with self._lock:
-                self._preset(self._robot, self._merger)
+                self._constants.set(self._value("constant_positions"))
+                self._constants.preset(self._robot.index if self._robot else {}, self._merger)
         if changed & set(MODEL_KEYS) and self._next is not None:
             self._set_robot(self._next)
             self._next = None
-
-    def _preset(self, robot: Robot | None, merger: JointStateMerger | None) -> None:
-        """Hand constant_positions to the merger; note which ride along on /tf (no topic has set them)."""
-        if robot is None or merger is None:
-            self._riding = ()
-            return
-        ours = {n: v for n, v in self._constants.items() if n in robot.index}
-        if len(ours) < len(self._constants):
-            self.get_logger().warning(f"constant_positions: {sorted(set(self._constants) - set(ours))} are not "
-                                      f"moving joints of this robot; ignored")
-        taken = merger.preset(ours)
-        self._riding = tuple(sorted(robot.index[n] for n in taken))
 
     def _set_robot(self, robot: Robot | None) -> None:
         with self._lock:
@@ -240,7 +227,7 @@ class FkNode(Node):
                 self._merger = JointStateMerger(robot.names)
                 self._unknown.clear()
                 self._last_tf = np.full(len(robot.names), np.iinfo(np.int64).min // 2, dtype=np.int64)
-            self._preset(robot, self._merger)
+            self._constants.preset(robot.index if robot else {}, self._merger)
         if robot is None:
             return
         log = self.get_logger()
@@ -310,9 +297,7 @@ class FkNode(Node):
             except (JointStateError, ValueError) as exc:
                 self._diag.reject("JointState", exc, msg.header.stamp)
                 return
-            self._last_state = time.monotonic()
-            if self._riding and set(self._riding).intersection(update.indices):
-                self._riding = tuple(i for i in self._riding if i not in update.indices)  # the topic wins
+            self._constants.heard(update.indices)  # a constant joint a topic sets is the topic's from now on
             if update.unknown_names:
                 self._unknown.note(update.unknown_names, robot.names)
             if not update.updated:
@@ -350,9 +335,8 @@ class FkNode(Node):
         with self._lock:
             self._unknown.flush(self._robot.names if self._robot is not None else None)
             robot, merger = self._robot, self._merger
-            if robot is not None and merger is not None and self._riding and robot.broadcast is not None \
-                    and time.monotonic() - self._last_state > 1.0:
-                moving = robot.broadcast.moving(merger.positions, self._riding)
+            if robot is not None and merger is not None and robot.broadcast is not None and self._constants.alone_due():
+                moving = robot.broadcast.moving(merger.positions, self._constants.riding)
                 if moving is not None:
                     serialized, xyz, quat = moving
                     self._pub_tf.publish(serialized.fill_poses(xyz, quat, self.get_clock().now().to_msg()))
@@ -379,9 +363,7 @@ class FkNode(Node):
             backwards = update.stamp_ns < int(last.max())  # a replayed bag started again: send at once
             if not backwards and update.stamp_ns < int(last.min()) + int(1e9 / hz):
                 return
-        riding = self._riding
-        variables = tuple(sorted(set(update.indices).union(riding))) if riding else update.indices
-        moving = robot.broadcast.moving(q, variables)
+        moving = robot.broadcast.moving(q, self._constants.with_riding(update.indices))
         if moving is None:
             return
         serialized, xyz, quat = moving

@@ -17,8 +17,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from rbot_msgs_py.node_utils import sensor_qos
 
-__all__ = ["SOURCE_QOS", "UnknownNames", "check_constants", "check_names", "check_qos", "check_topics", "names",
-           "parse_constants", "source_profiles"]
+__all__ = ["SOURCE_QOS", "ConstantJoints", "UnknownNames", "check_constants", "check_names", "check_qos",
+           "check_topics", "names", "parse_constants", "source_profiles"]
 
 #: What a source's subscription asks for. sensor_data (best effort, volatile) matches every publisher and never
 #: stalls it; reliable does not lose a gripper's rare message; transient_local also gets the last message a
@@ -133,3 +133,43 @@ class UnknownNames:
         self._log.warning(f"joint_states names {listed} are not joints of robot {list(joints[:6])}...; ignoring "
                           f"them (each warned once, at most one line per {self.PERIOD_S:.0f} s)")
         self._pending, self._count, self._logged = [], 0, now
+
+
+class ConstantJoints:
+    """``constant_positions`` for the robot being served: handed to its merger as presets, and the joints no topic
+    has set yet (``riding``, places in the merger's order) sent on /tf with every JointState's transforms, or alone
+    every ALONE_PERIOD_S while no JointState comes. Guarded by the node's lock."""
+
+    ALONE_PERIOD_S = 1.0
+
+    def __init__(self, logger: RcutilsLogger, value: Sequence[str] | None) -> None:
+        self._log = logger
+        self.positions = parse_constants(value)
+        self.riding: tuple[int, ...] = ()
+        self._last = time.monotonic()  # when the last JointState came
+
+    def set(self, value: Sequence[str] | None) -> None:
+        self.positions = parse_constants(value)
+
+    def preset(self, index: dict[str, int], merger) -> None:
+        """Hand the positions of the robot's joints (``index``: name -> place) to ``merger`` (None: no joints)."""
+        if merger is None:
+            self.riding = ()
+            return
+        ours = {n: v for n, v in self.positions.items() if n in index}
+        if len(ours) < len(self.positions):
+            self._log.warning(f"constant_positions: {sorted(set(self.positions) - set(ours))} are not moving "
+                              f"joints of this robot; ignored")
+        self.riding = tuple(sorted(index[n] for n in merger.preset(ours)))
+
+    def heard(self, indices: Sequence[int]) -> None:
+        """A JointState set these joints: a constant joint among them is the topic's from now on."""
+        self._last = time.monotonic()
+        if self.riding and set(self.riding).intersection(indices):
+            self.riding = tuple(i for i in self.riding if i not in indices)
+
+    def with_riding(self, indices: tuple[int, ...]) -> tuple[int, ...]:
+        return tuple(sorted(set(indices).union(self.riding))) if self.riding else indices
+
+    def alone_due(self) -> bool:
+        return bool(self.riding) and time.monotonic() - self._last > self.ALONE_PERIOD_S
