@@ -27,7 +27,18 @@ from rbot_msgs_py.pointcloud2 import create_cloud_xyz
 pytestmark = [pytest.mark.live, requires_ros_tools]
 
 UP_S = 60.0
-WAIT = ("--no-daemon", "--timeout", "30")  # each call waits for the node (bounded), no daemon left behind
+WAIT = ("--timeout", "30")  # each call waits (bounded) until the node is in the daemon's graph
+
+
+@pytest.fixture(scope="module", autouse=True)
+def daemon():
+    """The ROS 2 daemon of this session's domain, for this module: it keeps the graph, so each CLI call need not
+    discover it again (half the time of --no-daemon here); stopped afterwards."""
+    ros2("daemon", "start", check=False)
+    try:
+        yield
+    finally:
+        ros2("daemon", "stop", check=False)
 
 
 def _cell_yaml(tmp_path):
