@@ -58,13 +58,14 @@ def gather_matches_loop(idx, d2, n, points):
     return sel, feature, d2k, q
 
 
-def plane_rows_loop(P, feature, sel, normals, points):
+def plane_rows_loop(P, feature, sel, normals, points, with_q):
     """Point-to-plane work rows of the matches in one pass: ``rows`` (9, n) = [p - q; n; q] (the layout of
-    :mod:`rbot_registration.matching`), ``pT`` (3, n) the moved source points, ``r`` (n,) = n · (p - q).
-    ``normals`` and ``points`` are the target's (M, 3); ``sel`` the source rows of the matches, or empty
-    for all of them in order. The same numbers as the numpy twin (gather, difference, dot in axis order)."""
+    :mod:`rbot_registration.matching`; (6, n) without the target points ``q`` unless ``with_q``), ``pT`` (3, n)
+    the moved source points, ``r`` (n,) = n · (p - q). ``normals`` and ``points`` are the target's (M, 3);
+    ``sel`` the source rows of the matches, or empty for all of them in order. The same numbers as the numpy
+    twin (gather, difference, dot in axis order)."""
     m = feature.size
-    rows = np.empty((9, m))
+    rows = np.empty((9 if with_q else 6, m))
     pT = np.empty((3, m))
     r = np.empty(m)
     all_rows = sel.size == 0
@@ -79,7 +80,8 @@ def plane_rows_loop(P, feature, sel, normals, points):
             e = p - q
             rows[a, i] = e
             rows[a + 3, i] = nv
-            rows[a + 6, i] = q
+            if with_q:
+                rows[a + 6, i] = q
             pT[a, i] = p
             acc += e * nv
         r[i] = acc

@@ -14,7 +14,8 @@ With a ``noise_model`` (point-to-plane), each match also carries its maximum-lik
 With ``kernel_scale=None`` the kernel scale follows the residuals at each iteration:
 ``c = k·1.4826·median|r|`` with the textbook ``k = 1.345`` (Huber) or ``4.685`` (Tukey).
 
-Point-to-plane matches carry a (9, n) work array ``rows`` = ``[work; n; q]``: rows 0-2 first hold ``p - q``
+Point-to-plane matches carry a (9, n) work array ``rows`` = ``[work; n; q]`` (the compiled path leaves out
+``q``'s rows, (6, n), unless ``bidirectional`` reads them): rows 0-2 first hold ``p - q``
 and the solvers then overwrite them with ``p × n``, so that ``rows[:6]`` is the Jacobian ``[p × n; n]`` in
 the twist order ``[ω; v]`` without a copy; rows 3-5 are the target normals, rows 6-8 the target points.
 """
@@ -78,7 +79,7 @@ def match(P: np.ndarray, tgt: Target, settings: IcpSettings, nearest: TrackedNea
             f"max_correspondence_distance={settings.max_correspondence_distance} m: the initial guess is too far "
             "off or the distance too small")
     if m.rows is not None:
-        m = m._replace(q=m.rows[6:].T, mse=float(np.dot(m.r, m.r)) / m.r.size)
+        m = m._replace(q=m.rows[6:].T if m.rows.shape[0] == 9 else None, mse=float(np.dot(m.r, m.r)) / m.r.size)
     else:
         m = m._replace(mse=float(m.d2.mean()))
     return m._replace(fitness=m.r.size / P.shape[0])
@@ -100,7 +101,9 @@ def _cloud_matches(P, tgt: Target, settings: IcpSettings, nearest, final: bool) 
     if not plane:
         return Matches(sel, feature, d2, q=np.take(tgt.points, feature, axis=0))
     if _kernels.plane_rows is not None and tgt.normals_all_valid:
-        rows, pT, r = _kernels.plane_rows(P, feature, _NO_SEL if sel is None else sel, tgt.normals, tgt.points)
+        # the target points' rows only where a caller reads them (both ways): 24 bytes a match less
+        rows, pT, r = _kernels.plane_rows(P, feature, _NO_SEL if sel is None else sel, tgt.normals, tgt.points,
+                                          settings.bidirectional)
         return Matches(sel, feature, d2, rows=rows, pT=pT, r=r)
     rows = np.empty((9, feature.size))
     rows[3:6] = np.take(tgt.normals, feature, axis=0).T

@@ -216,7 +216,7 @@ class ProjectiveTracker:
         P = src @ T[:3, :3].T + T[:3, 3]
         feat = feature[sel]
         if _kernels.plane_rows is not None:
-            rows, pT, r = _kernels.plane_rows(P, feat, sel, self.target.normals, self.target.points)
+            rows, pT, r = _kernels.plane_rows(P, feat, sel, self.target.normals, self.target.points, True)
         else:
             rows = np.empty((9, sel.size))
             rows[3:6], rows[6:] = self.target.normals[feat].T, self.target.points[feat].T
