@@ -189,6 +189,18 @@ def test_paired_registration_node_launch(tmp_path, probe):
                                        "/tf tracker_base -> model (base_frame, invert_tf)")
         assert inverted[0].child_frame_id == "model"
         np.testing.assert_allclose(tf_matrix(inverted[0]), np.linalg.inv(B) @ T, atol=1e-9)
+        # As a consumer reads it: tf2_ros composes the extrinsic tracker -> tracker_base with the node's output.
+        import tf2_ros
+        from rclpy.time import Time
+
+        buffer = tf2_ros.Buffer()
+        listener = tf2_ros.TransformListener(buffer, probe.node, spin_thread=False)
+        try:
+            probe.publish_until(meas, msg, lambda: buffer.can_transform("tracker", "model", Time()), 20,
+                                "tracker -> model through tf2_ros.Buffer")
+            np.testing.assert_allclose(tf_matrix(buffer.lookup_transform("tracker", "model", Time())), T, atol=1e-9)
+        finally:
+            listener.unregister()
         _ctrl_c(launch)
 
 
