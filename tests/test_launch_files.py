@@ -1,4 +1,6 @@
-"""The launch files and params files name only things that exist, checked without ``launch`` (not installable here).
+"""The launch files and params files name only things that exist, checked statically, without ``launch``, so that
+this runs wherever the tests do; tests/launch/test_ros2_launch.py launches each of them for real with ``ros2 launch``
+(where the ROS tools are installed).
 
 Each ``src/<pkg>/launch/*.launch.py`` is parsed (ast), never run. Every ``Node(package=..., executable=...)`` must
 name a package of this repository and one of its setup.py console_scripts; every key of a parameter dict must be a
