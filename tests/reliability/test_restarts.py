@@ -140,18 +140,16 @@ def udp_only():
     2.14's shared-memory transport, a reader killed with SIGKILL can leave the writer of a large sample unable to
     reach any new reader (eProsima/Fast-DDS#5469): in 2 of 4 full runs the bare floor process, which runs no rbot
     code, got no latched ICP model in 60 s, twice in a row. That failure is DDS's, not the node's restart, and UDPv4
-    avoids the shared-memory path that issue describes. The builtin-transports variable alone does not do it under
-    the session's LOCALHOST range: rmw_fastrtps then puts shared memory back into every participant, whatever is
-    asked (docs/dds.md, test_shipped_dds.py), so the range is SUBNET here (the session's domain id keeps it apart)."""
-    chosen = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
-    old = {k: os.environ.get(k) for k in chosen}
-    os.environ.update(chosen)
+    avoids the shared-memory path that issue describes. (Under the session's LOCALHOST range rmw_fastrtps puts shared
+    memory back whatever this asks, docs/dds.md; test_launch_respawn.py restarts the nodes over UDPv4 alone, with
+    the shipped profile.)"""
+    old = os.environ.get("FASTDDS_BUILTIN_TRANSPORTS")
+    os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
     yield
-    for k, v in old.items():
-        if v is None:
-            del os.environ[k]
-        else:
-            os.environ[k] = v
+    if old is None:
+        del os.environ["FASTDDS_BUILTIN_TRANSPORTS"]
+    else:
+        os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = old
 
 
 @pytest.mark.parametrize("node", ["fk_node", "paired_registration_node", "icp_node"])
