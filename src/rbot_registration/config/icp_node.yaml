@@ -18,6 +18,9 @@ icp_node:
     normal_radius: 0.0
     initial_guess: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # x y z roll pitch yaw, or 16 values (4x4 row-major)
     tracking: true
+    constant_velocity: true   # start from the last good pose moved on at the last frame-to-frame motion
+    association: projective   # organized pinhole depth frames (a camera driver's): rbot_registration.projective;
+                              # other scans and settings (noise_model, kernel, point_to_point) take nearest
     min_fitness: 0.3
     publish_aligned: false
     publish_tf: false         # broadcast the result on /tf

@@ -26,8 +26,9 @@ with ``constant_velocity`` from it moved on by the last good frame-to-frame moti
 
 ``association: projective`` is the depth-camera path (:mod:`rbot_registration.projective`): an organized scan
 (height > 1, a pinhole depth image) is matched by projecting it into the model rendered at the start pose,
-coarse to fine, point-to-plane, no kd-tree search; unorganized scans, and organized ones whose points are not on
-a pinhole camera's pixels, still take :func:`~rbot_registration.icp.icp`.
+coarse to fine, point-to-plane, no kd-tree search. It is plain point-to-plane: with another method, a noise
+model or a kernel, and for unorganized scans or organized ones whose points are not on a pinhole camera's
+pixels, the scan takes :func:`~rbot_registration.icp.icp` (``association`` on /diagnostics names the one used).
 """
 from __future__ import annotations
 
@@ -138,8 +139,8 @@ class IcpNode(Node):
                   "between the last two good results (consecutive scans only).")
         p.declare("association", "nearest", "nearest: kd-tree nearest points (rbot_registration.icp); projective: "
                   "organized depth scans matched by projection into the model rendered at the start pose, coarse to "
-                  "fine (rbot_registration.projective; plain point_to_plane; unorganized or non-pinhole scans: "
-                  "nearest).",
+                  "fine (rbot_registration.projective), where it applies: organized pinhole scans, plain "
+                  "point_to_plane (no noise_model, no kernel); other scans and settings take nearest.",
                   choices=ASSOCIATIONS)
         p.declare("min_fitness", 0.3, "A result is good when ICP converged, fitness (matched fraction) is at "
                   "least this and the inlier RMSE at most 0.2 of the correspondence distance (a lost frame fails "
@@ -153,9 +154,6 @@ class IcpNode(Node):
             self._settings = self._make_settings({})
         except ValueError as exc:
             raise NodeConfigError(f"icp_node settings: {exc}") from None
-        reason = self._check({})
-        if reason:
-            raise NodeConfigError(f"icp_node settings: {reason}")
         self._lock = threading.Condition()
         self._latest: tuple[PointCloud2, int] | None = None  # (scan, receive time ns)
         self._model_points: np.ndarray | None = None  # a ~/model cloud, kept to re-prepare it
@@ -207,11 +205,6 @@ class IcpNode(Node):
             self._next_settings = self._make_settings(changes)
         except ValueError as exc:
             return str(exc)
-        st = self._next_settings
-        if changes.get("association", self._params.value("association")) == "projective" and (
-                st.method != "point_to_plane" or st.noise_model != "none" or st.kernel != "none"):
-            return (f"association 'projective' is plain point-to-plane (no noise_model, no kernel); got method "
-                    f"{st.method!r}, noise_model {st.noise_model!r}, kernel {st.kernel!r}")
         path = changes.get("model_path")
         if path and not pathlib.Path(path).is_file():
             return f"model_path {path!r} is not a file"
@@ -347,7 +340,8 @@ class IcpNode(Node):
 
     def _register(self, msg: PointCloud2, settings: IcpSettings, target: Target, init: np.ndarray):
         """(finite points the output rule checks, their problems, the IcpResult or None when they have some)."""
-        if self._params.value("association") == "projective" and msg.height > 1 and target.kind == "points":
+        if self._params.value("association") == "projective" and msg.height > 1 and _projective_applies(
+                settings, target):
             arr = cloud_to_array(msg)
             if arr.dtype.names is None or not {"x", "y", "z"} <= set(arr.dtype.names):
                 raise ValueError(f"scan has no x, y, z fields: {arr.dtype.names}")
@@ -427,6 +421,13 @@ def _warm_up(target: Target, settings: IcpSettings) -> None:
         icp(sample, target, dataclasses.replace(settings, max_iterations=2, voxel_size=0.0))
     except ValueError:  # e.g. too few matches on a sparse model: the first real scan reports its own errors
         return
+
+
+def _projective_applies(settings: IcpSettings, target: Target) -> bool:
+    """Projective association is plain point-to-plane against a point cloud with normals: with another method,
+    a noise model or a kernel the scan takes kd-tree ICP (``association`` on /diagnostics says which ran)."""
+    return (target.kind == "points" and target.normals is not None and settings.method == "point_to_plane"
+            and settings.noise_model == "none" and settings.kernel == "none")
 
 
 def _reason(fn, value) -> str | None:
