@@ -60,7 +60,9 @@ packages() {  # editable, so edits are live and the CLIs are on the venv's PATH
 
 workspace() {  # colcon workspace (ros2_ws/src is a link to ../src), so `ros2 run` finds the executables
   local stamp=ros2_ws/install/.rbot-build.sha
-  fresh "$stamp" src/*/setup.py src/*/setup.cfg src/*/package.xml && return 0
+  # the installed launch and config files are the ones colcon saw: a new one needs a build (their names are hashed)
+  fresh "$stamp" src/*/setup.py src/*/setup.cfg src/*/package.xml <(ls src/*/launch src/*/config 2>/dev/null) \
+    && return 0
   log "colcon build in ros2_ws/"
   (
     [ -f "$ROS_JAZZY/setup.bash" ] && { set +u; source "$ROS_JAZZY/setup.bash"; set -u; }
