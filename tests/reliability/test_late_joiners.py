@@ -11,6 +11,7 @@ import os
 import pathlib
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -27,6 +28,7 @@ from rbot_msgs_py.pointcloud2 import create_cloud_xyz
 pytestmark = [pytest.mark.live, pytest.mark.slow]
 
 JOINERS, PROCESSES, TIMEOUT_S = 100, 4, 30.0
+WHOLE_RUN_S = 240.0  # 14 s quiet and at load 8 (25 joiners a process, 6 at once); bounded below pytest's 300 s
 HERE = pathlib.Path(__file__).resolve().parent
 
 
@@ -40,7 +42,7 @@ def _tf_static() -> TFMessage:
     return TFMessage(transforms=out)
 
 
-def test_100_late_subscribers_get_every_latched_sample(user_probe, data_dir) -> None:
+def test_100_late_subscribers_get_every_latched_sample(user_probe, data_dir, tmp_path) -> None:
     scene, urdf = make_scene(data_dir)
     cloud = create_cloud_xyz(scene.icp_model, "model")
     assert len(cloud.data) > 100_000
@@ -50,15 +52,24 @@ def test_100_late_subscribers_get_every_latched_sample(user_probe, data_dir) -> 
         user_probe.publisher(cls, topic, qos).publish(msg)
     env = {**os.environ, **shipped_dds_env(os.environ), "PYTHONUNBUFFERED": "1"}
     per = JOINERS // PROCESSES
-    procs = [subprocess.Popen([sys.executable, str(HERE / "late_joiners.py"), str(per), str(TIMEOUT_S)], env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-             for _ in range(PROCESSES)]
-    outs = []
-    for p in procs:
+    logs = [tmp_path / f"joiners_{k}.log" for k in range(PROCESSES)]
+    procs = []
+    for log in logs:
+        with open(log, "w") as out:
+            procs.append(subprocess.Popen([sys.executable, str(HERE / "late_joiners.py"), str(per), str(TIMEOUT_S)],
+                                          env=env, stdout=out, stderr=subprocess.STDOUT))
+    deadline = time.monotonic() + WHOLE_RUN_S  # under pytest's own timeout, so that a stuck joiner is named
+    stuck = []
+    for p, log in zip(procs, logs):
         try:
-            outs.append(p.communicate(timeout=per * TIMEOUT_S + 60)[0])
-        finally:
+            p.wait(max(1.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
             p.kill()
+            p.wait(10)
+            stuck.append(f"{log.name} still running after {WHOLE_RUN_S:.0f} s; its last lines: "
+                         f"{log.read_text(errors='replace').splitlines()[-3:]}")
+    outs = [log.read_text(errors="replace") for log in logs]
+    assert not stuck, stuck
     lines = [line for out in outs for line in out.splitlines() if line.startswith("joiner ")]
     full = [line for line in lines if "'/late/model', '/robot_description', '/tf_static']" in line]
     seconds = np.array([float(line.split(" in ")[1].split()[0]) for line in full])
