@@ -26,6 +26,7 @@ TOPICS = {"/robot_description": (String, LATCHED_QOS), "/late/model": (PointClou
 class Joiner:
     def __init__(self, k: int) -> None:
         self.k, self.got, self.t0 = k, set(), time.monotonic()
+        print(f"starting {k}", flush=True)  # a run that hangs shows where
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(f"late_joiner_{k}", context=self.context)
