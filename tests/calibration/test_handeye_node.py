@@ -129,6 +129,7 @@ def test_samples_on_the_service_and_topic_triggers_give_the_exact_answer(robot_s
     """auto_sample off: a noise-free robot pose (PoseStamped, or base_link -> tool0 on /tf) and sensor pose per
     station, then ~/take_sample or ~/trigger; the estimate on ~/estimate equals the truth they were made from."""
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped
     from std_msgs.msg import Empty
     from std_srvs.srv import Trigger
@@ -153,8 +154,9 @@ def test_samples_on_the_service_and_topic_triggers_give_the_exact_answer(robot_s
             sensor = node.create_publisher(PoseStamped, "/handeye_node/sensor_pose", 10)
             trigger = node.create_publisher(Empty, "/handeye_node/trigger", 10)
             take = node.create_client(Trigger, "/handeye_node/take_sample")
-            estimates = []
+            estimates, samples = [], [0]
             node.create_subscription(TFMessage, "/handeye_node/estimate", estimates.append, LATCHED_QOS)
+            node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: _count_samples(m, samples), 10)
             ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
             ex.add_node(node)
             assert take.wait_for_service(timeout_sec=20.0)
@@ -173,8 +175,16 @@ def test_samples_on_the_service_and_topic_triggers_give_the_exact_answer(robot_s
             for k, (a, b) in enumerate(zip(A, B)):
                 station(a, b, (k + 1) * 10**9)
                 if k % 2:
-                    trigger.publish(Empty())
-                    time.sleep(0.3)
+                    # A trigger that overtakes the station's readings (no order across topics) pairs nothing;
+                    # the readings stay fresh, so the trigger is sent again until the node's /diagnostics count
+                    # the sample (a second sample of the same station is exact too).
+                    for _ in range(4):
+                        trigger.publish(Empty())
+                        until = time.monotonic() + 2.0
+                        while samples[0] < k + 1 and time.monotonic() < until:
+                            ex.spin_once(timeout_sec=0.05)
+                        if samples[0] >= k + 1:
+                            break
                     continue
                 # Discovery is asymmetric: we may see the node's readers before they see our writers, and a
                 # volatile reader drops what came first. So the first station is sent again until it lands.
@@ -185,7 +195,7 @@ def test_samples_on_the_service_and_topic_triggers_give_the_exact_answer(robot_s
                         break
                     station(a, b, (k + 1) * 10**9)
                 assert future.result().success, future.result().message
-            end = time.monotonic() + 10
+            end = time.monotonic() + 20
             while len(estimates) < 5 and time.monotonic() < end:
                 ex.spin_once(timeout_sec=0.1)
         finally:
@@ -194,3 +204,12 @@ def test_samples_on_the_service_and_topic_triggers_give_the_exact_answer(robot_s
     got = {(t.header.frame_id, t.child_frame_id): transform_to_matrix(t.transform) for t in estimates[-1].transforms}
     np.testing.assert_allclose(got[("tool0", "marker")], X_TRUE, atol=1e-6)
     np.testing.assert_allclose(got[("base_link", "tracker")], Y_TRUE, atol=1e-6)
+
+
+def _count_samples(msg, samples: list) -> None:
+    """The largest ``samples`` value handeye_node's /diagnostics have reported, into ``samples[0]``."""
+    for status in msg.status:
+        if status.name.startswith("handeye_node"):
+            for kv in status.values:
+                if kv.key == "samples" and kv.value.isdigit():
+                    samples[0] = max(samples[0], int(kv.value))
