@@ -23,7 +23,7 @@ from collections.abc import Iterator, Sequence
 from typing import Any
 
 from rbot_bag.bagdir import BagError
-from rbot_bag.storage import BagContents, TopicInfo, open_bag
+from rbot_bag.storage import BagContents, EntrySpan, TopicInfo, open_bag
 from rbot_bag.typesupport import UnknownMessageType, message_class
 
 BAG_KEY_SHIFT = 40  # a bag's own channel keys use 32 bits (file index << 16 | channel id)
@@ -51,7 +51,7 @@ def _rekeyed(entries: list, k: int) -> Iterator[tuple[int, int, tuple]]:
         yield e[0], k, (e[0], shift | e[1], *e[2:])
 
 
-class MergedBags:
+class MergedBags(EntrySpan):
     """Several open bags as one time-ordered index; see the module docstring. Closes them on :meth:`close`."""
 
     def __init__(self, bags: Sequence[BagContents]) -> None:
@@ -92,21 +92,6 @@ class MergedBags:
     def head(self, entry: tuple, n: int) -> bytes:
         return self.bags[entry[1] >> BAG_KEY_SHIFT].head(entry, n)
 
-    @property
-    def message_count(self) -> int:
-        return len(self.entries)
-
-    @property
-    def start_ns(self) -> int:
-        return self.entries[0][0] if self.entries else 0
-
-    @property
-    def end_ns(self) -> int:
-        return self.entries[-1][0] if self.entries else 0
-
-    @property
-    def duration_ns(self) -> int:
-        return self.end_ns - self.start_ns
 
 
 def open_bags(paths: Sequence[pathlib.Path | str] | pathlib.Path | str) -> BagContents | MergedBags:

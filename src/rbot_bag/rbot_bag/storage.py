@@ -110,7 +110,30 @@ class Message:
     sequence: int = 0
 
 
-class BagContents:
+class EntrySpan:
+    """How many index entries there are and the log-time span they cover; ``entries`` are ``(log_time_ns, ...)``
+    tuples in log-time order (one bag's, or several bags' merged: :class:`rbot_bag.merge.MergedBags`)."""
+
+    entries: list
+
+    @property
+    def message_count(self) -> int:
+        return len(self.entries)
+
+    @property
+    def start_ns(self) -> int:
+        return self.entries[0][0] if self.entries else 0
+
+    @property
+    def end_ns(self) -> int:
+        return self.entries[-1][0] if self.entries else 0
+
+    @property
+    def duration_ns(self) -> int:
+        return self.end_ns - self.start_ns
+
+
+class BagContents(EntrySpan):
     """An indexed bag: topics, a time-sorted message index, and the recovery report.
 
     Payloads stay in the (memory-mapped) files until asked for, so a 1.5 GB bag costs no RAM to open. Use as a
@@ -179,21 +202,6 @@ class BagContents:
         """Which of :attr:`files` an index entry comes from."""
         return entry[1] >> FILE_KEY_SHIFT
 
-    @property
-    def message_count(self) -> int:
-        return len(self.entries)
-
-    @property
-    def start_ns(self) -> int:
-        return self.entries[0][0] if self.entries else 0
-
-    @property
-    def end_ns(self) -> int:
-        return self.entries[-1][0] if self.entries else 0
-
-    @property
-    def duration_ns(self) -> int:
-        return self.end_ns - self.start_ns
 
 
 def _message_decompressor(fmt: str) -> Any:
