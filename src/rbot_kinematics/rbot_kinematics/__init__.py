@@ -2,7 +2,8 @@
 
 The rigid-body maths it builds on (SO(3), SE(3), rotations, screws) is :mod:`rbot_geometry`.
 Modules: ``poe`` (FK, Jacobians, twists), ``model`` (RobotModel, YAML), ``urdf`` (the URDF parser and chain
-importer), ``tree`` (URDF trees, tree FK), ``loader`` (``load_model``), ``mobility`` (Grübler-Kutzbach), ``cli`` (``rbot-fk``).
+importer), ``tree`` (URDF trees, tree FK), ``loader`` (``load_model``), ``mobility`` (Grübler-Kutzbach),
+``cli`` (``rbot-fk``).
 The ROS node lives in ``rbot_kinematics.nodes`` and is the only part that imports rclpy.
 """
 import importlib
