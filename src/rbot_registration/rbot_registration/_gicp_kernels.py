@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from ._kernels import numba, prange
+from ._kernels import compiled, prange
 
 __all__ = ["gicp_terms", "gicp_system", "gicp_terms_serial", "gicp_system_serial"]
 
@@ -115,11 +115,7 @@ def gicp_system_loop(P, sel, e, M, w, c, chunks, scores):
     return H, g
 
 
-def _compiled(loop, parallel=True):
-    return numba.njit(cache=True, nogil=True, parallel=parallel)(loop) if numba is not None else None
-
-
-gicp_terms = _compiled(gicp_terms_loop)
-gicp_system = _compiled(gicp_system_loop)
-gicp_terms_serial = _compiled(gicp_terms_loop, parallel=False)  # prange runs as range
-gicp_system_serial = _compiled(gicp_system_loop, parallel=False)
+gicp_terms = compiled(gicp_terms_loop, parallel=True)
+gicp_system = compiled(gicp_system_loop, parallel=True)
+gicp_terms_serial = compiled(gicp_terms_loop, variant="serial")  # prange runs as range
+gicp_system_serial = compiled(gicp_system_loop, variant="serial")

@@ -12,6 +12,7 @@ imported only when :data:`numba` is not None.
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 
@@ -343,16 +344,28 @@ def cell_scores_loop(p, cell, J, wr):
     return out[:m]
 
 
-def _compiled(loop, parallel: bool = False):
-    return numba.njit(cache=True, nogil=True, parallel=parallel)(loop) if numba is not None else None
+def compiled(loop, parallel: bool = False, variant: str = ""):
+    """``loop`` compiled by numba (cached on disk), or None without numba. A second compilation of the same loop
+    with other options needs its own ``variant`` name: numba's cache files are named after the function's
+    qualified name and first line alone, so a serial and a parallel build of one loop would share one file, and
+    each process would load whichever build wrote it last, possibly for the other's signature (seen: the
+    projective tracker's serial association ran the parallel build's code after setup's warm-up, and stopped
+    converging)."""
+    if numba is None:
+        return None
+    if variant:
+        loop = types.FunctionType(loop.__code__, loop.__globals__, f"{loop.__name__}_{variant}", loop.__defaults__,
+                                  loop.__closure__)
+        loop.__qualname__ = loop.__name__
+    return numba.njit(cache=True, nogil=True, parallel=parallel)(loop)
 
 
-transform_points = _compiled(transform_points_loop)
-gather_matches = _compiled(gather_matches_loop)
-plane_rows = _compiled(plane_rows_loop)
-cross_covariance = _compiled(cross_covariance_loop)
-plane_normal_equations = _compiled(plane_normal_equations_loop)
-certify = _compiled(certify_loop)
-normals = _compiled(normals_loop, parallel=True)
-voxel_groups = _compiled(voxel_groups_loop)
-cell_scores = _compiled(cell_scores_loop)
+transform_points = compiled(transform_points_loop)
+gather_matches = compiled(gather_matches_loop)
+plane_rows = compiled(plane_rows_loop)
+cross_covariance = compiled(cross_covariance_loop)
+plane_normal_equations = compiled(plane_normal_equations_loop)
+certify = compiled(certify_loop)
+normals = compiled(normals_loop, parallel=True)
+voxel_groups = compiled(voxel_groups_loop)
+cell_scores = compiled(cell_scores_loop)

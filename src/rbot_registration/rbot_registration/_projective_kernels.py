@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._kernels import numba, prange
+from ._kernels import compiled, prange
 
 __all__ = ["splat", "fill", "associate", "associate_serial"]
 
@@ -124,11 +124,7 @@ def associate_loop(src, T, Tr, fx, fy, cx, cy, width, height, index, image, norm
     return H, g, tot
 
 
-def _compiled(loop, parallel: bool):
-    return numba.njit(cache=True, nogil=True, parallel=parallel)(loop) if numba is not None else None
-
-
-splat = _compiled(splat_loop, False)
-fill = _compiled(fill_loop, False)
-associate = _compiled(associate_loop, True)
-associate_serial = _compiled(associate_loop, False)
+splat = compiled(splat_loop)
+fill = compiled(fill_loop)
+associate = compiled(associate_loop, parallel=True)
+associate_serial = compiled(associate_loop, variant="serial")

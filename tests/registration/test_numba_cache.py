@@ -1,0 +1,51 @@
+"""Every compiled loop has a numba cache file of its own.
+
+numba names a ``cache=True`` function's files after its module, qualified name and first line only. Two builds of
+one loop with other options (serial and parallel) would share them, and a process would load whichever build was
+written last, possibly for the other's signature: after setup's warm-up the projective tracker's serial association
+ran the parallel build's code and stopped converging, which a fresh clone's test run caught and the author's warm
+cache hid. This holds every dispatcher of the kernel modules to a distinct cache name."""
+from __future__ import annotations
+
+import pytest
+
+from rbot_registration import _gicp_kernels, _kdtree_numba, _kernels, _projective_kernels
+
+
+def _dispatchers():
+    out = {}
+    for module in (_kernels, _gicp_kernels, _projective_kernels, _kdtree_numba):
+        for name in dir(module):
+            fn = getattr(module, name)
+            if hasattr(fn, "py_func") and getattr(fn, "_cache", None) is not None:
+                out[f"{module.__name__}.{name}"] = fn
+    return out
+
+
+def test_the_kernel_modules_have_cached_dispatchers():
+    if _kernels.numba is None:
+        pytest.skip("numba is not installed: the loops run as plain Python")
+    assert len(_dispatchers()) >= 20
+
+
+def test_every_compiled_loop_has_a_cache_file_of_its_own():
+    if _kernels.numba is None:
+        pytest.skip("numba is not installed: the loops run as plain Python")
+    names: dict[tuple, list[str]] = {}
+    for where, fn in _dispatchers().items():
+        key = (fn.py_func.__module__, fn.py_func.__qualname__, fn.py_func.__code__.co_firstlineno)
+        names.setdefault(key, []).append(where)
+    shared = {k: v for k, v in names.items() if len(v) > 1}
+    assert not shared, f"these dispatchers would share numba cache files: {shared}"
+
+
+def test_a_variant_gets_its_own_name_and_computes_the_same():
+    if _kernels.numba is None:
+        pytest.skip("numba is not installed: the loops run as plain Python")
+
+    def loop(x):
+        return x + 1.0
+
+    a, b = _kernels.compiled(loop), _kernels.compiled(loop, variant="other")
+    assert a.py_func.__qualname__ != b.py_func.__qualname__
+    assert a(1.0) == b(1.0) == 2.0
