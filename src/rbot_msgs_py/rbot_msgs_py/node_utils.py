@@ -338,9 +338,11 @@ def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | N
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except _rclpy.RCLError:
+    except (_rclpy.RCLError, RuntimeError):
         # rclpy's signal handler shuts the context down from another thread; an executor that was building its
-        # wait set then raises this instead of ExternalShutdownException. Only a live context makes it an error.
+        # wait set then raises RCLError instead of ExternalShutdownException, and one taking a message from a
+        # subscription of the dying context raises pybind11's RuntimeError ("Unable to convert call argument")
+        # (seen once in a fresh clone's Ctrl-C of the bringup). Only a live context makes either an error.
         if rclpy.ok():
             raise
     except NodeConfigError as exc:
