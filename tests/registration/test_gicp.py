@@ -210,10 +210,9 @@ def test_converges_on_the_kinect_pair_where_open3ds_gicp_diverges():
     o3 = np.asarray(reg.registration_generalized_icp(os_, ot, 0.05, np.eye(4),
                                                      reg.TransformationEstimationForGeneralizedICP(),
                                                      reg.ICPConvergenceCriteria(1e-9, 1e-9, 50)).transformation)
-    if np.isfinite(o3).all():
-        pytest.skip(f"Open3D {o3d.__version__}'s GICP no longer diverges on this pair")
+    # Ours is held to small_gicp whatever Open3D does; Open3D's answer (NaN with 0.18) is only reported.
     r = icp(b, a, IcpSettings(method="gicp", max_correspondence_distance=0.05, normal_k=20))
-    assert np.isfinite(r.T_target_source).all() and r.converged and r.fitness > 0.99
+    assert np.isfinite(r.T_target_source).all() and r.converged and r.fitness > 0.99, (r.stop_reason, o3)
     tg, sr = small_gicp.PointCloud(a), small_gicp.PointCloud(b)
     for cloud in (tg, sr):
         small_gicp.estimate_normals_covariances(cloud, num_neighbors=20)
