@@ -60,6 +60,13 @@ def sourced(command: str) -> list[str]:
     return ["bash", "-c", f"set +u; export PATH={venv_bin}:\"$PATH\"; {setup}; exec {command}"]
 
 
+def _default_sigint() -> None:
+    """SIGINT at its default, as in a terminal's foreground job. A run started with SIGINT ignored (``nohup``, a
+    script's ``&`` job) passes SIG_IGN on through exec; launch then never sees the Ctrl-C while rclpy's nodes,
+    which install their own handler, do, exit cleanly, and are respawned (``respawn=True``), so launch never ends."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class Launch:
     """``ros2 launch ARGS...`` in a process group of its own, as a terminal's foreground job; output to a file.
 
@@ -78,7 +85,7 @@ class Launch:
         self._log = open(self.log_path, "w", encoding="utf-8")  # noqa: SIM115 - closed in close()
         env = dict(os.environ, PATH=_path(), PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0")
         self.proc = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT, env=env,
-                                     start_new_session=True, cwd=REPO)
+                                     start_new_session=True, cwd=REPO, preexec_fn=_default_sigint)
         return self
 
     def __enter__(self) -> Launch:

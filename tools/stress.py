@@ -27,6 +27,7 @@ import pathlib
 import re
 import resource
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -94,6 +95,9 @@ class LoadSampler(threading.Thread):
 
 def _cores_enabled() -> None:
     resource.setrlimit(resource.RLIMIT_CORE, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+    # a run started from a script's `&` job or nohup inherits SIGINT ignored, and so would every ros2 launch under
+    # it: launch would never see a test's Ctrl-C while its nodes do, and respawn them (tests/_ros_tools.py)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _find_cores(since: float, max_depth: int = 5) -> list[pathlib.Path]:

@@ -15,7 +15,10 @@ pytestmark = pytest.mark.live
 
 
 def test_a_segfault_prints_every_threads_python_stack() -> None:
-    proc = NodeProcess([sys.executable, "-m", "rbot_bringup.bringup", "--nodes", "fk_node"], name="rbot-bringup")
+    # no core file: this SIGSEGV is the test's own, not a crash for make stress to report and backtrace
+    argv = ["bash", "-c", 'ulimit -c 0; exec "$@"', "bash", sys.executable, "-m", "rbot_bringup.bringup",
+            "--nodes", "fk_node"]
+    proc = NodeProcess(argv, name="rbot-bringup")
     proc.start()
     try:
         proc.wait_for_output(r"composed in one process", 120)

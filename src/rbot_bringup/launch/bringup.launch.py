@@ -28,6 +28,7 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("sim", default_value="false", description="also start rbot-sim"),
         # no name=: a __node remap would rename every node of the composed process
         Node(package="rbot_bringup", executable="rbot-bringup", output="screen",
+             respawn=True, respawn_delay=1.0,  # a crashed node comes back (tests/reliability)
              arguments=[arg("params_file"), "--nodes", arg("nodes")]),
         Node(package="rbot_sim", executable="rbot-sim", name="rbot_sim", output="screen",
              condition=IfCondition(arg("sim"))),

@@ -21,6 +21,7 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("publish_tf_static", default_value="false",
                               description="publish the estimate on /tf_static"),
         Node(package="rbot_calibration", executable="handeye_node", name="handeye_node", output="screen",
+             respawn=True, respawn_delay=1.0,  # a crashed node comes back (tests/reliability)
              parameters=[{"setup": ParameterValue(arg("setup"), value_type=str),
                           "method": ParameterValue(arg("method"), value_type=str),
                           "publish_tf_static": ParameterValue(arg("publish_tf_static"), value_type=bool)}]),

@@ -18,6 +18,7 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("calibration_file", description="YAML from rbot-handeye --out or handeye_node ~/save"),
         DeclareLaunchArgument("frame_prefix", default_value="", description="prepended to every frame name"),
         Node(package="rbot_calibration", executable="calibration_publisher", name="calibration_publisher",
+             respawn=True, respawn_delay=1.0,  # a crashed node comes back (tests/reliability)
              output="screen",
              parameters=[{"calibration_file": ParameterValue(arg("calibration_file"), value_type=str),
                           "frame_prefix": ParameterValue(arg("frame_prefix"), value_type=str)}]),

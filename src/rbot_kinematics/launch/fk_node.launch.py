@@ -26,6 +26,7 @@ def generate_launch_description() -> LaunchDescription:
                               description="a .urdf, a .yaml in rbot's POE format, or a built-in model name"),
         DeclareLaunchArgument("joint_states_topic", default_value="joint_states", description="JointState in"),
         Node(package="rbot_kinematics", executable="fk_node", name="fk_node", output="screen",
+             respawn=True, respawn_delay=1.0,  # a crashed node comes back (tests/reliability)
              parameters=[arg("params_file"), {"model_path": ParameterValue(arg("model_path"), value_type=str)}],
              remappings=[("joint_states", arg("joint_states_topic"))]),
     ])

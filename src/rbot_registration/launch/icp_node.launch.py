@@ -31,6 +31,7 @@ def generate_launch_description() -> LaunchDescription:
                               description="true: publish scan frame (or base_frame) -> model, the inverse"),
         DeclareLaunchArgument("base_frame", default_value="", description="give the pose of this frame instead"),
         Node(package="rbot_registration", executable="icp_node", name="icp_node", output="screen",
+             respawn=True, respawn_delay=1.0,  # a crashed node comes back (tests/reliability)
              parameters=[arg("params_file"), {
                  "model_path": ParameterValue(arg("model_path"), value_type=str),
                  "publish_tf": ParameterValue(arg("publish_tf"), value_type=bool),

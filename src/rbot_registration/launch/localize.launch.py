@@ -41,8 +41,8 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("recovery", default_value="last_good",
                               description="when lost: restart from last_good or from initial_guess"),
         DeclareLaunchArgument("lost_after", default_value="5", description="bad scans in a row that mean lost"),
-        # no respawn=True: Jazzy's launch respawns on any exit, a clean Ctrl-C included (docs/dds.md)
         Node(package="rbot_registration", executable="icp_node", name="icp_node", output="screen",
+             respawn=True, respawn_delay=1.0,  # a crashed node comes back (tests/reliability)
              parameters=[arg("params_file"), {
                  "model_path": ParameterValue(arg("map_path"), value_type=str),
                  "model_frame_id": ParameterValue(arg("map_frame"), value_type=str),

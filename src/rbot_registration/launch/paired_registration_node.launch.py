@@ -30,6 +30,7 @@ def generate_launch_description() -> LaunchDescription:
                               description="true: publish measurement frame (or base_frame) -> model, the inverse"),
         DeclareLaunchArgument("base_frame", default_value="", description="give the pose of this frame instead"),
         Node(package="rbot_registration", executable="paired_registration_node", name="paired_registration_node",
+             respawn=True, respawn_delay=1.0,  # a crashed node comes back (tests/reliability)
              output="screen",
              parameters=[arg("params_file"), {
                  "publish_tf": ParameterValue(arg("publish_tf"), value_type=bool),
