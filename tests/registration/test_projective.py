@@ -66,23 +66,28 @@ def test_a_mesh_or_a_target_without_normals_is_refused():
         ProjectiveTracker(prepare_target(pts))
 
 
-@pytest.fixture(scope="module")
-def frames():
+def _rendered(decimation: int, n_frames: int):
+    """(target, [(organized frame, truth, a start 1° and 1.4 cm off)]): the simulator's scene and camera path."""
     from rbot_sim.depth_camera import frame_rng
     from rbot_sim.scene import sample_model
     from rbot_sim.sim_depth import MODEL_SEED, MODEL_SPACING, SimulatedDepth
 
-    sim = SimulatedDepth(seed=21, decimation=4)
+    sim = SimulatedDepth(seed=21, decimation=decimation)
     points, normals = sample_model(sim.mesh, MODEL_SPACING, MODEL_SEED)
     target = prepare_target(points, normals, IcpSettings(method="point_to_plane"))
     out = []
-    for k in range(N_FRAMES):
+    for k in range(n_frames):
         T = sim.path.at(0.66 * k)
         start = np.eye(4)
         start[:3, :3] = Rotation.from_rotvec(np.radians(1.0) * np.array([1, -2, 2]) / 3).as_matrix() @ T[:3, :3]
         start[:3, 3] = T[:3, 3] + np.array([1.0, -1.0, 0.5]) / 100
         out.append((sim.camera.render(T, frame_rng(sim.seed, k)).points, T, start))
     return target, out
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return _rendered(4, N_FRAMES)
 
 
 @pytest.mark.slow
@@ -119,3 +124,36 @@ def test_a_start_with_the_model_out_of_view_raises(frames):
     with pytest.raises(ConvergenceError):
         ProjectiveTracker(target, IcpSettings(method="point_to_plane", max_correspondence_distance=0.05)).register(
             xyz, away)
+
+
+@pytest.mark.slow
+def test_full_resolution_frames_track_as_well_as_nearest_point_icp_on_the_same_sampling():
+    """640x480 rendered frames (a depth camera's full resolution): the levels scale with the width, so the finest
+    is a 160x120 sampling of the frame; its errors' p50 and p95 within 15 % (+ 0.01 mm / 0.002°) of kd-tree ICP's
+    on those same points, every frame converged, and no frame outside the covariance's 99.9 % ellipsoid."""
+    from rbot_registration.projective import organized_points
+
+    target, rendered = _rendered(1, 8)
+    settings = IcpSettings(method="point_to_plane", max_correspondence_distance=None)
+    tracker = ProjectiveTracker(target, settings)
+    ours, ref, d2 = [], [], []
+    for xyz, T, start in rendered:
+        assert xyz.shape[:2] == (480, 640)
+        r = tracker.register(xyz, start)
+        assert r.converged and r.fitness > 0.95, (r.history, r.fitness)
+        assert r.num_source_points == organized_points(xyz, 4).shape[0]  # the quality figures' 160x120 sampling
+        ours.append(angle_mm(r.T_target_source @ np.linalg.inv(T)))
+        d2.append(mahalanobis2(pose_error(r.T_target_source, T), r.covariance))
+        ri = icp(organized_points(xyz, 4), target, replace_gate(settings, r), start)
+        ref.append(angle_mm(ri.T_target_source @ np.linalg.inv(T)))
+    for q in (50, 95):
+        mine, theirs = np.percentile(ours, q, axis=0), np.percentile(ref, q, axis=0)
+        assert np.all(mine <= 1.15 * theirs + [0.002, 0.01]), (q, mine, theirs)
+    assert max(d2) <= chi2_bound(0.999), np.sort(d2)
+
+
+def replace_gate(settings: IcpSettings, result) -> IcpSettings:
+    """The same settings with the correspondence distance the tracker derived (both then gate alike)."""
+    from dataclasses import replace
+
+    return replace(settings, max_correspondence_distance=result.max_correspondence_distance)
