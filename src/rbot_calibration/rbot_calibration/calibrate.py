@@ -74,6 +74,9 @@ class CalibrationResult:
     ``sigma_rot`` / ``sigma_trans``: its RMS per axis, rad and m.  ``residuals``: (N, 6) ``[ω; v]`` of every
     input sample under the final estimate, in the frame :data:`FRAME` names.  ``used``: (N,) bool.
     ``loo_rot_deg`` / ``loo_trans_mm``: RMS change of the estimate when one used sample is left out.
+    ``weighting``: ``"reported"`` (each sample weighted by its reading's own covariance, scaled by
+    ``noise_scale``, fitted to the residuals) or ``"estimated"`` (one covariance estimated from the residuals;
+    ``noise_scale`` 1).  With reported weights ``noise_covariance`` is their mean over the used samples, scaled.
     """
 
     setup: str
@@ -92,6 +95,8 @@ class CalibrationResult:
     loo_rot_deg: float
     loo_trans_mm: float
     iterations: int
+    weighting: str = "estimated"
+    noise_scale: float = 1.0
 
     @property
     def names(self) -> tuple[str, str]:
@@ -247,39 +252,86 @@ def _reject(A, B, X, Y, used: np.ndarray, max_rejected: int, min_samples: int, f
     return bad
 
 
-def _leave_one_out(A, B, fit: refine.Refined, noise: np.ndarray, frame: str) -> tuple[float, float]:
-    if len(A) <= 3:
-        return math.nan, math.nan
-    rot, tr = [], []
-    for k in range(len(A)):
-        keep = np.arange(len(A)) != k
-        f = refine.refine(A[keep], B[keep], fit.X, fit.Y, noise, frame=frame, max_iterations=3)
-        d = np.concatenate([se3.log(se3.inverse(fit.X) @ f.X), se3.log(se3.inverse(fit.Y) @ f.Y)])
-        rot.append(np.linalg.norm(d[[0, 1, 2, 6, 7, 8]]))
-        tr.append(np.linalg.norm(d[[3, 4, 5, 9, 10, 11]]))
-    return math.degrees(math.sqrt(np.mean(np.square(rot)))), 1e3 * math.sqrt(np.mean(np.square(tr)))
+def _reading_noise(readings: np.ndarray, covariance) -> np.ndarray:
+    """(N, 6, 6) each sample's residual covariance from its reading's reported one. In both set-ups the residual
+    (in :data:`FRAME`'s frame) is the reading's error on the right, in the measured object's frame, so
+    ``Σ_i = Ad(T_i⁻¹) C_i Ad(T_i⁻¹)ᵀ`` with ``T_i`` the reading ``T_sensor_target`` and ``C_i`` its covariance on
+    the left (sensor frame, as CONVENTIONS.md and :mod:`rbot_calibration.reading_noise` write it). The robot's
+    own noise (tens of µrad and µm) is not in it: the fitted ``noise_scale`` takes it up."""
+    C = np.asarray(covariance, dtype=float)
+    if C.shape != (len(readings), 6, 6) or not np.isfinite(C).all():
+        raise CalibrationError(f"covariance must be finite, one (6, 6) per sample: ({len(readings)}, 6, 6), "
+                               f"got {C.shape}")
+    C = 0.5 * (C + C.transpose(0, 2, 1))
+    low = np.flatnonzero(np.linalg.eigvalsh(C)[:, 0] <= 0.0)
+    if len(low):
+        raise CalibrationError(f"the covariance of sample {int(low[0])} is not positive definite")
+    Ad = se3.adjoint(se3.inverse(readings))
+    return Ad @ C @ Ad.transpose(0, 2, 1)
 
 
-def calibrate(T_base_flange, T_sensor_target, *, setup: str = "eye_to_hand", method: str = "park",
-              reject_outliers: bool = True, leave_one_out: bool = True, min_samples: int = 3) -> CalibrationResult:
-    """Solve the calibration from N samples.
+def _studentized(A, B, X, Y, noise: np.ndarray, used: np.ndarray, frame: str) -> np.ndarray:
+    """(N,) ``d²`` of each residual under what it should be given the fit over ``used``: ``Σ_i - J_i H⁻¹ J_iᵀ``
+    for a used sample (the fit leaned toward it), ``Σ_i + J_i H⁻¹ J_iᵀ`` for one set aside. To first order the
+    first is the distance of its residual from the fit *without* it (chi-square(6) for a good sample), one fit
+    for every sample instead of N."""
+    J = refine._jacobian(A, B, X, Y, np.ones(6), frame).reshape(len(A), 6, 12)
+    r = refine.residuals(A, B, X, Y, frame)
+    H = np.einsum("nki,nkl,nlj->ij", J[used], np.linalg.inv(noise[used]), J[used])
+    lever = J @ np.linalg.inv(H) @ J.transpose(0, 2, 1)
+    V = noise + np.where(used, -1.0, 1.0)[:, None, None] * lever
+    return np.einsum("ni,nij,nj->n", r, np.linalg.pinv(V, hermitian=True), r)
 
-    T_base_flange: (N, 4, 4) the robot's flange poses (from FK or /tf).  T_sensor_target: (N, 4, 4) the sensor's
-    readings at the same instants (``T_tracker_marker`` or ``T_camera_target``).  ``setup``: one of
-    :data:`SETUPS`; ``method``: the closed form that starts the refinement, one of :data:`METHODS`.
-    ``reject_outliers``: set aside samples beyond the chi-square bound (at most a fifth of them);
-    ``leave_one_out``: compute the leave-one-out consistency figures (N more refinements).
-    """
-    if setup not in SETUPS:
-        raise CalibrationError(f"setup must be one of {', '.join(SETUPS)}, got {setup!r}")
-    A, B = _check_samples(T_base_flange, T_sensor_target, min_samples)
-    if setup == "eye_in_hand":
-        B = se3.inverse(B)
-    _check_motions(A)
-    X0, Y0 = _closed_form(A, B, method)
-    used = np.ones(len(A), dtype=bool)
-    frame = FRAME[setup]
-    bad = _reject(A, B, X0, Y0, used, len(A) // 5, min_samples, frame) if reject_outliers else []
+
+def _robust_scale(d2: np.ndarray) -> float:
+    """How much the reported covariances understate the residuals (1 when they are right), not inflated by the
+    outliers among ``d2``: the median over chi-square(6)'s, then three times the mean within its :data:`_TRIM`
+    quantile over a Gaussian's mean there, 6 F₈(q) / F₆(q)."""
+    from scipy.stats import chi2
+
+    k = max(float(np.median(d2)) / chi2.ppf(0.5, 6), 1e-12)
+    q = chi2.ppf(_TRIM, 6)
+    loss = 6.0 * chi2.cdf(q, 8) / chi2.cdf(q, 6)
+    for _ in range(3):
+        keep = d2 <= q * k
+        if keep.sum() < 3:
+            break
+        k = float(d2[keep].mean()) / loss
+    return k
+
+
+def _solve_reported(A, B, X, Y, noise, used, max_rejected: int, min_samples: int, frame: str):
+    """Refine with each sample's reported covariance; set aside, one at a time, the worst sample while its
+    studentized ``d²`` is beyond the bound a good one exceeds with probability ``FALSE_REJECTION / N``: with the
+    scale fitted to the others' ``6 n - 12`` numbers, ``d² / (6 k) ~ F(6, 6 n - 12)``. Returns the fit, the samples
+    set aside and the fitted scale."""
+    from scipy.stats import f
+
+    bad: list[BadSample] = []
+    while True:
+        fit = refine.refine(A[used], B[used], X, Y, noise[used], frame=frame, max_iterations=10)
+        X, Y = fit.X, fit.Y
+        d2 = _studentized(A, B, X, Y, noise, used, frame)
+        if len(bad) >= max_rejected or used.sum() <= min_samples:
+            break
+        k = int(np.argmax(np.where(used, d2, -1.0)))
+        others = used.copy()
+        others[k] = False
+        scale = _robust_scale(d2[others])
+        bound = 6.0 * scale * f.ppf(1.0 - FALSE_REJECTION / len(A), 6, 6 * int(others.sum()) - 12)
+        if d2[k] <= bound:
+            break
+        used[k] = False
+        r = refine.residuals(A[k:k + 1], B[k:k + 1], X, Y, frame)[0]
+        bad.append(BadSample(k, f"sample {k}: residual {math.degrees(np.linalg.norm(r[:3])):.3f}° / "
+                                f"{1e3 * np.linalg.norm(r[3:]):.2f} mm is {math.sqrt(d2[k] / scale):.1f}σ from the "
+                                f"fit of the others (bound {math.sqrt(bound / scale):.1f}σ)"))
+    return fit, bad, max(float(d2[used].mean()) / 6.0, 1e-12)
+
+
+def _solve_estimated(A, B, X0, Y0, used, reject: bool, min_samples: int, frame: str):
+    """Refine with one covariance estimated from the residuals (samples without a reported covariance)."""
+    bad = _reject(A, B, X0, Y0, used, len(A) // 5, min_samples, frame) if reject else []
     if bad:
         _check_motions(A[used])
     # One scale per part first, then the structured weights from that fit's residuals, once: weights re-estimated
@@ -287,15 +339,68 @@ def calibrate(T_base_flange, T_sensor_target, *, setup: str = "eye_to_hand", met
     fit = refine.refine(A[used], B[used], X0, Y0, _noise(refine.residuals(A[used], B[used], X0, Y0, frame), 1.0),
                         frame=frame)
     noise = _noise(fit.residuals)
-    fit = refine.refine(A[used], B[used], fit.X, fit.Y, noise, frame=frame, max_iterations=10)
+    return refine.refine(A[used], B[used], fit.X, fit.Y, noise, frame=frame, max_iterations=10), bad, noise
+
+
+def _leave_one_out(A, B, fit: refine.Refined, noise: np.ndarray, frame: str) -> tuple[float, float]:
+    """RMS change of the estimate when one sample is left out; noise: (6, 6) or (N, 6, 6) per sample."""
+    if len(A) <= 3:
+        return math.nan, math.nan
+    rot, tr = [], []
+    for k in range(len(A)):
+        keep = np.arange(len(A)) != k
+        f = refine.refine(A[keep], B[keep], fit.X, fit.Y, noise[keep] if noise.ndim == 3 else noise, frame=frame,
+                          max_iterations=3)
+        d = np.concatenate([se3.log(se3.inverse(fit.X) @ f.X), se3.log(se3.inverse(fit.Y) @ f.Y)])
+        rot.append(np.linalg.norm(d[[0, 1, 2, 6, 7, 8]]))
+        tr.append(np.linalg.norm(d[[3, 4, 5, 9, 10, 11]]))
+    return math.degrees(math.sqrt(np.mean(np.square(rot)))), 1e3 * math.sqrt(np.mean(np.square(tr)))
+
+
+def calibrate(T_base_flange, T_sensor_target, *, setup: str = "eye_to_hand", method: str = "park",
+              covariance=None, reject_outliers: bool = True, leave_one_out: bool = True,
+              min_samples: int = 3) -> CalibrationResult:
+    """Solve the calibration from N samples.
+
+    T_base_flange: (N, 4, 4) the robot's flange poses (from FK or /tf).  T_sensor_target: (N, 4, 4) the sensor's
+    readings at the same instants (``T_tracker_marker`` or ``T_camera_target``).  ``setup``: one of
+    :data:`SETUPS`; ``method``: the closed form that starts the refinement, one of :data:`METHODS`.
+    ``covariance``: (N, 6, 6) each reading's covariance as its registration reports it (left perturbation, sensor
+    frame, ``[ω; v]``: :func:`rbot_calibration.reading_noise.rigid_fit_covariance`); the refinement is then
+    weighted by it (the maximum-likelihood weights), up to one fitted scale. Without it, one covariance is
+    estimated from the residuals.
+    ``reject_outliers``: set aside samples beyond the bound (at most a fifth of them);
+    ``leave_one_out``: compute the leave-one-out consistency figures (N more refinements).
+    """
+    if setup not in SETUPS:
+        raise CalibrationError(f"setup must be one of {', '.join(SETUPS)}, got {setup!r}")
+    A, B = _check_samples(T_base_flange, T_sensor_target, min_samples)
+    reported = None if covariance is None else _reading_noise(B, covariance)
+    if setup == "eye_in_hand":
+        B = se3.inverse(B)
+    _check_motions(A)
+    X0, Y0 = _closed_form(A, B, method)
+    used = np.ones(len(A), dtype=bool)
+    frame = FRAME[setup]
+    if reported is None:
+        fit, bad, noise = _solve_estimated(A, B, X0, Y0, used, reject_outliers, min_samples, frame)
+        scale, weights = 1.0, noise
+    else:
+        max_rejected = len(A) // 5 if reject_outliers else 0
+        fit, bad, scale = _solve_reported(A, B, X0, Y0, reported, used, max_rejected, min_samples, frame)
+        if bad:
+            _check_motions(A[used])
+        noise, weights = scale * reported[used].mean(axis=0), reported[used]
     s_rot, s_tr = _sigmas(noise)
     lost = refine.unobservable_directions(fit.H)
     if lost:
         raise CalibrationError("the samples do not determine " + "; ".join(lost) +
                                " (the Hessian is singular there): add samples that move along those directions")
-    loo_rot, loo_tr = _leave_one_out(A[used], B[used], fit, noise, frame) if leave_one_out else (math.nan, math.nan)
+    loo_rot, loo_tr = (_leave_one_out(A[used], B[used], fit, weights, frame) if leave_one_out
+                       else (math.nan, math.nan))
     return CalibrationResult(
         setup=setup, method=method, X=fit.X, Y=fit.Y, X_closed_form=X0, Y_closed_form=Y0,
-        covariance=np.linalg.inv(fit.H), noise_covariance=noise, sigma_rot=s_rot, sigma_trans=s_tr,
+        covariance=scale * np.linalg.inv(fit.H), noise_covariance=noise, sigma_rot=s_rot, sigma_trans=s_tr,
         residuals=refine.residuals(A, B, fit.X, fit.Y, frame), used=used, bad_samples=tuple(bad),
-        loo_rot_deg=loo_rot, loo_trans_mm=loo_tr, iterations=fit.iterations)
+        loo_rot_deg=loo_rot, loo_trans_mm=loo_tr, iterations=fit.iterations,
+        weighting="estimated" if reported is None else "reported", noise_scale=scale)

@@ -52,18 +52,25 @@ def residuals(A: np.ndarray, B: np.ndarray, X: np.ndarray, Y: np.ndarray, frame:
 
 
 def whitening(noise: np.ndarray) -> np.ndarray:
-    """(6, 6) ``W`` with ``WᵀW = noise⁻¹`` (the transposed Cholesky factor of the inverse); noise: (6, 6)."""
-    return np.linalg.cholesky(np.linalg.inv(noise)).T
+    """``W`` with ``WᵀW = noise⁻¹`` (the transposed Cholesky factor of the inverse); noise: (6, 6), or (N, 6, 6)
+    one per sample (each sample's own covariance: its sensor's registration reported it) -> the same shape."""
+    return np.swapaxes(np.linalg.cholesky(np.linalg.inv(noise)), -1, -2)
 
 
 def _as_matrix(w: np.ndarray) -> np.ndarray:
-    """A whitening given as (6,) per-component weights or as a (6, 6) matrix, as a (6, 6) matrix."""
+    """A whitening given as (6,) per-component weights, a (6, 6) matrix or (N, 6, 6) per sample, as a matrix."""
     w = np.asarray(w, dtype=float)
     return np.diag(w) if w.ndim == 1 else w
 
 
+def _apply(w: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``W_i x_i`` for every sample: x (N, 6, ...) and one W (6, 6) or one per sample (N, 6, 6)."""
+    W = _as_matrix(w)
+    return np.einsum("ij,nj...->ni...", W, x) if W.ndim == 2 else np.einsum("nij,nj...->ni...", W, x)
+
+
 def _whitened(A, B, X, Y, w: np.ndarray, frame: str = "child") -> np.ndarray:
-    return (residuals(A, B, X, Y, frame) @ _as_matrix(w).T).reshape(-1)
+    return _apply(w, residuals(A, B, X, Y, frame)).reshape(-1)
 
 
 def _jacobian(A, B, X, Y, w: np.ndarray, frame: str = "child") -> np.ndarray:
@@ -74,7 +81,7 @@ def _jacobian(A, B, X, Y, w: np.ndarray, frame: str = "child") -> np.ndarray:
     J[:, :, 6:] = -se3.adjoint(se3.inverse(X) @ se3.inverse(A) @ Y)
     if frame == "parent":
         J = se3.adjoint(B) @ J
-    return np.einsum("ij,njk->nik", _as_matrix(w), J).reshape(-1, 12)
+    return _apply(w, J).reshape(-1, 12)
 
 
 def numeric_jacobian(A, B, X, Y, w: np.ndarray, frame: str = "child") -> np.ndarray:
@@ -103,7 +110,7 @@ def refine(A, B, X0, Y0, noise: np.ndarray, *, frame: str = "child", max_iterati
     """Gauss–Newton on ``Σ_i |W r_i|²`` from ``(X0, Y0)``, ``WᵀW = noise⁻¹``.
 
     A, B: (N, 4, 4); X0, Y0: (4, 4); noise: (6, 6) covariance of one residual ``[ω; v]`` (rad², m²) in
-    ``frame`` (:func:`residuals`).  Stops when the step's norm is below ``tolerance``.
+    ``frame`` (:func:`residuals`), or (N, 6, 6), each sample's own.  Stops when the step's norm is below ``tolerance``.
     """
     w = whitening(noise)
     X, Y = X0.copy(), Y0.copy()

@@ -24,6 +24,8 @@ from scipy.spatial.transform import Rotation
 
 from rbot_geometry import se3
 
+from .reading_noise import rigid_fit_covariance
+
 __all__ = ["KINDS", "SampleSet", "sample_set", "rigid_fit"]
 
 KINDS = ("wide", "narrow", "spoiled")
@@ -36,7 +38,11 @@ TARGET = np.array([[0.04 * i, 0.04 * j, 0.0] for i in range(4) for j in range(3)
 @dataclasses.dataclass(frozen=True)
 class SampleSet:
     """``A``: (N, 4, 4) reported ``T_base_flange``; ``readings``: (N, 4, 4) ``T_sensor_target``; the truth ``X``,
-    ``Y`` of ``A_i X = Y B_i`` (:mod:`rbot_calibration.calibrate`'s names); ``spoiled``: the bad stations."""
+    ``Y`` of ``A_i X = Y B_i`` (:mod:`rbot_calibration.calibrate`'s names); ``spoiled``: the bad stations;
+    ``covariances``: (N, 6, 6) each reading's covariance as its registration reports it
+    (:func:`rbot_calibration.reading_noise.rigid_fit_covariance` at the fitted pose, from the sensor's known
+    point noise; left perturbation, sensor frame); ``spoils``: (N, 6) the twist ``ξ`` that spoiled each robot
+    pose, ``A_i = A_true,i exp(ξ_i)`` (zero for a good station), to say how far beyond the noise each spoil is."""
 
     setup: str
     kind: str
@@ -45,6 +51,8 @@ class SampleSet:
     X: np.ndarray
     Y: np.ndarray
     spoiled: tuple[int, ...]
+    covariances: np.ndarray
+    spoils: np.ndarray
 
 
 def rigid_fit(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
@@ -101,17 +109,21 @@ def sample_set(setup: str, kind: str, seed: int, n: int = 20,
         A_true = Y @ views @ se3.inverse(X)
     else:
         raise ValueError(f"setup must be eye_to_hand or eye_in_hand, got {setup!r}")
-    readings = []
+    readings, covariances = [], []
     for T in true_readings:  # the sensor sees each point with its noise, in its own frame
         seen = points @ T[:3, :3].T + T[:3, 3]
         readings.append(rigid_fit(points, seen + rng.normal(0.0, 1.0, seen.shape) * sigma))
+        covariances.append(rigid_fit_covariance(points, readings[-1], sigma**2))
     xi = np.concatenate([rng.normal(0, robot_noise[0], (n, 3)), rng.normal(0, robot_noise[1], (n, 3))], axis=1)
     A = A_true @ se3.exp(xi)
     spoiled: tuple[int, ...] = ()
+    spoils = np.zeros((n, 6))
     if kind == "spoiled":
         spoiled = tuple(sorted(int(k) for k in rng.choice(np.arange(2, n), size=2, replace=False)))
         for k in spoiled:
             axis = rng.normal(size=3)
-            A[k] = A[k] @ se3.exp(np.concatenate([np.radians(0.5) * axis / np.linalg.norm(axis),
-                                                  1e-3 * rng.normal(size=3) / np.sqrt(3)]))
-    return SampleSet(setup=setup, kind=kind, A=A, readings=np.array(readings), X=X, Y=Y, spoiled=spoiled)
+            spoils[k] = np.concatenate([np.radians(0.5) * axis / np.linalg.norm(axis),
+                                        1e-3 * rng.normal(size=3) / np.sqrt(3)])
+            A[k] = A[k] @ se3.exp(spoils[k])
+    return SampleSet(setup=setup, kind=kind, A=A, readings=np.array(readings), X=X, Y=Y, spoiled=spoiled,
+                     covariances=np.array(covariances), spoils=spoils)

@@ -1,0 +1,88 @@
+"""Samples that carry their reading's covariance (issue 23): the rigid fit's covariance against Monte Carlo, the
+refinement weighted per sample against a finite-difference Gauss-Newton, and the input checks.
+
+The references are brute force: 20 000 noisy rigid fits by an SVD written here, and central differences of the
+exact residual.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
+
+from rbot_calibration import CalibrationError, calibrate, refine
+from rbot_calibration.reading_noise import rigid_fit_covariance
+from rbot_calibration.simulate import MARKER, TARGET, sample_set
+from rbot_geometry import se3
+
+
+def _svd_fit(P, Q):
+    """T with Q ≈ R P + t (Arun's SVD, written here as the reference)."""
+    p0, q0 = P.mean(axis=0), Q.mean(axis=0)
+    U, _, Vt = np.linalg.svd((Q - q0).T @ (P - p0))
+    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return se3.from_rotation_translation(R, q0 - R @ p0)
+
+
+@pytest.mark.parametrize("points,sigma", [(MARKER, np.full(3, 0.25e-3)), (TARGET, np.array([0.2e-3, 0.2e-3, 1.2e-3]))])
+def test_rigid_fit_covariance_matches_monte_carlo(points, sigma):
+    rng = np.random.default_rng(4)
+    T = se3.from_rotation_translation(Rotation.from_rotvec([0.3, -0.5, 1.0]).as_matrix(), [0.1, 0.05, 0.45])
+    seen = points @ T[:3, :3].T + T[:3, 3]
+    # the left error exp(δ) = T_fit T⁻¹, in the sensor frame
+    d = np.array([se3.log(_svd_fit(points, seen + rng.normal(size=seen.shape) * sigma) @ se3.inverse(T))
+                  for _ in range(20000)])
+    P = rigid_fit_covariance(points, T, sigma**2)
+    C = np.cov(d.T)
+    # 20 000 draws: a variance within ~2 % (3 σ of its sampling error), a correlation within 0.03
+    np.testing.assert_allclose(np.diag(C), np.diag(P), rtol=0.05)
+    s = np.sqrt(np.diag(P))
+    np.testing.assert_allclose(C / np.outer(s, s), P / np.outer(s, s), atol=0.03)
+    # the whitened errors are chi-square(6)
+    d2 = np.einsum("ni,ij,nj->n", d, np.linalg.inv(P), d)
+    assert abs(np.mean(d2 <= chi2.ppf(0.9, 6)) - 0.9) < 0.01
+
+
+def test_rigid_fit_covariance_refuses_collinear_points_and_bad_shapes():
+    line = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.2, 0, 0]])
+    with pytest.raises(ValueError, match="collinear"):
+        rigid_fit_covariance(line, np.eye(4), 1e-8)
+    with pytest.raises(ValueError, match=r"point_covariance must be.*got \(2,\)"):
+        rigid_fit_covariance(MARKER, np.eye(4), [1e-8, 1e-8])
+    with pytest.raises(ValueError, match=r"points must be \(n, 3\)"):
+        rigid_fit_covariance(MARKER[:2], np.eye(4), 1e-8)
+
+
+@pytest.mark.parametrize("setup,frame", [("eye_to_hand", "child"), ("eye_in_hand", "parent")])
+def test_per_sample_weights_give_the_finite_difference_gauss_newton_optimum(setup, frame):
+    """Weighted by each sample's own covariance, the refined (X, Y) is where the exact weighted cost's gradient,
+    by central differences, vanishes, and its covariance is that problem's (JᵀJ)⁻¹ times the fitted scale."""
+    s = sample_set(setup, "wide", 3)
+    res = calibrate(s.A, s.readings, setup=setup, covariance=s.covariances, leave_one_out=False)
+    assert res.weighting == "reported" and not res.bad_samples
+    B = s.readings if setup == "eye_to_hand" else se3.inverse(s.readings)
+    Ad = se3.adjoint(se3.inverse(s.readings))
+    W = refine.whitening(Ad @ s.covariances @ Ad.transpose(0, 2, 1))
+    Jn = refine.numeric_jacobian(s.A, B, res.X, res.Y, W, frame)
+    r = refine._whitened(s.A, B, res.X, res.Y, W, frame)
+    C, Cn = res.covariance, res.noise_scale * np.linalg.inv(Jn.T @ Jn)
+    s_, sn = np.sqrt(np.diag(C)), np.sqrt(np.diag(Cn))
+    # the exact problem's Gauss-Newton step from there is a few % of one σ (the refinement's Jacobian is first
+    # order in the residual, ~1e-3)
+    step = np.linalg.solve(Jn.T @ Jn, Jn.T @ r)
+    assert np.abs(step / sn).max() < 0.05, step / sn
+    np.testing.assert_allclose(s_, sn, rtol=5e-3)
+    np.testing.assert_allclose(C / np.outer(s_, s_), Cn / np.outer(sn, sn), atol=1e-2)
+    # the reported covariances are right here (the robot adds a few µm): the fitted scale is near 1
+    assert 0.6 < res.noise_scale < 1.6
+
+
+def test_a_covariance_of_the_wrong_shape_or_not_positive_is_refused():
+    s = sample_set("eye_to_hand", "wide", 3)
+    with pytest.raises(CalibrationError, match=r"one \(6, 6\) per sample: \(20, 6, 6\), got \(19, 6, 6\)"):
+        calibrate(s.A, s.readings, covariance=s.covariances[:19])
+    C = s.covariances.copy()
+    C[5] = -C[5]
+    with pytest.raises(CalibrationError, match="covariance of sample 5 is not positive definite"):
+        calibrate(s.A, s.readings, covariance=C)
