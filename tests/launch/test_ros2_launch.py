@@ -151,6 +151,36 @@ def test_fk_node_with_its_own_params_file(tmp_path, probe):
         _ctrl_c(launch)
 
 
+def test_fk_node_takes_the_urdf_from_the_topic_with_model_path_topic(tmp_path, probe):
+    """``model_path:=topic``: the URDF comes from the latched /robot_description (ros2 launch takes no empty
+    value); the frames on /tf are pinocchio's for that URDF, not the built-in ur5e's."""
+    urdf = _panda().read_text()
+    # not probe.publisher: this latched panda must not outlive the test (later ones here start other robots)
+    description = probe.node.create_publisher(String, "/robot_description", LATCHED_QOS)
+    description.publish(String(data=urdf))
+    tfs = probe.collect(TFMessage, "/tf", 100)
+    js = probe.publisher(JointState, "/joint_states", 10)
+    q = {f"panda_joint{k}": 0.1 * k for k in range(1, 8)}
+    msg = JointState(name=list(q), position=list(q.values()))
+    msg.header.stamp.sec = 4343
+
+    def link1():
+        return [t for _, m in tfs for t in m.transforms
+                if t.child_frame_id == "panda_link1" and t.header.stamp.sec == 4343]
+
+    try:
+        with _run(tmp_path, "rbot_kinematics", "fk_node.launch.py", "model_path:=topic") as launch:
+            launch.wait_for_output(r"tree 'panda'", UP_S)
+            probe.wait_matched(js, UP_S)
+            got = probe.publish_until(js, msg, link1, 20, "panda_link0 -> panda_link1 on /tf")[0]
+            assert got.header.frame_id == "panda_link0", got.header
+            np.testing.assert_allclose(tf_matrix(got), _pinocchio_poses(urdf, q)["panda_link1"], atol=1e-9)
+            _ctrl_c(launch)
+    finally:
+        probe.node.destroy_publisher(description)
+    assert "waiting for the latched robot_description topic" in launch.output(), launch.describe()
+
+
 def _fiducials():
     rng = np.random.default_rng(3)
     fid = rng.uniform(-0.05, 0.05, (6, 3))
