@@ -81,7 +81,8 @@ def test_tracker_bag_within_the_noise_bounds(paired, tracker) -> None:
     expected_fre2 = (1 - 2 / n) * 3 * sigma**2
     assert abs(np.mean(fre**2) / expected_fre2 - 1) < 0.15, (np.mean(fre**2), expected_fre2)
 
-    ok = [s for s in diag_status(got["/diagnostics"], NODE) if s.level == DiagnosticStatus.OK]
+    ok = [s for s in diag_status(got["/diagnostics"], NODE) if s.level == DiagnosticStatus.OK and "fre" in
+          diag_values(s)]  # the results' statuses, not the node's timing status (rbot_msgs_py.lateness)
     assert len(ok) >= 0.97 * len(frames)
     v = diag_values(ok[-1])
     assert all(f"residual[{i}]" in v for i in range(n)) and float(v["condition"]) >= 1.0

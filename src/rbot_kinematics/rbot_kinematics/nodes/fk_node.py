@@ -74,6 +74,7 @@ from rbot_kinematics.nodes.fk_sources import (
 )
 from rbot_kinematics.poe import jacobian_body, jacobian_space, poses_all
 from rbot_msgs_py.joint_state import JointStateError, JointStateMerger
+from rbot_msgs_py.lateness import Lateness
 from rbot_msgs_py.node_utils import (
     LATCHED_QOS,
     OK,
@@ -116,6 +117,8 @@ class FkNode(Node):
         self._tf_rate = (self._params.value("publish_frequency"), self._params.value("ignore_timestamp"))
         self._make_outputs(self._params.value("qos_depth"))
         self._diag = Diagnostics(self, "forward kinematics")
+        self._late = Lateness(self, self._params, default_ms=10.0, bounds="from a JointState's receipt to its "
+                              "outputs published (/tf, ~/ee_pose, ~/link_poses, ~/ee_twist, ~/jacobian).")
         try:
             self._set_robot(self._build({}))
         except (KinematicsError, OSError) as exc:
@@ -282,6 +285,7 @@ class FkNode(Node):
         self._set_robot(robot)
 
     def _on_joint_state(self, msg: JointState) -> None:
+        received = self._late.received(msg.header.stamp)
         with self._lock:
             merger, robot = self._merger, self._robot
             if merger is None:
@@ -305,6 +309,7 @@ class FkNode(Node):
                     self._diag.reject("JointState", "the message names no joints", msg.header.stamp)
                 return  # only other robots' joints (another publisher): nothing of ours changed
             self._publish(robot, merger, update, msg)
+            self._late.answered(received)
 
     def _check_listeners(self) -> None:
         """Which outputs have subscribers, asked at most every LISTENERS_PERIOD_NS (not 5 queries per JointState)."""

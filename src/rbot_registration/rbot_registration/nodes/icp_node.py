@@ -44,6 +44,7 @@ from sensor_msgs.msg import PointCloud2
 
 from rbot_geometry import se3
 from rbot_msgs_py.geometry import matrix_to_transform_stamped
+from rbot_msgs_py.lateness import Lateness
 from rbot_msgs_py.node_utils import (
     LATCHED_QOS,
     OK,
@@ -112,6 +113,8 @@ class IcpNode(Node):
         self._tf = RegistrationTf(self, p, "scan")
         self._recovery = Recovery(self, p, self._tf)  # when tracking is lost (rbot_registration.nodes.tracking)
         self._diag = Diagnostics(self, "icp")
+        self._late = Lateness(self, p, default_ms=33.0, bounds="from a scan's receipt to its outputs published "
+                              "(latency_ms; 33 ms is one frame at 30 Hz).")
         self.create_subscription(PointCloud2, "~/model", self._on_model, LATCHED_QOS)
         self.create_subscription(PointCloud2, "~/scan", self._on_scan, _SCAN_QOS)
         self._worker = threading.Thread(target=self._run, name="icp_node-worker", daemon=True)
@@ -169,9 +172,11 @@ class IcpNode(Node):
 
     def _on_scan(self, msg: PointCloud2) -> None:
         """Only keep the newest scan; the worker takes it when it is free."""
+        self._late.received(msg.header.stamp)
         with self._lock:
             if self._latest is not None:
                 self._skipped["superseded"] += 1
+                self._late.overtaken()
             self._latest = (msg, time.monotonic_ns())
             self._lock.notify()
 
@@ -262,6 +267,7 @@ class IcpNode(Node):
                 self._pub_aligned.publish(create_cloud_xyz(xyz @ T[:3, :3].T + T[:3, 3], frame, stamp_ns))
         self._processed += 1
         latency_ms = (time.monotonic_ns() - received_ns) / 1e6
+        self._late.answered_ms(latency_ms)
         level, message = (OK, "ok") if good else (WARN, (
             f"not converged ({result.stop_reason})" if not result.converged else "lost: " + "; ".join(lost)) +
             ": transform flagged, not published")

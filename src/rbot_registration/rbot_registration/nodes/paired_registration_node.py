@@ -36,6 +36,7 @@ from visualization_msgs.msg import MarkerArray
 
 from rbot_msgs_py.files import read_points, structured_to_xyz
 from rbot_msgs_py.geometry import fiducials_from_pose_array, matrix_to_transform_stamped, pose_array_to_numpy
+from rbot_msgs_py.lateness import Lateness
 from rbot_msgs_py.node_utils import (
     LATCHED_QOS,
     OK,
@@ -154,6 +155,8 @@ class PairedRegistrationNode(Node):
         self._pub_markers = self.create_publisher(MarkerArray, "~/markers", 10)
         self._tf = RegistrationTf(self, p, "measurement")
         self._diag = Diagnostics(self, "paired registration")
+        self._late = Lateness(self, p, default_ms=20.0, bounds="from a measurement's receipt to its outputs "
+                              "published (~/fre, ~/transform, /tf, ~/markers).")
         self.create_subscription(PoseArray, "~/model", self._on_model, LATCHED_QOS)
         self.create_subscription(PoseArray, "~/measured", self._on_measured_poses, sensor_qos(p.value("qos_depth")))
         self.create_subscription(PointCloud2, "~/measured_cloud", self._on_measured_cloud,
@@ -193,18 +196,23 @@ class PairedRegistrationNode(Node):
         self._set_model(xyz, msg.header.frame_id)
 
     def _on_measured_poses(self, msg: PoseArray) -> None:
+        received = self._late.received(msg.header.stamp)
         xyz, ids = fiducials_from_pose_array(msg)
-        self._register(xyz, ids, len(msg.poses), msg.header, "measured PoseArray")
+        self._register(xyz, ids, len(msg.poses), msg.header, "measured PoseArray", received)
 
     def _on_measured_cloud(self, msg: PointCloud2) -> None:
+        received = self._late.received(msg.header.stamp)
         try:
             xyz, ids, has_ids = fiducials_from_cloud(msg)
         except ValueError as exc:
             self._diag.reject("measured PointCloud2", exc, msg.header.stamp)
             return
-        self._register(xyz, ids, None if has_ids else msg.width * msg.height, msg.header, "measured PointCloud2")
+        self._register(xyz, ids, None if has_ids else msg.width * msg.height, msg.header, "measured PointCloud2",
+                       received)
 
-    def _register(self, xyz: np.ndarray, ids: np.ndarray, n_entries: int | None, header: Header, what: str) -> None:
+    def _register(self, xyz: np.ndarray, ids: np.ndarray, n_entries: int | None, header: Header, what: str,
+                  received: int) -> None:
+        """Register one measurement received at ``received`` (monotonic ns, rbot_msgs_py.lateness)."""
         with self._lock:
             model, model_frame = self._model, self._model_frame
         if model is None:
@@ -249,6 +257,7 @@ class PairedRegistrationNode(Node):
             mapped = result.s * q @ result.R.T + result.t
             self._pub_markers.publish(fiducial_markers(m, mapped, frame, stamp_ns,
                                                        diameter=p.value("marker_diameter")))
+        self._late.answered(received)
         self._diag.publish(OK if good else WARN,
                            "ok" if good else f"FRE {result.fre:.6g} m > max_fre {p.value('max_fre'):.6g} m: "
                                              "transform flagged, not published",
