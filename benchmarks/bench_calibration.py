@@ -63,13 +63,13 @@ def errors(X, Y, s) -> np.ndarray:
     return np.array(out)
 
 
-def catchable(s) -> float:
-    """How many of ``s``'s spoiled stations the outlier test can be expected to set aside, from each spoil's size
+def catchable(s) -> list[float]:
+    """The chance that the outlier test sets aside each of ``s``'s spoiled stations, from each spoil's size
     against the noise. Spoiling the robot pose by ``ξ`` moves the station's residual by ``δ = Ad(X⁻¹) ξ`` (in the
     marker's frame; ``Ad(B) δ`` in the target's); judged against the fit of the good stations, its ``d²`` is then
     noncentral chi-square(6, λ) with ``λ = δᵀ (Σ + J H⁻¹ Jᵀ)⁻¹ δ`` (``Σ`` its reading's covariance, ``J`` its
     Jacobian, ``H`` the good stations' normal matrix), and it is beyond the bound with probability
-    ``P(χ²₆(λ) > bound)``. The sum of those over the spoiled stations."""
+    ``P(χ²₆(λ) > bound)``."""
     frame = FRAME[s.setup]
     B = s.readings if s.setup == "eye_to_hand" else se3.inverse(s.readings)
     noise = _reading_noise(s.readings, s.covariances)
@@ -77,13 +77,13 @@ def catchable(s) -> float:
     good = np.setdiff1d(np.arange(len(B)), s.spoiled)
     H = np.einsum("nki,nkl,nlj->ij", J[good], np.linalg.inv(noise[good]), J[good])
     bound = 6.0 * f.ppf(1.0 - FALSE_REJECTION / len(B), 6, 6 * (len(B) - 1) - 12)
-    total = 0.0
+    out = []
     for k in s.spoiled:
         d = se3.adjoint(se3.inverse(s.X)) @ s.spoils[k]
         d = d if frame == "child" else se3.adjoint(B[k]) @ d
         lam = d @ np.linalg.solve(noise[k] + J[k] @ np.linalg.solve(H, J[k].T), d)
-        total += ncx2.sf(bound, 6, lam)
-    return total
+        out.append(float(ncx2.sf(bound, 6, lam)))
+    return out
 
 
 def run(setup: str, kind: str, trials: int, n: int, weights: str = "reported") -> dict:
@@ -99,7 +99,7 @@ def run(setup: str, kind: str, trials: int, n: int, weights: str = "reported") -
         res = calibrate(s.A, s.readings, setup=setup, method="park", leave_one_out=False,
                         covariance=s.covariances if weights == "reported" else None)
         t_ours.append(time.perf_counter() - t0)
-        can += catchable(s)
+        can += sum(catchable(s))
         ours.append(errors(res.X, res.Y, s))
         aside = {b.index for b in res.bad_samples}
         aside_good.append(len(aside - set(s.spoiled)))

@@ -6,6 +6,8 @@ exact residual.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -86,3 +88,33 @@ def test_a_covariance_of_the_wrong_shape_or_not_positive_is_refused():
     C[5] = -C[5]
     with pytest.raises(CalibrationError, match="covariance of sample 5 is not positive definite"):
         calibrate(s.A, s.readings, covariance=C)
+
+
+def test_covariances_travel_with_the_samples_through_a_yaml_file_and_the_sampler(tmp_path):
+    import yaml
+
+    from rbot_calibration.io import read_covariances, read_samples
+    from rbot_calibration.samples import StillSampler
+
+    s = sample_set("eye_in_hand", "wide", 5, n=12)
+    docs = [{"T_base_flange": a.ravel().tolist(), "T_sensor_target": b.ravel().tolist(),
+             "covariance": c.ravel().tolist()} for a, b, c in zip(s.A, s.readings, s.covariances)]
+    path = tmp_path / "samples.yaml"
+    path.write_text(yaml.safe_dump({"setup": "eye_in_hand", "samples": docs}))
+    A, B, setup = read_samples(path)
+    C = read_covariances(path)
+    np.testing.assert_allclose(C, s.covariances, rtol=1e-12)
+    direct = calibrate(s.A, s.readings, setup="eye_in_hand", covariance=s.covariances, leave_one_out=False)
+    read = calibrate(A, B, setup=setup, covariance=C, leave_one_out=False)
+    np.testing.assert_allclose(read.X, direct.X, atol=1e-9)
+    del docs[3]["covariance"]  # one sample without: no reported weights for the set
+    path.write_text(yaml.safe_dump({"setup": "eye_in_hand", "samples": docs}))
+    assert read_covariances(path) is None
+
+    sampler = StillSampler()
+    for k, (a, b, c) in enumerate(zip(s.A, s.readings, s.covariances)):
+        sampler.add_robot(k * 10**9, a)
+        sampler.take(k * 10**9, b, c if k != 3 else None)
+    assert sampler.covariances() is None
+    sampler.samples[3] = dataclasses.replace(sampler.samples[3], covariance=s.covariances[3])
+    np.testing.assert_allclose(sampler.covariances(), s.covariances)

@@ -303,8 +303,10 @@ def _robust_scale(d2: np.ndarray) -> float:
 def _solve_reported(A, B, X, Y, noise, used, max_rejected: int, min_samples: int, frame: str):
     """Refine with each sample's reported covariance; set aside, one at a time, the worst sample while its
     studentized ``d²`` is beyond the bound a good one exceeds with probability ``FALSE_REJECTION / N``: with the
-    scale fitted to the others' ``6 n - 12`` numbers, ``d² / (6 k) ~ F(6, 6 n - 12)``. Returns the fit, the samples
-    set aside and the fitted scale."""
+    scale fitted to the others' ``6 n - 12`` numbers, ``d² / (6 k) ~ F(6, 6 n - 12)``. The scale is at least 1: a
+    reading's covariance leaves out the robot's noise, which only adds to it, so a smaller fit is the scale's own
+    noise (taken at face value, it set aside 4 of 1800 good stations of 100 spoiled sets, twice the promise).
+    Returns the fit, the samples set aside and the scale."""
     from scipy.stats import f
 
     bad: list[BadSample] = []
@@ -317,7 +319,7 @@ def _solve_reported(A, B, X, Y, noise, used, max_rejected: int, min_samples: int
         k = int(np.argmax(np.where(used, d2, -1.0)))
         others = used.copy()
         others[k] = False
-        scale = _robust_scale(d2[others])
+        scale = max(_robust_scale(d2[others]), 1.0)
         bound = 6.0 * scale * f.ppf(1.0 - FALSE_REJECTION / len(A), 6, 6 * int(others.sum()) - 12)
         if d2[k] <= bound:
             break
@@ -326,7 +328,7 @@ def _solve_reported(A, B, X, Y, noise, used, max_rejected: int, min_samples: int
         bad.append(BadSample(k, f"sample {k}: residual {math.degrees(np.linalg.norm(r[:3])):.3f}° / "
                                 f"{1e3 * np.linalg.norm(r[3:]):.2f} mm is {math.sqrt(d2[k] / scale):.1f}σ from the "
                                 f"fit of the others (bound {math.sqrt(bound / scale):.1f}σ)"))
-    return fit, bad, max(float(d2[used].mean()) / 6.0, 1e-12)
+    return fit, bad, max(float(d2[used].mean()) / 6.0, 1.0)
 
 
 def _solve_estimated(A, B, X0, Y0, used, reject: bool, min_samples: int, frame: str):

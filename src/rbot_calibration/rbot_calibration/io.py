@@ -5,7 +5,11 @@ Sample CSV: one row per sample, a header naming 14 columns, two poses as positio
 sensor_x, sensor_y, sensor_z, sensor_qw, sensor_qx, sensor_qy, sensor_qz``
 (``flange`` = ``T_base_flange``, ``sensor`` = the sensor's reading ``T_sensor_target``).
 
-Sample YAML: ``{setup: eye_to_hand, samples: [{T_base_flange: [16 row-major], T_sensor_target: [16]}, ...]}``.
+Sample YAML: ``{setup: eye_to_hand, samples: [{T_base_flange: [16 row-major], T_sensor_target: [16]}, ...]}``;
+a sample may also carry ``covariance: [36 row-major]``, its reading's (6, 6) covariance as its registration
+reported it (``[ω; v]``, left perturbation, sensor frame, rad² and m²: :mod:`rbot_calibration.reading_noise`).
+:func:`read_covariances` gives them when every sample has one; :func:`rbot_calibration.calibrate` then weights
+each sample by its own (a CSV file carries none: the weights are estimated from the residuals).
 
 Result YAML: the two transforms (matrix, translation, quaternion_wxyz), the frames they join, the covariance
 (12 x 12 over ``[δx; δy]``, each ``[ω; v]``, rad and m), the noise scales and one reading's (6, 6) noise covariance
@@ -24,7 +28,7 @@ from rbot_geometry import rotations, se3
 
 from .calibrate import CalibrationError, CalibrationResult
 
-__all__ = ["read_samples", "save_result", "load_result", "CSV_COLUMNS"]
+__all__ = ["read_samples", "read_covariances", "save_result", "load_result", "CSV_COLUMNS"]
 
 CSV_COLUMNS = tuple(f"{p}_{c}" for p in ("flange", "sensor") for c in ("x", "y", "z", "qw", "qx", "qy", "qz"))
 
@@ -73,6 +77,22 @@ def read_samples(path) -> tuple[np.ndarray, np.ndarray, str | None]:
     if p.suffix.lower() in (".yaml", ".yml"):
         return _read_yaml(p)
     raise CalibrationError(f"{p}: samples must be .csv or .yaml, got {p.suffix!r}")
+
+
+def read_covariances(path) -> np.ndarray | None:
+    """(N, 6, 6) the samples' reading covariances from a YAML sample file (module docstring), or None when the
+    file is a CSV or a sample lacks one."""
+    p = pathlib.Path(path)
+    if p.suffix.lower() not in (".yaml", ".yml"):
+        return None
+    samples = yaml.safe_load(p.read_text()).get("samples") or []
+    if not samples or any("covariance" not in s for s in samples):
+        return None
+    try:
+        C = np.array([np.reshape(s["covariance"], (6, 6)) for s in samples], dtype=float)
+    except (TypeError, ValueError) as e:
+        raise CalibrationError(f"{p}: a sample's covariance must be 36 numbers ({e})") from None
+    return C
 
 
 def _transform_doc(T: np.ndarray, parent: str, child: str) -> dict:

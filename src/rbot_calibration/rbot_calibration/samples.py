@@ -3,7 +3,9 @@
 :class:`StillSampler` is fed time-stamped robot poses (``T_base_flange``) and sensor readings
 (``T_sensor_target``) in any interleaving: an executor may hand a node a burst of one topic before the other, so
 a sensor reading waits until robot poses up to its stamp have arrived, and is then judged on the robot poses of
-the ``still_time_s`` before it.  Only the stamps matter, never the order of arrival.
+the ``still_time_s`` before it.  Only the stamps matter, never the order of arrival.  A reading may carry the
+covariance its registration reported (left perturbation, sensor frame: :mod:`rbot_calibration.reading_noise`);
+:meth:`StillSampler.covariances` hands them to :func:`rbot_calibration.calibrate`, which then weights by them.
 """
 from __future__ import annotations
 
@@ -20,9 +22,12 @@ __all__ = ["StillSampler", "Sample", "pose_change"]
 
 @dataclasses.dataclass(frozen=True)
 class Sample:
+    """One station; ``covariance``: (6, 6) of ``T_sensor_target`` as its registration reported it, or None."""
+
     stamp_ns: int
     T_base_flange: np.ndarray
     T_sensor_target: np.ndarray
+    covariance: np.ndarray | None = None
 
 
 def pose_change(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
@@ -52,7 +57,7 @@ class StillSampler:
     samples: list[Sample] = dataclasses.field(default_factory=list)
     _stamps: list[int] = dataclasses.field(default_factory=list)
     _poses: list[np.ndarray] = dataclasses.field(default_factory=list)
-    _pending: list[tuple[int, np.ndarray]] = dataclasses.field(default_factory=list)
+    _pending: list[tuple] = dataclasses.field(default_factory=list)
 
     def add_robot(self, stamp_ns: int, T_base_flange: np.ndarray) -> list[Sample]:
         """Feed one robot pose; returns the samples that waiting readings made now that it is here."""
@@ -66,9 +71,10 @@ class StillSampler:
                          and p[0] > self._stamps[-1] - self.history_s * 1e9]
         return [s for s in (self._judge(*p) for p in ready) if s is not None]
 
-    def add_sensor(self, stamp_ns: int, T_sensor_target: np.ndarray) -> Sample | None:
-        """Feed one sensor reading; returns the new sample when this reading makes one now."""
-        reading = (int(stamp_ns), np.asarray(T_sensor_target, dtype=float))
+    def add_sensor(self, stamp_ns: int, T_sensor_target: np.ndarray, covariance=None) -> Sample | None:
+        """Feed one sensor reading (with its (6, 6) covariance, if its registration reported one); returns the new
+        sample when this reading makes one now."""
+        reading = (int(stamp_ns), np.asarray(T_sensor_target, dtype=float), covariance)
         if not self._stamps or reading[0] > self._stamps[-1]:
             self._pending.append(reading)  # judged once robot poses up to its stamp are in
             return None
@@ -96,7 +102,7 @@ class StillSampler:
                 return False
         return True
 
-    def _judge(self, stamp_ns: int, T_sensor_target: np.ndarray) -> Sample | None:
+    def _judge(self, stamp_ns: int, T_sensor_target: np.ndarray, covariance=None) -> Sample | None:
         i = self._nearest(stamp_ns)
         if i is None or not self._still_for(i):
             return None
@@ -105,20 +111,27 @@ class StillSampler:
             same_place = rot <= self.still_deg and trans <= self.still_m
             if same_place or (rot < self.min_motion_deg and trans < self.min_motion_m):
                 return None
-        return self._append(stamp_ns, self._poses[i], T_sensor_target)
+        return self._append(stamp_ns, self._poses[i], T_sensor_target, covariance)
 
-    def _append(self, stamp_ns: int, T_robot: np.ndarray, T_sensor: np.ndarray) -> Sample:
-        s = Sample(int(stamp_ns), T_robot.copy(), np.asarray(T_sensor, dtype=float).copy())
+    def _append(self, stamp_ns: int, T_robot: np.ndarray, T_sensor: np.ndarray, covariance=None) -> Sample:
+        C = None if covariance is None else np.array(covariance, dtype=float).reshape(6, 6)
+        s = Sample(int(stamp_ns), T_robot.copy(), np.asarray(T_sensor, dtype=float).copy(), C)
         self.samples.append(s)
         return s
 
-    def take(self, stamp_ns: int, T_sensor_target: np.ndarray) -> Sample | None:
+    def take(self, stamp_ns: int, T_sensor_target: np.ndarray, covariance=None) -> Sample | None:
         """A sample now (a manual trigger), whatever the motion; None without a robot pose near ``stamp_ns``."""
         i = self._nearest(int(stamp_ns))
-        return None if i is None else self._append(stamp_ns, self._poses[i], T_sensor_target)
+        return None if i is None else self._append(stamp_ns, self._poses[i], T_sensor_target, covariance)
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """(T_base_flange (N, 4, 4), T_sensor_target (N, 4, 4)) of the samples so far."""
         if not self.samples:
             return np.zeros((0, 4, 4)), np.zeros((0, 4, 4))
         return (np.array([s.T_base_flange for s in self.samples]), np.array([s.T_sensor_target for s in self.samples]))
+
+    def covariances(self) -> np.ndarray | None:
+        """(N, 6, 6) the samples' reading covariances, or None unless every sample carries one."""
+        if not self.samples or any(s.covariance is None for s in self.samples):
+            return None
+        return np.array([s.covariance for s in self.samples])
