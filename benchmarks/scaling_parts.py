@@ -7,8 +7,9 @@ run in a process of its own, which reports its peak RSS (ru_maxrss: loading the 
 the loading is the same for all three).  Plots: scaling_icp.png, scaling_icp_memory.png.  The memory part also
 prints, side by side for the three: the ICP's own increment on the Kinect pair (every finite point of both
 scans; the process's peak RSS minus its RSS just before the registration, after loading, importing and a small
-warm-up run), and the RSS of a process that only imports numpy, and numpy and numba: what numba costs on its
-own, which rbot pays and the peers do not (the rest of rbot's figure is ours).
+warm-up run), and the RSS of a process that only imports numpy, numpy and numba, our ICP module, that and one
+compiled call (numba's runtime, loaded from its cache), open3d and small_gicp: what numba costs on its own, which
+rbot pays and the peers do not (the rest of rbot's figure is ours).
 
 paired: one Kabsch problem of n fiducials (3 to 10k), rbot's register_paired against scipy's
 Rotation.align_vectors on the centred points (the same rotation; align_vectors gives no translation, FRE or
@@ -33,6 +34,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 ICP_SIZES = (10_000, 30_000, 100_000, 300_000, 1_000_000)
 PAIRED_SIZES = (3, 10, 30, 100, 1000, 10_000)
 BAG_MB = (1, 10, 100, 1000)
+LIB = "numpy + rbot_registration.icp"  # the import-only process the first compiled call is measured against
 
 _ICP_CHILD = r"""
 import json, os, resource, sys, time
@@ -123,7 +125,12 @@ def icp_memory(repeat: int) -> list[Curve]:
 _IMPORT_CHILD = r"""
 import resource, sys
 for name in sys.argv[1:]:
-    __import__(name)
+    if name == "first-call":  # numba's runtime: one compiled loop loaded from the cache and run
+        import numpy as np
+        from rbot_registration import _kernels
+        _kernels.transform_points(np.zeros((1, 3)), np.eye(4), np.empty((1, 3)))
+    else:
+        __import__(name)
 print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 """
 
@@ -144,12 +151,19 @@ def _memory_notes(repeat: int) -> None:
           + "; ".join(parts))
     sizes = {}
     for label, mods in (("numpy", ["numpy"]), ("numpy + numba", ["numpy", "numba"]),
-                        ("numpy + rbot_registration.icp", ["numpy", "rbot_registration.icp"])):
+                        ("numpy + rbot_registration.icp", ["numpy", "rbot_registration.icp"]),
+                        ("that + one compiled call", ["numpy", "rbot_registration.icp", "first-call"]),
+                        ("numpy + open3d", ["numpy", "open3d"]), ("numpy + small_gicp", ["numpy", "small_gicp"])):
         out = subprocess.run([sys.executable, "-c", _IMPORT_CHILD, *mods], capture_output=True, text=True, env=env,
                              timeout=120, check=True)
         sizes[label] = float(out.stdout.strip().splitlines()[-1])
-    print("  peak RSS of a process that only imports: " + "; ".join(f"{k} {v:.0f} MB" for k, v in sizes.items())
-          + f"  (a bare import numba costs {sizes['numpy + numba'] - sizes['numpy']:.0f} MB)")
+    print("  peak RSS of a process that only imports: " + "; ".join(f"{k} {v:.0f} MB" for k, v in sizes.items()))
+    print(f"  a bare import numba costs {sizes['numpy + numba'] - sizes['numpy']:.0f} MB, and numba's runtime (the "
+          f"first compiled call, loaded from the cache) {sizes['that + one compiled call'] - sizes[LIB]:.0f} MB more: "
+          "rbot pays both, the peers neither (they pay their own import: "
+          f"open3d {sizes['numpy + open3d'] - sizes['numpy']:.0f} MB, "
+          f"small_gicp {sizes['numpy + small_gicp'] - sizes['numpy']:.0f} MB)")
+
 
 
 def paired_scaling(repeat: int = 7, sizes: tuple[int, ...] = PAIRED_SIZES) -> list[Curve]:

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import pytest
 
-from rbot_registration import _gicp_kernels, _kdtree_numba, _kernels, _projective_kernels
+from rbot_registration import _gicp_kernels, _kdtree_numba, _kernels, _plane_kernels, _projective_kernels
 
 
 def _dispatchers():
     out = {}
-    for module in (_kernels, _gicp_kernels, _projective_kernels, _kdtree_numba):
+    for module in (_kernels, _gicp_kernels, _projective_kernels, _kdtree_numba, _plane_kernels):
         for name in dir(module):
             fn = getattr(module, name)
             if hasattr(fn, "py_func") and getattr(fn, "_cache", None) is not None:

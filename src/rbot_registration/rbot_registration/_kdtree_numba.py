@@ -225,3 +225,31 @@ def query_k(tp, perm, dim, val, start, end, depth, q, k, max_d2, out_d2, out_j, 
                     out_d2[i, a], out_j[i, a] = bd[a], perm[br[a]]
                 else:
                     out_d2[i, a], out_j[i, a] = np.inf, n
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def query_rows(tp, perm, dim, val, start, end, depth, q, rows, k, max_d2, out_j, out_lower, out_d2):
+    """In place, for the rows ``rows`` of ``q`` (M, 3) (every row when ``rows`` is empty), the nearest neighbour
+    strictly within ``sqrt(max_d2)`` into ``out_j`` (M,) (the caller's index, N for none) and ``out_d2`` (M,) (its
+    squared distance, ``inf`` for none); with ``k = 2`` also ``out_lower`` (M,): the distance to the second
+    nearest, or ``sqrt(max_d2)`` when there is none (a lower bound on the distance to every other point: the
+    certificate of :class:`rbot_registration.icp_plane.PlaneMatcher`). Other rows are left as they are. The
+    buffers are the caller's, reused from one ICP iteration to the next: no per-call arrays."""
+    n = tp.shape[0]
+    every = rows.size == 0
+    m = q.shape[0] if every else rows.size
+    bound = np.sqrt(max_d2)
+    for c in prange((m + _CHUNK - 1) // _CHUNK):
+        s_node = np.empty(depth + 1, np.int64)
+        s_lb = np.empty(depth + 1)
+        bd = np.empty(k)
+        br = np.empty(k, np.int64)
+        for a in range(c * _CHUNK, min(m, (c + 1) * _CHUNK)):
+            i = a if every else rows[a]
+            count = _k_nearest(tp, dim, val, start, end, q[i, 0], q[i, 1], q[i, 2], k, max_d2, s_node, s_lb, bd, br)
+            if count >= 1:
+                out_j[i], out_d2[i] = perm[br[0]], bd[0]
+            else:
+                out_j[i], out_d2[i] = n, np.inf
+            if k == 2:
+                out_lower[i] = np.sqrt(bd[1]) if count == 2 else bound

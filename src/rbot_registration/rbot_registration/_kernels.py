@@ -16,10 +16,9 @@ import types
 
 import numpy as np
 
-try:  # pragma: no cover - which branch runs depends on the environment
-    import numba
-except ImportError:  # pragma: no cover
-    numba = None
+from ._numba_start import import_numba
+
+numba = import_numba()  # None without numba; imported without a scipy.linalg import (_numba_start)
 
 __all__ = ["numba", "transform_points", "gather_matches", "plane_rows", "cross_covariance", "plane_normal_equations",
            "certify", "normals", "voxel_groups", "cell_scores"]

@@ -42,7 +42,7 @@ import numpy as np
 from rbot_geometry import se3, so3
 from rbot_geometry.errors import GeometryError
 
-from . import _kernels
+from . import _kernels, icp_plane
 from .both_ways import BothWays
 from .degeneracy import DegeneracyReport
 from .errors import EmptyInputError, NonFiniteError, RegistrationError
@@ -238,14 +238,19 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
             "prepare_target(points, normals, IcpSettings(method='point_to_plane')) or use a mesh)")
     both = _both_ways(source, src, tgt, settings)
     gicp = GicpMatcher(src, tgt, settings) if settings.method == "gicp" else None
+    # plain point-to-plane on a cloud: matches in buffers made once (icp_plane; the same answer, less memory)
+    plane = icp_plane.PlaneMatcher(src, tgt, settings) if icp_plane.applies(settings, tgt) else None
     P, move = _mover(src)
     move(T)
     src_centred = None if p2plane or gicp else (mean_rows(src), src - mean_rows(src))
-    nearest = TrackedNearest(tgt.tree, settings.max_correspondence_distance) if tgt.kind == "points" else None
+    tracked = tgt.kind == "points" and plane is None
+    nearest = TrackedNearest(tgt.tree, settings.max_correspondence_distance) if tracked else None
 
     def match_at(T, final=False):
         if gicp is not None:
             return gicp.match(P, T, final)
+        if plane is not None:
+            return plane.match(P, T, final)
         return match(P, tgt, settings, nearest, final=final, T=T) if both is None else both.match(T, final)
 
     m = match_at(T)
@@ -257,7 +262,7 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
             U = gicp_step(P, m)
             T_new = U @ T
         elif p2plane:
-            U = gauss_newton_step(m)
+            U = gauss_newton_step(m) if plane is None else plane.step(m)
             T_new = U @ T
         else:
             T_new = kabsch_step(src, m, src_centred)
@@ -279,23 +284,27 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
             stop_reason = "cycle"
         if stop_reason != "max_iterations":
             break
+    if plane is not None:
+        return _result(T, stop_reason, history, (src.shape[0],) * 2,
+                       (plane.quality(P, settings), m.count, m.d2_sum / m.count), settings)
     if both is not None:  # the matches' points are both ways' (pT), and fitness counts both clouds
-        return _result(T, stop_reason, history, (src.shape[0], both.size), np.ascontiguousarray(m.pT.T), m, tgt,
-                       settings)
-    return _result(T, stop_reason, history, (src.shape[0],) * 2, P, m, tgt, settings)
-
-
-def _result(T, stop_reason, history, counts: tuple[int, int], P, m, tgt: Target, settings: IcpSettings) -> IcpResult:
-    """``counts``: (source points used, points the fitness counts: the source's, or both clouds' both ways)."""
+        P = np.ascontiguousarray(m.pT.T)
+    counts = (src.shape[0], src.shape[0] if both is None else both.size)
     q = gicp_quality(P, m, settings) if isinstance(m, GicpMatches) else quality(P, m, tgt, settings)
-    n_in = int(m.r.size)
+    return _result(T, stop_reason, history, counts, (q, int(m.r.size), float(m.d2.mean())), settings)
+
+
+def _result(T, stop_reason, history, counts: tuple[int, int], figures, settings: IcpSettings) -> IcpResult:
+    """``counts``: (source points used, points the fitness counts: the source's, or both clouds' both ways);
+    ``figures``: (:class:`~rbot_registration.quality.Quality`, matches, their mean squared distance)."""
+    q, n_in, mean_d2 = figures
     return IcpResult(
         T_target_source=readonly(T),
         converged=stop_reason != "max_iterations",
         iterations=len(history),
         stop_reason=stop_reason,
         fitness=n_in / counts[1],
-        inlier_rmse=math.sqrt(float(m.d2.mean())),
+        inlier_rmse=math.sqrt(mean_d2),
         num_inliers=n_in,
         num_source_points=int(counts[0]),
         history=tuple(history),

@@ -19,6 +19,7 @@ they then steal the cores from the next query (it then runs several times slower
 from __future__ import annotations
 
 import contextlib
+import os
 
 import numpy as np
 
@@ -35,11 +36,6 @@ _compiled = None
 if _kernels.numba is not None:  # pragma: no cover - which branch runs depends on the environment
     from . import _kdtree_numba as _compiled
 
-try:  # pragma: no cover
-    from threadpoolctl import ThreadpoolController
-except ImportError:  # pragma: no cover
-    ThreadpoolController = None
-
 __all__ = ["KdTree", "TrackedNearest", "BACKEND", "single_threaded_blas"]
 
 _controller = None
@@ -47,11 +43,17 @@ _NO_DISTANCES = np.empty((0, 0))  # query_own_rows' unused distance output
 
 
 def single_threaded_blas():
-    """Context manager: numpy/scipy BLAS limited to one thread inside (a no-op without threadpoolctl)."""
+    """Context manager: numpy/scipy BLAS limited to one thread inside (a no-op without threadpoolctl, and where
+    ``OPENBLAS_NUM_THREADS=1`` is set, as ``rbot-register`` sets it before numpy loads OpenBLAS: threadpoolctl is
+    then not imported, ~20 ms of CPU at a process's start)."""
     global _controller
-    if ThreadpoolController is None:
+    if os.environ.get("OPENBLAS_NUM_THREADS") == "1":
         return contextlib.nullcontext()
     if _controller is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:  # pragma: no cover
+            return contextlib.nullcontext()
         _controller = ThreadpoolController()
     return _controller.limit(limits=1, user_api="blas")
 

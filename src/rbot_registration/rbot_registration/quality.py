@@ -120,9 +120,35 @@ def _sandwich(h_pinv: np.ndarray, J: np.ndarray, wr: np.ndarray, p: np.ndarray, 
             scores = np.stack([np.bincount(label, weights=J[j] * wr, minlength=clusters) for j in range(6)])
     if scores is None:
         scores = J * wr
-    B = scores @ scores.T * (clusters / max(clusters - 1, 1)) * ((n - 1) / max(n - 6, 1))
+    return _sandwiched(h_pinv, scores @ scores.T, clusters, n)
+
+
+def _sandwiched(h_pinv: np.ndarray, meat: np.ndarray, clusters: int, n: int) -> np.ndarray:
+    """``H⁺ B H⁺`` with ``B`` = ``meat`` (``Σ_c g_c g_cᵀ``) times the small-sample factor (module docstring)."""
+    B = meat * (clusters / max(clusters - 1, 1)) * ((n - 1) / max(n - 6, 1))
     cov = h_pinv @ B @ h_pinv
     return 0.5 * (cov + cov.T)
+
+
+def plane_quality_from_sums(H: np.ndarray, B: np.ndarray, sums: np.ndarray, scores: np.ndarray | None,
+                            settings: IcpSettings) -> Quality:
+    """:func:`quality` of unweighted point-to-plane matches from their sums (the lean path of
+    :mod:`.icp_plane`): ``H`` (6, 6) ``Σ J Jᵀ`` and ``B`` ``Σ (J r)(J r)ᵀ``, ``J = [p × n; n]`` about the origin;
+    ``sums`` = ``[matches, Σ r², Σ d2, Σ |p − ref|², Σ p (3), ref (3)]``; ``scores`` (cells, 6) the scores summed
+    per cell of the gate's size (None for an infinite gate)."""
+    n = int(sums[0])
+    centroid = sums[4:7] / n
+    d = centroid - sums[7:10]
+    length = math.sqrt(max((float(sums[3]) - n * float(d @ d)) / n, 1e-24))
+    H = 0.5 * (H + H.T)
+    sigma2 = float(sums[1]) / max(n - 6, 1)
+    report = degeneracy_report(H, centroid, length, float(n), settings.degeneracy_threshold, "point-to-plane")
+    h_pinv = _covariance(report, 1.0, float(n), settings.degeneracy_threshold)
+    if scores is not None and scores.shape[0] >= MIN_CLUSTERS:
+        cov = _sandwiched(h_pinv, scores.T @ scores, scores.shape[0], n)
+    else:  # every match its own cluster
+        cov = _sandwiched(h_pinv, B, n, n)
+    return Quality(H, cov, sigma2, report)
 
 
 def _cell_labels(p: np.ndarray, cell: float) -> np.ndarray:

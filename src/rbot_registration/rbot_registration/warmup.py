@@ -6,6 +6,7 @@ The loops of :mod:`rbot_registration._kernels` and :mod:`rbot_registration._kdtr
 ``cache=True``: the first process on a machine that calls one compiles it and writes the machine code next to
 the source (``__pycache__``, or ``$NUMBA_CACHE_DIR``); later processes load it. numba compiles one version per
 argument type, so this runs the public functions the CLI, the nodes and the benchmarks call (ICP both ways,
+plain point-to-plane's lean path (:mod:`.icp_plane`) and the general one,
 normals with and without a radius, voxel downsampling, the kd-tree and its tracker) on a small synthetic scan,
 with the same array types as real data. A second run only loads the cache and is cheap. Without numba it
 does nothing and says so.
@@ -17,7 +18,7 @@ import time
 
 import numpy as np
 
-from . import _gicp_kernels, _kernels, _projective_kernels, projective
+from . import _gicp_kernels, _kernels, _plane_kernels, _projective_kernels, projective
 from .icp import IcpSettings, icp, prepare_target
 from .kdtree import KdTree, TrackedNearest
 from .normals import estimate_normals
@@ -41,7 +42,8 @@ def compiled_loops() -> dict[str, int]:
     loops = {name: getattr(_kernels, name) for name in _kernels.__all__ if name != "numba"}
     loops.update({name: getattr(_gicp_kernels, name) for name in _gicp_kernels.__all__})
     loops.update({name: getattr(_projective_kernels, name) for name in _projective_kernels.__all__})
-    tree_loops = ("build", "query1", "query_k")
+    loops.update({name: getattr(_plane_kernels, name) for name in _plane_kernels.__all__})
+    tree_loops = ("build", "query1", "query_k", "query_rows")
     loops.update({f"_kdtree_numba.{n}": getattr(_kdtree_numba, n) for n in tree_loops})
     return {name: len(fn.signatures) for name, fn in loops.items()}
 
@@ -78,6 +80,10 @@ def warm_up() -> dict[str, int]:
             settings = IcpSettings(method=method, max_correspondence_distance=0.05, max_iterations=30,
                                    voxel_size=voxel)
             icp(source, prepare_target(target, settings=settings), settings)
+    # point-to-plane's general path (icp_plane takes the plain one above): trimmed, and both ways
+    for extra in ({"trim_fraction": 0.9}, {"bidirectional": True}):
+        settings = IcpSettings(method="point_to_plane", max_correspondence_distance=0.05, **extra)
+        icp(source, prepare_target(target, settings=settings), settings)
     saved, _gicp_kernels.PARALLEL_FROM = _gicp_kernels.PARALLEL_FROM, 0  # GICP's parallel loops too
     try:
         settings = IcpSettings(method="gicp", max_correspondence_distance=0.05, max_iterations=5)

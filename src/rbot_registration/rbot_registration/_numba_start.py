@@ -1,0 +1,51 @@
+"""numba's import for the registration kernels, without the scipy.linalg import numba's start makes for nothing here.
+
+The first compiled call of a process (even one loaded from numba's cache) builds numba's typing and lowering
+registries, and one of their modules, ``numba.np.arraymath``, asks at import whether a BLAS is there for
+``np.dot`` in compiled code by importing ``scipy.linalg.cython_blas``: all of ``scipy.linalg`` (and through
+scipy's array-API layer, ``numpy.f2py``), about 140 modules, 15 MB and a few tenths of a second of a
+``rbot-register icp`` process (``benchmarks/bench_process.py --stages``), though no loop of ours calls BLAS.
+:func:`import_numba` imports that module with the check answered by whether scipy.linalg is installed
+(``importlib.util.find_spec``, which does not import it), then puts numba's own check back, so that code which
+does compile a BLAS call still imports scipy.linalg through it, as numba would.
+"""
+from __future__ import annotations
+
+import importlib.util
+import sys
+import types
+
+__all__ = ["import_numba"]
+
+
+def import_numba() -> types.ModuleType | None:
+    """``numba``, or None when it is not installed (module docstring)."""
+    try:
+        import numba
+    except ImportError:
+        return None
+    _arraymath_without_scipy_linalg()
+    return numba
+
+
+def _blas_installed() -> None:
+    """numba's ``ensure_blas`` without the import: raises ImportError as it does when there is no scipy.linalg."""
+    if importlib.util.find_spec("scipy") is None or importlib.util.find_spec("scipy.linalg") is None:
+        raise ImportError("scipy 0.16+ is required for linear algebra")
+
+
+def _arraymath_without_scipy_linalg() -> None:
+    if "numba.np.arraymath" in sys.modules:  # already imported (its check has run)
+        return
+    try:
+        from numba.np import linalg
+    except ImportError:  # pragma: no cover - another numba layout: its own start, unchanged
+        return
+    real = getattr(linalg, "ensure_blas", None)
+    if real is None:  # pragma: no cover
+        return
+    linalg.ensure_blas = _blas_installed
+    try:
+        import numba.np.arraymath  # noqa: F401  (its BLAS check runs now, against _blas_installed)
+    finally:
+        linalg.ensure_blas = real
