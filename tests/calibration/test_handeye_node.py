@@ -36,10 +36,15 @@ def _call(service: str) -> str:
     return resp.message
 
 
-def test_replayed_calibration_recovers_the_truth(tmp_path):
+@pytest.mark.parametrize("weighting", ["estimated", "reported"])
+def test_replayed_calibration_recovers_the_truth(tmp_path, weighting):
+    """``reported``: with the tracker's fiducial noise (the simulator's, per axis) each reading carries its
+    covariance and the refinement weights by it (issue 23)."""
     truth = json.loads((FIXTURES / "calibration.truth.json").read_text())
     result = tmp_path / "calibration.yaml"
+    sigma = truth["fle_m"] if weighting == "reported" else 0.0
     he = _node("rbot_calibration.nodes.handeye_node", "-p", "sensor_source:=fiducials", "-p", "publish_tf_static:=true",
+               "-p", f"fiducial_sigma:={sigma}",
                "-p", f"result_path:={result}", "-r", "~/robot_pose:=/fk_node/ee_pose",
                "-r", "~/sensor_fiducials:=/tracker/marker_fiducials", "-r", "~/sensor_model:=/tracker/marker_model")
     fk = _node("rbot_kinematics.nodes.fk_node", "-p", "model_path:=ur5e")
@@ -56,6 +61,7 @@ def test_replayed_calibration_recovers_the_truth(tmp_path):
         static = _static_transforms()
         log = he_proc.output_text()
     doc = yaml.safe_load(result.read_text())
+    assert doc["weighting"] == weighting, doc["weighting"]
     # Which station each sample was taken at, from the simulator's record of every dwell.
     station = [next(k for k, (t0, t1) in enumerate(truth["dwells"]) if t0 <= s <= t1) for s in doc["sample_stamps_ns"]]
     assert station == list(range(len(truth["stations"]))), (station, message, log[-3000:])

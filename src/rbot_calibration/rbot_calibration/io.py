@@ -115,6 +115,7 @@ def save_result(path, res: CalibrationResult, frames: dict[str, str] | None = No
         "covariance_order": "[dX; dY], each [rot_x rot_y rot_z x y z], right perturbations, rad and m",
         "covariance": res.covariance.tolist(),
         "sigma_rot_rad": res.sigma_rot, "sigma_trans_m": res.sigma_trans,
+        "weighting": res.weighting, "noise_scale": res.noise_scale,
         "noise_covariance": res.noise_covariance.tolist(), "samples_used": int(res.used.sum()),
         "loo_rot_deg": res.loo_rot_deg, "loo_trans_mm": res.loo_trans_mm,
         "residual_rot_deg": res.residual_rot_deg.tolist(), "residual_trans_mm": res.residual_trans_mm.tolist(),

@@ -4,7 +4,9 @@ Robot poses ``T_base_flange`` come from a PoseStamped (``robot_source:=pose``, e
 remapped onto ``~/robot_pose``) or from ``/tf`` (``robot_source:=tf``, ``base_frame`` → ``flange_frame``).
 Sensor readings ``T_sensor_target`` come from a PoseStamped (``sensor_source:=pose``, ``~/sensor_pose``), a fiducial
 PoseArray registered against the latched marker model (``sensor_source:=fiducials``, ``~/sensor_fiducials`` and
-``~/sensor_model``, through rbot_registration's paired core; a reading with FRE above ``max_fre`` is refused),
+``~/sensor_model``, through rbot_registration's paired core; a reading with FRE above ``max_fre`` is refused;
+with the tracker's ``fiducial_sigma`` each reading carries its covariance, and the refinement weights by it,
+issue 23),
 or ``/tf`` (``sensor_source:=tf``, ``sensor_frame`` → ``target_frame``).
 
 Samples are taken on ``~/take_sample`` (std_srvs/Trigger) or a std_msgs/Empty on ``~/trigger``, and, with
@@ -49,6 +51,7 @@ from rbot_registration.paired import register_paired
 
 from ..calibrate import METHODS, SETUPS, CalibrationError, calibrate
 from ..io import load_result, save_result
+from ..reading_noise import rigid_fit_covariance
 from ..samples import StillSampler
 from ..validate import calibration_of, validate
 
@@ -89,6 +92,9 @@ class HandEyeNode(Node):
         self.min_samples = p.declare("min_samples", 6, "samples before the first estimate", integer_range=(3, 10000))
         self.max_fre = p.declare("max_fre", 0.001, "refuse fiducial readings above this FRE [m]",
                                  floating_range=(0.0, 1.0))
+        p.declare("fiducial_sigma", 0.0, "the tracker's noise on each fiducial, standard deviation per axis [m] (0: "
+                  "not known): each fiducial reading then carries its covariance and the refinement weights by it",
+                  floating_range=(0.0, 0.01))
         self.publish_static = p.declare("publish_tf_static", False, "publish the estimate on /tf_static")
         self.result_path = p.declare("result_path", "", "YAML written by ~/save ('' = no file)")
         self.calibration_path = p.declare("calibration_path", "", "a saved calibration (rbot-handeye --out, ~/save) "
@@ -181,7 +187,9 @@ class HandEyeNode(Node):
         except ValueError as exc:
             self.diag.reject("sensor fiducials", exc, msg.header.stamp)
             return
-        self._sensor(stamp, se3.inverse(res.T_model_measured))  # T_target_sensor -> T_sensor_target
+        T = se3.inverse(res.T_model_measured)  # T_target_sensor -> T_sensor_target
+        sigma = self.params.value("fiducial_sigma")
+        self._sensor(stamp, T, rigid_fit_covariance(self._model[ids], T, sigma**2) if sigma > 0 else None)
 
     def _lookup(self, parent: str, child: str) -> np.ndarray | None:
         try:
@@ -194,7 +202,7 @@ class HandEyeNode(Node):
         if T is not None:
             self._sensor(self.get_clock().now().nanoseconds, T)
 
-    def _sensor(self, stamp: int, T_sensor_target: np.ndarray) -> None:
+    def _sensor(self, stamp: int, T_sensor_target: np.ndarray, covariance=None) -> None:
         if self.robot_source == "tf":
             T_robot = self._lookup(self.frames["base"], self.frames["flange"])
             if T_robot is None:
@@ -202,8 +210,8 @@ class HandEyeNode(Node):
         auto = self.params.value("auto_sample")
         with self._lock:
             made = self.sampler.add_robot(stamp, T_robot) if self.robot_source == "tf" else []
-            self._last_sensor = (stamp, T_sensor_target)
-            if auto and self.sampler.add_sensor(stamp, T_sensor_target) is not None:
+            self._last_sensor = (stamp, T_sensor_target, covariance)
+            if auto and self.sampler.add_sensor(stamp, T_sensor_target, covariance) is not None:
                 made.append(True)
         if made:
             self._estimate(full=False)
@@ -219,12 +227,14 @@ class HandEyeNode(Node):
     def _estimate(self, full: bool) -> str:
         with self._lock:
             A, B = self.sampler.arrays()
+            C = self.sampler.covariances()
         stamp = self.sampler.samples[-1].stamp_ns if self.sampler.samples else 0
         if len(A) < self.min_samples:
             self.diag.publish(WARN, f"{len(A)} of {self.min_samples} samples", {"samples": len(A)}, ns_to_time(stamp))
             return f"{len(A)} samples; {self.min_samples} needed"
         try:
-            res = calibrate(A, B, setup=self.setup, method=self.params.value("method"), leave_one_out=full)
+            res = calibrate(A, B, setup=self.setup, method=self.params.value("method"), leave_one_out=full,
+                            covariance=C)
         except CalibrationError as exc:
             self.diag.publish(ERROR, f"cannot calibrate yet: {exc}", {"samples": len(A)}, ns_to_time(stamp))
             return str(exc)
