@@ -1,5 +1,6 @@
-"""icp_node against real truth: the simulated depth bag (ray-cast table scene, Kinect noise model) replayed into it
-over DDS, each frame's estimate compared with rbot-sim's ``T_scene_camera``.
+"""icp_node against real truth: the simulated depth bag's frames (ray-cast table scene, Kinect noise model) sent to
+it over DDS one at a time, each once the node has answered the one before, each frame's estimate compared with
+rbot-sim's ``T_scene_camera``.
 
 The model is the scene mesh the simulator wrote beside the truth (``depth_sim.truth.ply``), sampled as the truth
 file says (one point per (2.5 mm)² of surface, exact face normals) into a PCD that icp_node loads. The node starts
@@ -27,7 +28,6 @@ from scipy.spatial.transform import Rotation
 from rbot_msgs_py.files import write_pcd
 from rbot_registration.accuracy import angle_mm, chi2_bound, mahalanobis2, pose_error, within_sigma
 from rbot_sim.scene import sample_model
-from rbot_testing.playback import play_and_collect
 
 pytestmark = [pytest.mark.live, pytest.mark.slow]
 
@@ -82,11 +82,48 @@ def _covariance(status: DiagnosticStatus) -> np.ndarray:
     return np.array([float(v) for v in diag_values(status)["covariance"].strip("[]").split(",")]).reshape(6, 6)
 
 
+def _bag_scans(name: str) -> list:
+    """The scans of bag ``name``, deserialized, in the order recorded."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import PointCloud2
+
+    with AnyReader([FIXTURES / name]) as reader:
+        return [deserialize_message(bytes(raw), PointCloud2) for _, _, raw in reader.messages()]
+
+
+def _answered(tfs, diags, stamp: int) -> bool:
+    """The node's answer to the scan at ``stamp``: its /diagnostics status, and its transform unless it is not OK."""
+    statuses = diag_status(list(diags), NODE, stamp)
+    return bool(statuses) and (statuses[-1].level != DiagnosticStatus.OK or any(stamp_ns(m) == stamp for _, m in tfs))
+
+
 @pytest.fixture(scope="module")
 def replay(icp_proc, sim):
-    # A tenth of real time: every frame is registered even on a loaded 2-core machine.
-    got = play_and_collect(FIXTURES / "depth_sim", {TF: TransformStamped, "/diagnostics": DiagnosticArray},
-                           rate=0.1, timeout=240, settle=3.0)
+    """The depth bag's frames sent to the node over DDS one at a time, each once the node has answered the one
+    before: every frame is registered (none superseded), as a replay at a tenth of real time did, in the time the
+    node takes rather than the bag's. A frame lost on the way is sent again after 15 s (at most twice)."""
+    from sensor_msgs.msg import PointCloud2
+
+    probe = Probe("icp_truth_replay")
+    try:
+        tfs = probe.collect(TransformStamped, TF)
+        diags = probe.collect(DiagnosticArray, "/diagnostics")
+        pub = probe.publisher(PointCloud2, SCAN)
+        probe.wait_matched(pub, 60.0)
+        for msg in _bag_scans("depth_sim"):
+            s = stamp_ns(msg)
+            for attempt in range(3):
+                pub.publish(msg)
+                try:
+                    probe.wait_for(lambda s=s: _answered(tfs, diags, s), 15.0, f"icp_node's answer to the scan at {s}")
+                    break
+                except AssertionError:
+                    if attempt == 2:
+                        raise
+        with probe.lock:
+            got = {TF: list(tfs), "/diagnostics": list(diags)}
+    finally:
+        probe.close()
     tfs = {stamp_ns(m): tf_matrix(m) for _, m in got[TF]}
     rows = []
     for s, T_true in sorted(sim["frames"].items()):
@@ -100,10 +137,10 @@ def test_every_frame_is_tracked_from_a_start_off_by_3_degrees_and_3_cm(replay, s
     got, rows = replay
     start_deg, start_mm = angle_mm(_start(sim["first"]) @ np.linalg.inv(sim["first"]))
     assert start_deg > 2.9 and start_mm > 29
-    # At most one frame may be lost to discovery at the start of playback.
+    # Every frame was sent once the node had answered the one before: none may be missing.
     missing = [(s, [st.message for st in diag_status(got["/diagnostics"], NODE, s)]) for s in sim["frames"]
                if s not in {r[0] for r in rows}]
-    assert len(rows) >= len(sim["frames"]) - 1, (len(rows), len(sim["frames"]), missing, got.player_output)
+    assert len(rows) == len(sim["frames"]), (len(rows), len(sim["frames"]), missing)
     for s, T, T_true, _, values in rows:
         deg, mm = angle_mm(T @ np.linalg.inv(T_true))
         assert deg < 0.2 and mm < 2.0, (s, deg, mm)  # sanity: far inside the start's error
