@@ -10,7 +10,11 @@
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import re
+import signal
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -27,7 +31,7 @@ from rbot_msgs_py.pointcloud2 import create_cloud_xyz
 pytestmark = [pytest.mark.live, requires_ros_tools]
 
 UP_S = 60.0
-WAIT = ("--timeout", "30")  # each call waits (bounded) until the node is in the daemon's graph
+WAIT = ("--timeout", "60")  # each call waits (bounded) until the node is in the daemon's graph
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -81,7 +85,7 @@ def _run(tmp_path, name: str, *ros_args: str) -> Launch:
 
 
 def _dump(name: str) -> dict:
-    return yaml.safe_load(ros2("param", "dump", *WAIT, f"/{name}", timeout=60).stdout)
+    return yaml.safe_load(ros2("param", "dump", *WAIT, f"/{name}", timeout=90).stdout)
 
 
 def _describe_problems(text: str) -> list[str]:
@@ -98,32 +102,91 @@ def _describe_problems(text: str) -> list[str]:
     return problems
 
 
-@pytest.mark.parametrize("name", sorted(NODES))
-def test_dump_describe_and_read_only(name, tmp_path, data_dir):
+def _first_values(name: str, tmp_path, data_dir) -> dict[str, str]:
     values = {k: v.format(bun0=data_dir / "bun0.pcd", cell=tmp_path / "cell.yaml") for k, v in NODES[name][2].items()}
     if "{cell}" in NODES[name][2].values():
         _cell_yaml(tmp_path)
-    args = [a for k, v in values.items() for a in ("-p", f"{k}:={v}")]
-    with _run(tmp_path, name, *args) as node:
-        first = _dump(name)
-        params = first[f"/{name}"]["ros__parameters"]
-        assert {k: str(params[k]).lower() for k in values} == {k: v.lower() for k, v in values.items()}, params
-        described = ros2("param", "describe", *WAIT, f"/{name}", *sorted(params), timeout=60).stdout
-        assert _describe_problems(described) == [], described
-        ro, new = NODES[name][3]
-        done = ros2("param", "set", *WAIT, f"/{name}", ro, new, timeout=60)
-        refused = done.stdout + done.stderr  # the CLI says a refusal on stderr
-        assert "Setting parameter failed" in refused and ro in refused, refused
-        node.assert_clean_exit(node.ctrl_c())
-    dump = tmp_path / "dump.yaml"
-    dump.write_text(yaml.safe_dump(first))
-    with _run(tmp_path, name, "--params-file", str(dump)) as again:
-        assert _dump(name) == first
-        again.assert_clean_exit(again.ctrl_c())
+    return values
+
+
+def _check_first_run(name: str, values: dict[str, str]) -> dict:
+    """dump, describe and a refused set of the read-only parameter, against the running first run; the dump."""
+    first = _dump(name)
+    params = first[f"/{name}"]["ros__parameters"]
+    assert {k: str(params[k]).lower() for k in values} == {k: v.lower() for k, v in values.items()}, params
+    described = ros2("param", "describe", *WAIT, f"/{name}", *sorted(params), timeout=90).stdout
+    assert _describe_problems(described) == [], described
+    ro, new = NODES[name][3]
+    done = ros2("param", "set", *WAIT, f"/{name}", ro, new, timeout=90)
+    refused = done.stdout + done.stderr  # the CLI says a refusal on stderr
+    assert "Setting parameter failed" in refused and ro in refused, refused
+    return first
+
+
+def _each(names, step, failed: dict[str, BaseException]) -> dict:
+    """``step(name)`` for every name not yet failed, all at once (threads that only wait on ``ros2`` CLI
+    processes); a step's exception is kept as that node's failure."""
+    names = [n for n in names if n not in failed]
+    out = {}
+    with ThreadPoolExecutor(max_workers=len(names) or 1) as pool:
+        futures = {n: pool.submit(step, n) for n in names}
+        for n, future in futures.items():
+            try:
+                out[n] = future.result()
+            except Exception as e:  # noqa: BLE001 - reported by that node's test
+                failed[n] = e
+    return out
+
+
+def _ctrl_c_all(runs: dict[str, Launch], failed: dict[str, BaseException]) -> None:
+    """A Ctrl-C to every node at once, then each must have exited cleanly."""
+    for n, run in runs.items():
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(run.proc.pid, signal.SIGINT)
+    for n, run in runs.items():
+        try:
+            run.assert_clean_exit(run.wait(30.0))
+        except Exception as e:  # noqa: BLE001 - reported by that node's test
+            failed.setdefault(n, e)
+        finally:
+            run.close()
+
+
+@pytest.fixture(scope="module")
+def round_trips(tmp_path_factory, data_dir) -> dict[str, BaseException | None]:
+    """Every node's first run (non-default -p values) and second run (from the first's dump), all nodes at once:
+    each in its own process, as serial runs would be, so only the waiting is shared. Started from this thread
+    (Launch gives each child SIGINT at its default in a preexec hook, which is unsafe from other threads); the
+    CLI calls run in threads. -> {node: its first failure, or None}."""
+    dirs = {n: tmp_path_factory.mktemp(n) for n in NODES}
+    failed: dict[str, BaseException] = {}
+    values = {n: _first_values(n, dirs[n], data_dir) for n in NODES}
+    runs = {n: _run(dirs[n], n, *[a for k, v in values[n].items() for a in ("-p", f"{k}:={v}")]) for n in NODES}
+    try:
+        firsts = _each(NODES, lambda n: _check_first_run(n, values[n]), failed)
+    finally:
+        _ctrl_c_all(runs, failed)
+    for n, first in firsts.items():
+        (dirs[n] / "dump.yaml").write_text(yaml.safe_dump(first))
+    again = {n: _run(dirs[n], n, "--params-file", str(dirs[n] / "dump.yaml")) for n in firsts if n not in failed}
+    try:
+        dumps = _each(again, _dump, failed)
+    finally:
+        _ctrl_c_all(again, failed)
+    for n, dump in dumps.items():
+        if n not in failed and dump != firsts[n]:
+            failed[n] = AssertionError(f"the run from the dump dumps other values:\n{dump}\n!=\n{firsts[n]}")
+    return {n: failed.get(n) for n in NODES}
+
+
+@pytest.mark.parametrize("name", sorted(NODES))
+def test_dump_describe_and_read_only(name, round_trips):
+    if round_trips[name] is not None:
+        raise round_trips[name]
 
 
 def _set(name: str, param: str, value: str) -> None:
-    out = ros2("param", "set", *WAIT, f"/{name}", param, value, timeout=60).stdout
+    out = ros2("param", "set", *WAIT, f"/{name}", param, value, timeout=90).stdout
     assert "Set parameter successful" in out, out
 
 
