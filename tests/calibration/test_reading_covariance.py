@@ -118,3 +118,28 @@ def test_covariances_travel_with_the_samples_through_a_yaml_file_and_the_sampler
     assert sampler.covariances() is None
     sampler.samples[3] = dataclasses.replace(sampler.samples[3], covariance=s.covariances[3])
     np.testing.assert_allclose(sampler.covariances(), s.covariances)
+
+
+@pytest.mark.parametrize("setup", ["eye_to_hand", "eye_in_hand"])
+def test_new_stations_with_their_covariance_hold_as_often_as_promised_and_a_knock_is_caught(setup, tmp_path):
+    """Validation (issue 23, easy_handeye #53, #117) of a cell weighted by reported covariances, with each new
+    station's own: its d² is chi-square(6)-sized, good cells hold, a 0.3° / 1 mm knock is caught."""
+    from rbot_calibration import io
+    from rbot_calibration.validate import validate
+
+    from .test_handeye_validate import _knocked
+
+    held, d2, knocked = 0, [], 0
+    for seed in range(40, 60):
+        s = sample_set(setup, "wide", seed, n=40)
+        res = calibrate(s.A[:20], s.readings[:20], setup=setup, covariance=s.covariances[:20], leave_one_out=False)
+        io.save_result(tmp_path / "cell.yaml", res)
+        cal = io.load_result(tmp_path / "cell.yaml")
+        v = validate(cal, s.A[20:], s.readings[20:], covariance=s.covariances[20:])
+        held += v.holds
+        d2 += list(v.sigmas**2)
+        knocked += not validate(cal, s.A[20:], _knocked(setup, s.readings[20:]), covariance=s.covariances[20:]).holds
+    # a good cell fails with probability ~1 % (a station) + 0.1 % (the sum): 2 or more of 20 has probability 2 %
+    assert held >= 19, f"{held} of 20 good cells held"
+    assert 0.8 < np.median(d2) / chi2.ppf(0.5, 6) < 1.25, np.median(d2)
+    assert knocked == 20, f"{knocked} of 20 knocked cells were caught"

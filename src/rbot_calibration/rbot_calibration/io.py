@@ -136,6 +136,7 @@ def load_result(path) -> dict:
     if "noise_covariance" in doc:  # results saved before validation existed lack it
         out["noise_covariance"] = np.array(doc["noise_covariance"])
         out["samples_used"] = int(doc["samples_used"])
+        out["weighting"], out["noise_scale"] = doc.get("weighting", "estimated"), float(doc.get("noise_scale", 1.0))
     for name in ("T_flange_marker", "T_base_tracker", "T_flange_camera", "T_base_target"):
         if name in doc:
             T = se3.check_rigid(np.array(doc[name]["matrix"]), name=name)

@@ -10,8 +10,10 @@ Each station is a view of the sensed object from the sensor, then the flange pos
   anisotropic, and, seen from the target's corner (its origin), rotation and translation errors are correlated.
 
 The sensor's reading ``T_sensor_target`` is the least-squares rigid fit (Kabsch, the SVD of the cross-covariance)
-of the object's points to the noisy ones. The robot reports its flange pose with right-multiplied noise
-(``robot_noise``: rad, m per axis, about what 20 µrad of joint noise gives on a UR5e). ``kind``: ``wide`` (views
+of the object's points to the noisy ones, and carries the covariance that fit's registration reports
+(:func:`rbot_calibration.reading_noise.rigid_fit_covariance`, from the known point noise). The robot reports
+its flange pose with right-multiplied noise (``robot_noise``: rad, m per axis, about what 20 µrad of joint noise
+gives on a UR5e). ``kind``: ``wide`` (views
 tilted up to ~35°), ``narrow`` (a poorly excited set: up to ~8°) or ``spoiled`` (wide, with two stations whose
 robot pose is off by 0.5° and 1 mm, as when a controller reports its pose before it settled).
 """

@@ -12,7 +12,10 @@ good one exceeds with probability ``FALSE_REJECTION / n`` (:func:`rbot_calibrati
 calibration holds when no station is out and their sum is within its :data:`TOTAL_LEVEL` point (a drift of
 every station by a little is caught by the sum): ``Σ d² / 6n ~ F(6n, 6(m - 2))``, the noise having been
 estimated from the ``m`` samples the calibration used (chi-square(6n)'s point, which takes it as known,
-failed a quarter of good cells).
+failed a quarter of good cells). When the new stations carry their readings' covariances and the calibration
+was weighted by reported ones, ``N`` is each station's own (:func:`rbot_calibration.calibrate._reading_noise`)
+times the calibration's ``noise_scale``, whose ``6m - 12`` degrees of freedom replace ``m - 2`` in the
+station's bound (the sum's are ``6(m - 2)`` either way).
 """
 from __future__ import annotations
 
@@ -24,7 +27,7 @@ import numpy as np
 from rbot_geometry import se3
 
 from . import refine
-from .calibrate import FRAME, CalibrationError, _bound
+from .calibrate import FALSE_REJECTION, FRAME, CalibrationError, _reading_noise
 
 __all__ = ["Validation", "validate", "calibration_of", "TOTAL_LEVEL"]
 
@@ -69,12 +72,16 @@ def calibration_of(res) -> dict:
     """A :class:`~rbot_calibration.calibrate.CalibrationResult` as :func:`validate` takes it (what
     :func:`rbot_calibration.io.load_result` gives for a saved one)."""
     return {"setup": res.setup, **res.as_dict(), "covariance": res.covariance,
-            "noise_covariance": res.noise_covariance, "samples_used": int(res.used.sum())}
+            "noise_covariance": res.noise_covariance, "samples_used": int(res.used.sum()),
+            "weighting": res.weighting, "noise_scale": res.noise_scale}
 
 
-def validate(calibration: dict, T_base_flange: np.ndarray, T_sensor_target: np.ndarray) -> Validation:
+def validate(calibration: dict, T_base_flange: np.ndarray, T_sensor_target: np.ndarray,
+             covariance=None) -> Validation:
     """``calibration``: :func:`rbot_calibration.io.load_result`'s dict (it must carry ``noise_covariance`` and
-    ``samples_used``); T_base_flange, T_sensor_target: (N, 4, 4) the new stations."""
+    ``samples_used``); T_base_flange, T_sensor_target: (N, 4, 4) the new stations; ``covariance``: (N, 6, 6)
+    their readings' reported covariances (as :func:`rbot_calibration.calibrate` takes them), used when the
+    calibration was weighted by reported ones."""
     from scipy.stats import f
 
     setup = calibration["setup"]
@@ -88,15 +95,18 @@ def validate(calibration: dict, T_base_flange: np.ndarray, T_sensor_target: np.n
     if len(A) != len(B) or len(A) == 0:
         raise CalibrationError(f"expected the same number (1 or more) of robot poses and readings, got {len(A)} "
                                f"and {len(B)}")
+    m = int(calibration["samples_used"])
+    noise, dof = calibration["noise_covariance"], max(m - 2, 1)
+    if covariance is not None and calibration.get("weighting") == "reported":
+        noise, dof = calibration.get("noise_scale", 1.0) * _reading_noise(B, covariance), max(6 * m - 12, 1)
     if setup == "eye_in_hand":
         B = se3.inverse(B)
     X, Y, frame = calibration[names[0]], calibration[names[1]], FRAME[setup]
     r = refine.residuals(A, B, X, Y, frame)
     J = refine._jacobian(A, B, X, Y, np.eye(6), frame).reshape(len(A), 6, 12)
-    P = J @ calibration["covariance"] @ J.transpose(0, 2, 1) + calibration["noise_covariance"]
+    P = J @ calibration["covariance"] @ J.transpose(0, 2, 1) + noise
     d2 = np.einsum("ni,nij,nj->n", r, np.linalg.inv(P), r)
-    bound = _bound(len(A), int(calibration["samples_used"]))
-    m = int(calibration["samples_used"])
+    bound = float(6.0 * f.ppf(1.0 - FALSE_REJECTION / len(A), 6, dof))
     total_bound = float(6 * len(A) * f.ppf(TOTAL_LEVEL, 6 * len(A), 6 * max(m - 2, 1)))
     out = tuple(int(k) for k in np.flatnonzero(d2 > bound))
     diag = np.diagonal(P, axis1=1, axis2=2)

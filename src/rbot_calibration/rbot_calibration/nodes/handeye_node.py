@@ -286,12 +286,13 @@ class HandEyeNode(Node):
         calibration, first = self._held
         with self._lock:
             A, B = self.sampler.arrays()
+            C = self.sampler.covariances()
             stamp = self.sampler.samples[-1].stamp_ns if self.sampler.samples else 0
         if len(A) <= first:
             resp.success, resp.message = False, f"no station taken since the calibration's {first} samples"
             return resp
         try:
-            v = validate(calibration, A[first:], B[first:])
+            v = validate(calibration, A[first:], B[first:], covariance=None if C is None else C[first:])
         except (CalibrationError, ValueError) as exc:
             resp.success, resp.message = False, f"cannot validate: {exc}"
             return resp
