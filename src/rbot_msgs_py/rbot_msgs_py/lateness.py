@@ -156,7 +156,10 @@ class LatenessWindow:
 
 
 def _take(events: deque[tuple[int, float]], now_ns: int) -> list[float]:
-    """Pop the ``(t_ns, value)`` events up to ``now_ns`` (appended in time order) and return their values."""
+    """Pop the ``(t_ns, value)`` events up to ``now_ns`` (appended in time order) and return their values.
+
+    Two threads may append a few microseconds out of order; an earlier event behind a later one then waits for the
+    next window: it is never lost nor counted twice."""
     out = []
     while events and events[0][0] <= now_ns:
         out.append(events.popleft()[1])
