@@ -60,7 +60,12 @@ def localizer(sim, model_pcd, tmp_path_factory):  # noqa: F811 - the fixtures im
 def test_map_to_camera_on_tf_with_covariance_and_recovery(localizer, sim, probe):  # noqa: F811
     got = _track()
     tf = _tf_poses(got["/tf"])
-    assert len(tf) >= len(sim["frames"]) - 1, (len(tf), got.player_output, localizer.describe())
+    # Every frame is on /tf or counted as superseded (the newest scan wins when the node is busy: on a loaded
+    # machine a few are); most are on /tf.
+    superseded = max([int(diag_values(st).get("skipped_superseded", 0)) for st in diag_status(got["/diagnostics"],
+                                                                                              NODE)] or [0])
+    assert len(tf) + superseded >= len(sim["frames"]) - 1 and len(tf) >= 2 * len(sim["frames"]) // 3, (
+        len(tf), superseded, got.player_output, localizer.describe())
     for s, T in tf.items():
         deg, mm = angle_mm(T @ np.linalg.inv(sim["frames"][s]))
         assert deg < 0.2 and mm < 2.0, (s, deg, mm)
@@ -96,5 +101,10 @@ def test_map_to_camera_on_tf_with_covariance_and_recovery(localizer, sim, probe)
     init.pose.pose = matrix_to_pose(sim["first"])
     given = probe.publisher(PoseWithCovarianceStamped, f"/{NODE}/initialpose", 10)
     probe.wait_matched(given)
+    elsewhere = PoseWithCovarianceStamped()
+    elsewhere.header.frame_id, elsewhere.pose.pose = "odom", init.pose.pose
+    probe.publish_until(given, elsewhere, lambda: "its frame_id 'odom' is not the map frame 'map'"
+                        in localizer.output(), 20, "the localizer refusing a pose in another frame")
+    assert "~/initialpose: the next scan starts" not in localizer.output(), localizer.describe()
     probe.publish_until(given, init, lambda: "~/initialpose: the next scan starts" in localizer.output(), 20,
                         "the localizer's log line for ~/initialpose")

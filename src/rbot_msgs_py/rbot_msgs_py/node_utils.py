@@ -325,6 +325,8 @@ def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | N
     if answer_help(factory, args):
         return 0
     _release_large_buffers_promptly()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _on_first_interrupt)  # rclpy.init's handler calls it after its shutdown
     rclpy.init(args=args)
     nodes: list[Node] = []
     executor = None
@@ -356,6 +358,14 @@ def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | N
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _on_first_interrupt(signum: int, frame: Any) -> None:
+    """The first SIGINT: rclpy's own handler has shut the context down, which ends the executor's spin; from here
+    on SIGINT is ignored. No KeyboardInterrupt: raised wherever the main thread happens to be, it can land in a
+    ``__del__`` (rclpy's ``Future.__del__``: "Exception ignored ... KeyboardInterrupt" on a loaded machine), and
+    the second SIGINT (launch's own) can land before the ``finally`` below ignores it."""
+    ignore_further_interrupts()
 
 
 def ignore_further_interrupts() -> None:

@@ -111,7 +111,8 @@ class IcpNode(Node):
         self._pub_aligned = self.create_publisher(PointCloud2, "~/aligned", 2)
         self._pub_pose = self.create_publisher(PoseWithCovarianceStamped, "~/pose", 10)
         self._tf = RegistrationTf(self, p, "scan")
-        self._recovery = Recovery(self, p, self._tf)  # when tracking is lost (rbot_registration.nodes.tracking)
+        self._recovery = Recovery(  # when tracking is lost (rbot_registration.nodes.tracking)
+            self, p, self._tf, map_frame=lambda: self._params.value("model_frame_id") or self._model_frame)
         self._diag = Diagnostics(self, "icp")
         self._late = Lateness(self, p, default_ms=33.0, bounds="from a scan's receipt to its outputs published "
                               "(latency_ms; 33 ms is one frame at 30 Hz).")

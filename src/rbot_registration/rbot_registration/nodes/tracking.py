@@ -9,7 +9,8 @@ pose until one is good again:
 - ``recovery: initial_guess``: the ``initial_guess`` parameter, a known place to start again (the dock);
 - a pose on ``~/initialpose`` (geometry_msgs/PoseWithCovarianceStamped, the name AMCL and RViz's "2D Pose
   Estimate" use) re-initialises at once, lost or not: the pose of the moving frame (``base_frame``, else the scan's)
-  in the map.
+  in the map. Its ``header.frame_id`` must be the map's (the model frame) or empty; a pose in another frame
+  (``odom``, a camera's) is refused with a log line naming both, since no transform between them is assumed.
 
 Each change is said on /diagnostics (``tracking_state``: tracking, lost, initialising; ``recovery_source``;
 ``lost_scans``; ``recoveries``) and in one log line. The node calls :meth:`Recovery.update` once per scan and
@@ -18,6 +19,7 @@ Each change is said on /diagnostics (``tracking_state``: tracking, lost, initial
 from __future__ import annotations
 
 import threading
+from typing import Callable
 
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -35,13 +37,13 @@ RECOVERIES = ("last_good", "initial_guess")
 class Recovery:
     """Declares ``recovery`` and ``lost_after`` on ``params``, listens on ``~/initialpose``, and keeps the state."""
 
-    def __init__(self, node, params: Parameters, tf: RegistrationTf) -> None:
+    def __init__(self, node, params: Parameters, tf: RegistrationTf, map_frame: Callable[[], str]) -> None:
         params.declare("recovery", "last_good", "When tracking is lost (lost_after bad scans in a row), start every "
                        "scan from: last_good (the last good pose) or initial_guess (the initial_guess parameter). "
                        "A pose on ~/initialpose re-initialises at once.", choices=RECOVERIES)
         params.declare("lost_after", 5, "Scans in a row that are not good before tracking counts as lost.",
                        integer_range=(1, 10000))
-        self._node, self._params, self._tf = node, params, tf
+        self._node, self._params, self._tf, self._map_frame = node, params, tf, map_frame
         self._lock = threading.Lock()
         self._bad = 0  # not-good scans in a row
         self._state = "tracking"
@@ -56,6 +58,11 @@ class Recovery:
         return self._state
 
     def _on_initialpose(self, msg: PoseWithCovarianceStamped) -> None:
+        frame = msg.header.frame_id
+        if frame and frame != self._map_frame():
+            self._node.get_logger().error(f"~/initialpose refused: its frame_id '{frame}' is not the map frame "
+                                          f"'{self._map_frame()}' (give the pose in the map, or leave frame_id empty)")
+            return
         try:
             T_model_moving = pose_to_matrix(msg.pose.pose)
             T_scan_moving, _ = self._tf.moving(np.eye(4), self._scan_frame)  # identity without base_frame
