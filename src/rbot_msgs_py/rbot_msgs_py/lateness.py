@@ -185,6 +185,7 @@ class Lateness:
                        check=_positive)
         self._params = params
         self._clock = node.get_clock()  # ROS time: the clock the senders' stamps are on (sim time with /clock)
+        self._sim = self._clock.ros_time_is_active  # looked at once per window: asking costs microseconds
         self._wall = Clock(clock_type=ClockType.SYSTEM_TIME)
         self.window = LatenessWindow(time.monotonic_ns())
         self._diag = Diagnostics(node, "timing")
@@ -198,7 +199,8 @@ class Lateness:
         t = time.monotonic_ns()
         stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
         if stamp_ns > 0:
-            now_ns = self._clock.now().nanoseconds
+            # Without sim time ROS time is the system clock; time.time_ns() reads it 100x cheaper than now().
+            now_ns = self._clock.now().nanoseconds if self._sim else time.time_ns()
             if now_ns > 0:  # zero: sim time whose /clock has not started
                 self.window.add_age(t, (now_ns - stamp_ns) / 1e6)
         return t
@@ -221,6 +223,7 @@ class Lateness:
     def report(self) -> WindowSummary | None:
         """Publish the window's status (the timer calls it); returns what it published, or None."""
         s = self.window.drain(time.monotonic_ns(), self._params.value("late_after_ms"))
+        self._sim = self._clock.ros_time_is_active  # use_sim_time set at runtime counts from the next window
         if s.empty and not self._warned:
             return None
         self._warned = s.level == WARN
