@@ -1,5 +1,6 @@
-# rbot: `make demo` runs the suite live, `make test` runs every test. Both set themselves up on first use:
-# `make setup` installs what the demo needs, `make setup-test` adds the test peers and the linter.
+# rbot: `make demo` runs the suite live, `make test` runs the default tests (`make test-all`: every test). All
+# set themselves up on first use: `make setup` installs what the demo needs, `make setup-test` adds the test peers
+# and the linter.
 SHELL := /bin/bash
 VENV  ?= .venv
 PY    := $(VENV)/bin/python
@@ -8,7 +9,7 @@ ROS_SETUP := $(wildcard /opt/ros/jazzy/setup.bash)
 RUN := $(if $(ROS_SETUP),set +u; source $(ROS_SETUP); set -u;) PATH="$(CURDIR)/$(VENV)/bin:$$PATH"
 PYTEST_ARGS ?=
 
-.PHONY: setup setup-test lint test test-fast demo bench fuzz soak stress build clean
+.PHONY: setup setup-test lint test test-all test-fast demo bench fuzz soak stress build clean
 
 setup:
 	@bash tools/setup.sh runtime
@@ -22,12 +23,30 @@ build: setup
 lint: setup-test
 	@$(VENV)/bin/ruff check .
 
+# The default run (CI's, README's): every test but the long scenario runs marked `full` (several hosts in network
+# namespaces, kill -9 and respawn, 100 late joiners, the live fuzz run, the bag fault drills; docs/testing.md).
+# The unit tests run on every core (pytest-xdist, a file per worker at a time: module fixtures are computed once);
+# the live DDS tests run one after another (timing-sensitive). Both halves run; either failing fails the target.
+TEST_SELECT := not full
+XDIST ?= -n auto --dist loadfile
+define run_tests
+	@$(RUN) a=0; b=0; \
+	$(PY) -m pytest tests -m "not live and ($(TEST_SELECT))" $(XDIST) $(PYTEST_ARGS) || a=$$?; \
+	$(PY) -m pytest tests -m "live and ($(TEST_SELECT))" $(PYTEST_ARGS) || b=$$?; \
+	for rc in $$a $$b; do [ $$rc = 0 ] || [ $$rc = 5 ] || exit $$rc; done
+endef
+
 test: lint
-	@$(RUN) $(PY) -m pytest tests $(PYTEST_ARGS)
+	$(run_tests)
+
+# Every test, the `full` tier included (make stress's live runs take them all too: pytest -m live).
+test-all: TEST_SELECT := full or not full
+test-all: lint
+	$(run_tests)
 
 # The unit tests only (no DDS processes, no peers that take long to import).
 test-fast: setup-test
-	@$(RUN) $(PY) -m pytest tests -m "not live" $(PYTEST_ARGS)
+	@$(RUN) $(PY) -m pytest tests -m "not live" $(XDIST) $(PYTEST_ARGS)
 
 demo: setup
 	@$(RUN) $(PY) tools/demo.py $(DEMO_ARGS)

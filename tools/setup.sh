@@ -96,7 +96,7 @@ test_wheels() {
   # --no-deps: these peers' metadata pins an old numpy; their real dependencies are listed in the file.
   pip_install --no-deps -r requirements-peer-nodeps.txt \
     | grep -v -e 'dependency conflicts' -e 'requires numpy==' -e "resolver does not" || true
-  "$PY" -c "import pytest, hypothesis, mcap, open3d, pinocchio, modern_robotics" \
+  "$PY" -c "import pytest, xdist, hypothesis, mcap, open3d, pinocchio, modern_robotics" \
     && [ -x "$VENV/bin/ruff" ] || { log "ERROR: the test requirements did not install"; exit 1; }
   echo "$want" >"$stamp"
 }

@@ -24,6 +24,7 @@ from rbot_bag.storage import open_bag
 from rbot_testing.playback import bag_cli, play_and_collect
 from rbot_testing.processes import NodeProcess, running
 
+pytestmark = pytest.mark.full  # fault drills: the `full` tier (make test-all; docs/testing.md)
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags"
 PUBLISHER = pathlib.Path(__file__).with_name("numbered_publisher.py")
 N_CORRUPTIONS = 240

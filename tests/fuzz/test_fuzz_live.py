@@ -18,7 +18,7 @@ import pytest
 
 from rbot_testing.processes import NodeProcess
 
-pytestmark = [pytest.mark.live, pytest.mark.slow]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.full]
 
 HARNESS = pathlib.Path(__file__).with_name("harness.py")
 

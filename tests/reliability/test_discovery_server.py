@@ -26,7 +26,7 @@ import pytest
 
 from rbot_msgs_py.dds_defaults import shipped_profile
 
-pytestmark = [pytest.mark.live, pytest.mark.slow,
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.full,
               pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
                                  reason="needs root and iproute2 (creates network namespaces)")]
 

@@ -25,7 +25,7 @@ from rbot_msgs_py.dds_defaults import shipped_dds_env
 from rbot_msgs_py.node_utils import LATCHED_QOS, TF_STATIC_QOS
 from rbot_msgs_py.pointcloud2 import create_cloud_xyz
 
-pytestmark = [pytest.mark.live, pytest.mark.slow]
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.full]
 
 JOINERS, PROCESSES, TIMEOUT_S = 100, 4, 30.0
 WHOLE_RUN_S = 240.0  # 14 s quiet and at load 8 (25 joiners a process, 6 at once); bounded below pytest's 300 s

@@ -38,7 +38,8 @@ from rbot_msgs_py.geometry import numpy_to_pose_array
 from rbot_msgs_py.node_utils import LATCHED_QOS
 from rbot_msgs_py.pointcloud2 import create_cloud_xyz
 
-pytestmark = [pytest.mark.live, pytest.mark.skipif(missing_tools() is not None, reason=missing_tools() or "")]
+pytestmark = [pytest.mark.live, pytest.mark.full,
+              pytest.mark.skipif(missing_tools() is not None, reason=missing_tools() or "")]
 
 ANSWER_WITHIN_S = 2.0  # beyond the bare process's time to take the latched sample and answer (the floor)
 #: The bound a user gets on a machine loaded beyond 2x its cores (make stress loads 4x): a respawned node, with its

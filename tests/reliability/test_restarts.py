@@ -25,7 +25,7 @@ from strategies import _xyz_cloud
 
 from rbot_testing.processes import NodeProcess
 
-pytestmark = pytest.mark.live
+pytestmark = [pytest.mark.live, pytest.mark.full]
 
 ANSWER_WITHIN_S = 2.0  # beyond the floor: what discovery and the latched hand-over alone cost (latched_floor.py)
 LATCHED = {"fk_node": ("/robot_description", "std_msgs.msg/String"),

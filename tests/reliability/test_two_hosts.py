@@ -28,7 +28,7 @@ from scipy.spatial.transform import Rotation
 from rbot_testing.playback import bag_cli
 from rbot_testing.processes import NodeProcess
 
-pytestmark = [pytest.mark.live, pytest.mark.slow,
+pytestmark = [pytest.mark.live, pytest.mark.slow, pytest.mark.full,
               pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
                                  reason="needs root and iproute2 (creates network namespaces)")]
 
