@@ -7,8 +7,10 @@
    non-finite points, estimate the target's normals (k = 30), point-to-plane ICP from the identity, print
    the transform as JSON. Both stop by their own default rules (ours: ``tolerance`` 1e-12 m² or an update
    below 1e-6; Open3D: relative fitness / RMSE 1e-6, at most 50 iterations, as ours); the row says whether
-   the two answers agree within 0.01 deg and 0.1 mm. Target: ours <= 1.0x Open3D. Beside the wall times, each
-   process's CPU time (user + system, all threads), which a shared machine's load disturbs less. ``--stages``
+   the two answers agree within 0.01 deg and 0.1 mm. Target: ours <= 1.0x Open3D in every run, so the ratio of
+   each of our runs to the peer's run right after it is printed too, not only the best of each. Beside the wall
+   times, each process's CPU time (user + system, all threads), which a shared machine's load disturbs less.
+   ``--stages``
    runs both jobs again with a clock read between stages (imports, numba's start, reads, normals, ICP, output).
 2. ``rbot-register paired`` on 7 fiducials (CSV files written once, untimed). Target: <= 0.5 s.
 3. ``--help`` of every console script the packages declare (read from each ``src/*/setup.py``), as the venv's
@@ -205,6 +207,15 @@ def bench_icp(repeats: int, data_dir: pathlib.Path) -> None:
     if cpu_a == cpu_a:  # CPU time (all threads) is less sensitive to a shared machine's load than wall time
         print(f"{'  CPU time (user + system, best)':<44} {cpu_a:7.3f} s {'':10} | {'Open3D script':<22} "
               f"{cpu_b:7.3f} s {'':10}  ratio {cpu_a / cpu_b:5.2f}x", flush=True)
+    # each run beside the peer's run right after it (the same load): the target holds in every one, not only
+    # in the best of them
+    pairs = [a.wall / b.wall for a, b in zip(a_runs, b_runs)]
+    print(f"{'  wall ratio of each run (ours / peer after)':<44} {' '.join(f'{r:.2f}' for r in pairs)}  "
+          f"(worst {max(pairs):.2f}x: {'met' if max(pairs) <= 1.0 else 'NOT met'} in every run)", flush=True)
+    if cpu_a == cpu_a:
+        cpu_pairs = [a.cpu / b.cpu for a, b in zip(a_runs, b_runs)]
+        print(f"{'  CPU ratio of each run':<44} {' '.join(f'{r:.2f}' for r in cpu_pairs)}  (worst "
+              f"{max(cpu_pairs):.2f}x)", flush=True)
 
 
 def bench_stages(repeats: int, data_dir: pathlib.Path) -> None:

@@ -1,6 +1,7 @@
 """Registration speed against Open3D and small_gicp, run in the same process, at equal accuracy.
 
     .venv/bin/python benchmarks/bench_registration.py [--repeats 3] [--threads N] [--skip-full] [--skip-memory]
+    .venv/bin/python benchmarks/bench_registration.py --only-memory
 
 1. ICP on the Kinect pair kinect_seq_0 -> kinect_seq_1 (~271k finite points each; NaN rows dropped first),
    ours against Open3D's ``registration_icp`` and small_gicp's ``align`` (``ICP`` / ``PLANE_ICP``),
@@ -361,11 +362,17 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=THREADS, help="threads for every library (default: all cores)")
     p.add_argument("--skip-full", action="store_true", help="skip the full-resolution ICP runs")
     p.add_argument("--skip-memory", action="store_true", help="skip the peak-memory processes")
+    p.add_argument("--only-memory", action="store_true", help="run the peak-memory processes only (the figures do "
+                   "not depend on the machine's load)")
     p.add_argument("--accuracy-frames", type=int, default=40, help="rendered viewpoints of the accuracy section")
     p.add_argument("--child", choices=("ours", "Open3D", "small_gicp"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child:
         return _child(args.child)
+    if args.only_memory:
+        print(f"load average at start: {os.getloadavg()}; cores: {os.cpu_count()}; threads: {THREADS}")
+        bench_memory([])
+        return 0
     import open3d as o3d  # imported before numba loads, so its OpenMP runtime starts with its own defaults
     import small_gicp  # noqa: F401
 

@@ -117,13 +117,14 @@ def report(curves: list[Curve]) -> None:
         for a in ours:
             for b in peers:
                 ratio = [(yb / ya) if a.higher_is_better else (ya / yb) for ya, yb in zip(a.y, b.y)]
-                faster = [f"{x:g}" for x, r in zip(a.x, ratio) if r < 1.0]
-                if not faster:
-                    where = f"{b.name} faster at every size"
-                elif len(faster) == len(a.x):
-                    where = "rbot faster at every size"
+                better = [f"{x:g}" for x, r in zip(a.x, ratio) if r < 1.0]
+                word = "faster" if a.unit in ("s", "us", "µs", "ms") else "better"  # memory and throughput: better
+                if not better:
+                    where = f"{b.name} {word} at every size"
+                elif len(better) == len(a.x):
+                    where = f"rbot {word} at every size"
                 else:
-                    where = f"rbot faster at {', '.join(faster)} only"
+                    where = f"rbot {word} at {', '.join(better)} only"
                 ratios = ", ".join(f"{x:g}: {r:.2f}" for x, r in zip(a.x, ratio))
                 kind = "cost ratio (< 1: rbot better)"
                 print(f"  {group}: {a.name} / {b.name} {kind} = {ratios}  ({where}; {_crossing(a, b)})")

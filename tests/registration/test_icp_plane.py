@@ -119,7 +119,7 @@ def test_the_tracked_neighbours_are_a_fresh_scipy_search_at_every_iteration():
         scale = 0.01 if step % 8 == 0 else 2e-4 * 0.7 ** step  # occasional jumps, mostly shrinking steps
         T = _transform(rng.normal(scale=scale, size=3), rng.normal(scale=scale, size=3)) @ T
         P = source @ T[:3, :3].T + T[:3, 3]
-        matcher.match(P, T, final=step == 19)
+        matcher.match(T, final=step == 19)
         tracked += matcher._tracking
         ref_d, ref_i = reference.query(P, distance_upper_bound=gate)
         found = ref_i < len(target)

@@ -228,16 +228,18 @@ def query_k(tp, perm, dim, val, start, end, depth, q, k, max_d2, out_d2, out_j, 
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def query_rows(tp, perm, dim, val, start, end, depth, q, rows, k, max_d2, out_j, out_lower, out_d2):
-    """In place, for the rows ``rows`` of ``q`` (M, 3) (every row when ``rows`` is empty), the nearest neighbour
-    strictly within ``sqrt(max_d2)`` into ``out_j`` (M,) (the caller's index, N for none) and ``out_d2`` (M,) (its
-    squared distance, ``inf`` for none); with ``k = 2`` also ``out_lower`` (M,): the distance to the second
-    nearest, or ``sqrt(max_d2)`` when there is none (a lower bound on the distance to every other point: the
-    certificate of :class:`rbot_registration.icp_plane.PlaneMatcher`). Other rows are left as they are. The
-    buffers are the caller's, reused from one ICP iteration to the next: no per-call arrays."""
+def query_rows(tp, perm, dim, val, start, end, depth, src, T, rows, k, max_d2, out_j, out_lower, out_d2):
+    """In place, for the rows ``rows`` of the moved points ``T src`` (``src`` (M, 3), ``T`` (4, 4); every row when
+    ``rows`` is empty; the points are moved here, never stored), the nearest neighbour strictly within
+    ``sqrt(max_d2)`` into ``out_j`` (M,) (the caller's index, N for none) and ``out_d2`` (M,) (its squared
+    distance, ``inf`` for none); with ``k = 2`` also ``out_lower`` (M,): the distance to the second nearest, or
+    ``sqrt(max_d2)`` when there is none, rounded down to ``out_lower``'s precision (float32 allowed: it stays a
+    lower bound on the distance to every other point, the certificate of
+    :class:`rbot_registration.icp_plane.PlaneMatcher`). Other rows are left as they are. The buffers are the
+    caller's, reused from one ICP iteration to the next: no per-call arrays."""
     n = tp.shape[0]
     every = rows.size == 0
-    m = q.shape[0] if every else rows.size
+    m = src.shape[0] if every else rows.size
     bound = np.sqrt(max_d2)
     for c in prange((m + _CHUNK - 1) // _CHUNK):
         s_node = np.empty(depth + 1, np.int64)
@@ -246,10 +248,14 @@ def query_rows(tp, perm, dim, val, start, end, depth, q, rows, k, max_d2, out_j,
         br = np.empty(k, np.int64)
         for a in range(c * _CHUNK, min(m, (c + 1) * _CHUNK)):
             i = a if every else rows[a]
-            count = _k_nearest(tp, dim, val, start, end, q[i, 0], q[i, 1], q[i, 2], k, max_d2, s_node, s_lb, bd, br)
+            s0, s1, s2 = src[i, 0], src[i, 1], src[i, 2]
+            q0 = T[0, 0] * s0 + T[0, 1] * s1 + T[0, 2] * s2 + T[0, 3]
+            q1 = T[1, 0] * s0 + T[1, 1] * s1 + T[1, 2] * s2 + T[1, 3]
+            q2 = T[2, 0] * s0 + T[2, 1] * s1 + T[2, 2] * s2 + T[2, 3]
+            count = _k_nearest(tp, dim, val, start, end, q0, q1, q2, k, max_d2, s_node, s_lb, bd, br)
             if count >= 1:
                 out_j[i], out_d2[i] = perm[br[0]], bd[0]
             else:
                 out_j[i], out_d2[i] = n, np.inf
-            if k == 2:
-                out_lower[i] = np.sqrt(bd[1]) if count == 2 else bound
+            if k == 2:  # 2.5e-7 below: float32's rounding (2^-24 relative) cannot lift it above the bound
+                out_lower[i] = (np.sqrt(bd[1]) if count == 2 else bound) * (1.0 - 2.5e-7)

@@ -1,7 +1,8 @@
 """The compiled loops of :mod:`rbot_registration.icp_plane`: kd-tree point-to-plane ICP without per-match arrays.
 
 Each loop reads the matches straight from the matcher's per-source-point buffers (``j``: nearest target index,
-``n`` for none; ``d2``: its squared distance) and the target's points and normals, and keeps a match when
+``n`` for none; ``d2``: its squared distance), moves each source point by ``T`` where it reads it (no (N, 3) moved
+copy is stored), reads the target's points and normals, and keeps a match when
 ``j < n``, ``d2 <= gate2`` and its normal is usable (finite, non-zero): the rule of
 :func:`rbot_registration.matching.match` for point-to-plane without a kernel, trimming or noise model. Nothing
 of size n (matches) is allocated: the sums of the normal equations and of the quality figures are made in the
@@ -21,24 +22,24 @@ from ._kernels import compiled
 __all__ = ["certify_moved", "plane_system", "plane_quality_sums", "plane_cell_scores"]
 
 
-def certify_moved_loop(src, D, P, j, lower, d2, points, n, max_distance, redo):
+def certify_moved_loop(src, T, D, j, lower, d2, points, n, max_distance, redo):
     """The certificate of :class:`rbot_registration.kdtree.TrackedNearest` when the points move rigidly: each
-    source point ``src[i]`` moved from ``T_prev src[i]`` to ``P[i] = T src[i]``, so its motion is
-    ``|D src[i] + D[:, 3]|`` with ``D = (T - T_prev)[:3]`` (3, 4), and no copy of the previous positions is kept.
-    Lowers ``lower`` by the motion (and by a rounding margin), writes ``d2[i]`` (the squared distance to the kept
-    neighbour ``j[i]``, ``inf`` for a miss) and the rows whose certificate fails into ``redo``; returns their
-    count."""
+    source point ``src[i]`` moved from ``T_prev src[i]`` to ``T src[i]``, so its motion is ``|D src[i] + D[:, 3]|``
+    with ``D = (T - T_prev)[:3]`` (3, 4), and neither position is stored. Lowers ``lower`` by the motion (and by a
+    rounding margin; stored rounded down, so a float32 ``lower`` stays a lower bound), writes ``d2[i]`` (the squared
+    distance to the kept neighbour ``j[i]``, ``inf`` for a miss) and the rows whose certificate fails into
+    ``redo``; returns their count."""
     k = 0
-    for i in range(P.shape[0]):
+    for i in range(src.shape[0]):
         s0, s1, s2 = src[i, 0], src[i, 1], src[i, 2]
         m0 = D[0, 0] * s0 + D[0, 1] * s1 + D[0, 2] * s2 + D[0, 3]
         m1 = D[1, 0] * s0 + D[1, 1] * s1 + D[1, 2] * s2 + D[1, 3]
         m2 = D[2, 0] * s0 + D[2, 1] * s1 + D[2, 2] * s2 + D[2, 3]
-        p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
+        p0, p1, p2 = _moved(src, T, i)
         # the motion is computed, not read off the two positions: allow for rounding at the points' magnitude
         slack = 1e-12 + 1e-14 * (abs(p0) + abs(p1) + abs(p2) + abs(s0) + abs(s1) + abs(s2))
         lo = lower[i] - math.sqrt(m0 * m0 + m1 * m1 + m2 * m2) - slack
-        lower[i] = lo
+        lower[i] = lo - abs(lo) * 2.5e-7  # float32's rounding (2^-24 relative) cannot lift it above lo
         ji = j[i]
         if ji < n:
             e0, e1, e2 = p0 - points[ji, 0], p1 - points[ji, 1], p2 - points[ji, 2]
@@ -54,25 +55,33 @@ def certify_moved_loop(src, D, P, j, lower, d2, points, n, max_distance, redo):
     return k
 
 
+def _moved(src, T, i):
+    """``T src[i]``: the moved source point, made where it is read (the same sums as ``transform_points``)."""
+    s0, s1, s2 = src[i, 0], src[i, 1], src[i, 2]
+    return (T[0, 0] * s0 + T[0, 1] * s1 + T[0, 2] * s2 + T[0, 3], T[1, 0] * s0 + T[1, 1] * s1 + T[1, 2] * s2 + T[1, 3],
+            T[2, 0] * s0 + T[2, 1] * s1 + T[2, 2] * s2 + T[2, 3])
+
+
 def _usable(normals, jj):
     """A target normal point-to-plane can use: finite and not zero."""
     a, b, c = normals[jj, 0], normals[jj, 1], normals[jj, 2]
     return math.isfinite(a) and math.isfinite(b) and math.isfinite(c) and abs(a) + abs(b) + abs(c) > 0.0
 
 
-def plane_system_loop(P, j, d2, n, gate2, normals, points):
+def plane_system_loop(src, T, j, d2, n, gate2, normals, points):
     """The point-to-plane normal equations of the matches (the array path's
     :func:`rbot_registration._kernels.plane_normal_equations_loop` over :func:`~._kernels.plane_rows_loop`'s rows):
     the centroid ``c`` of the matched points, ``H = Σ J Jᵀ`` and ``g = Σ J r`` with ``J = [(p - c) × n; n]`` and
     ``r = n · (p - q)``; and ``stats = [matches, Σ r², Σ d2]``."""
     count = 0
     c0 = c1 = c2 = 0.0
-    for i in range(P.shape[0]):
+    for i in range(src.shape[0]):
         jj = j[i]
         if jj < n and d2[i] <= gate2 and _usable(normals, jj):
-            c0 += P[i, 0]
-            c1 += P[i, 1]
-            c2 += P[i, 2]
+            p0, p1, p2 = _moved(src, T, i)
+            c0 += p0
+            c1 += p1
+            c2 += p2
             count += 1
     H = np.zeros((6, 6))
     g = np.zeros(6)
@@ -83,12 +92,12 @@ def plane_system_loop(P, j, d2, n, gate2, normals, points):
     c0, c1, c2 = c0 / count, c1 / count, c2 / count
     J = np.empty(6)
     r2 = dd2 = 0.0
-    for i in range(P.shape[0]):
+    for i in range(src.shape[0]):
         jj = j[i]
         if not (jj < n and d2[i] <= gate2 and _usable(normals, jj)):
             continue
         n0, n1, n2 = normals[jj, 0], normals[jj, 1], normals[jj, 2]
-        p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
+        p0, p1, p2 = _moved(src, T, i)
         ri = (p0 - points[jj, 0]) * n0 + (p1 - points[jj, 1]) * n1 + (p2 - points[jj, 2]) * n2
         x0, x1, x2 = p0 - c0, p1 - c1, p2 - c2
         J[0], J[1], J[2] = x1 * n2 - x2 * n1, x2 * n0 - x0 * n2, x0 * n1 - x1 * n0
@@ -107,7 +116,7 @@ def plane_system_loop(P, j, d2, n, gate2, normals, points):
     return c, H, g, stats
 
 
-def plane_quality_sums_loop(P, j, d2, n, gate2, normals, points):
+def plane_quality_sums_loop(src, T, j, d2, n, gate2, normals, points):
     """The sums :func:`rbot_registration.quality.quality` makes of point-to-plane matches, without their arrays:
     ``H = Σ J Jᵀ`` and ``B = Σ (J r)(J r)ᵀ`` with ``J = [p × n; n]`` about the target origin, and ``sums`` =
     ``[matches, Σ r², Σ d2, Σ |p - ref|², Σ p (3), ref (3)]``, ``ref`` the first matched point."""
@@ -117,12 +126,12 @@ def plane_quality_sums_loop(P, j, d2, n, gate2, normals, points):
     J = np.empty(6)
     first = True
     f0 = f1 = f2 = 0.0
-    for i in range(P.shape[0]):
+    for i in range(src.shape[0]):
         jj = j[i]
         if not (jj < n and d2[i] <= gate2 and _usable(normals, jj)):
             continue
         n0, n1, n2 = normals[jj, 0], normals[jj, 1], normals[jj, 2]
-        p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
+        p0, p1, p2 = _moved(src, T, i)
         if first:
             f0, f1, f2, first = p0, p1, p2, False
         ri = (p0 - points[jj, 0]) * n0 + (p1 - points[jj, 1]) * n1 + (p2 - points[jj, 2]) * n2
@@ -157,7 +166,7 @@ def _cell_slot(keys, used, cap, k0, k1, k2):
     return h
 
 
-def plane_cell_scores_loop(P, j, d2, n, gate2, normals, points, cell):
+def plane_cell_scores_loop(src, T, j, d2, n, gate2, normals, points, cell):
     """The scores ``J r`` (``J = [p × n; n]``) of the matches summed per cubic cell ``floor(p / cell)``, in order of
     the cells' first appearance: :func:`rbot_registration._kernels.cell_scores_loop` of the array path, with each
     match's ``J r`` made in the loop. Returns ``(cells, 6)``."""
@@ -167,11 +176,11 @@ def plane_cell_scores_loop(P, j, d2, n, gate2, normals, points, cell):
     ids = np.empty(cap, dtype=np.int64)
     out = np.zeros((cap // 2, 6))
     m = 0
-    for i in range(P.shape[0]):
+    for i in range(src.shape[0]):
         jj = j[i]
         if not (jj < n and d2[i] <= gate2 and _usable(normals, jj)):
             continue
-        p0, p1, p2 = P[i, 0], P[i, 1], P[i, 2]
+        p0, p1, p2 = _moved(src, T, i)
         k0, k1, k2 = np.int64(math.floor(p0 / cell)), np.int64(math.floor(p1 / cell)), np.int64(math.floor(p2 / cell))
         h = _cell_slot(keys, used, cap, k0, k1, k2)
         if not used[h]:
@@ -207,7 +216,8 @@ def plane_cell_scores_loop(P, j, d2, n, gate2, normals, points, cell):
     return out[:m]
 
 
-_usable = compiled(_usable) or _usable  # called from the loops below: compiled first
+_moved = compiled(_moved) or _moved  # called from the loops below: compiled first
+_usable = compiled(_usable) or _usable
 _cell_slot = compiled(_cell_slot) or _cell_slot
 certify_moved = compiled(certify_moved_loop)
 plane_system = compiled(plane_system_loop)

@@ -240,7 +240,7 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
     gicp = GicpMatcher(src, tgt, settings) if settings.method == "gicp" else None
     # plain point-to-plane on a cloud: matches in buffers made once (icp_plane; the same answer, less memory)
     plane = icp_plane.PlaneMatcher(src, tgt, settings) if icp_plane.applies(settings, tgt) else None
-    P, move = _mover(src)
+    P, move = _mover(src) if plane is None else (None, lambda T: None)  # the lean path stores no moved copy
     move(T)
     src_centred = None if p2plane or gicp else (mean_rows(src), src - mean_rows(src))
     tracked = tgt.kind == "points" and plane is None
@@ -250,7 +250,7 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
         if gicp is not None:
             return gicp.match(P, T, final)
         if plane is not None:
-            return plane.match(P, T, final)
+            return plane.match(T, final)
         return match(P, tgt, settings, nearest, final=final, T=T) if both is None else both.match(T, final)
 
     m = match_at(T)
@@ -286,7 +286,7 @@ def _icp(source, target, settings: IcpSettings, init, progress) -> IcpResult:
             break
     if plane is not None:
         return _result(T, stop_reason, history, (src.shape[0],) * 2,
-                       (plane.quality(P, settings), m.count, m.d2_sum / m.count), settings)
+                       (plane.quality(T, settings), m.count, m.d2_sum / m.count), settings)
     if both is not None:  # the matches' points are both ways' (pT), and fitness counts both clouds
         P = np.ascontiguousarray(m.pT.T)
     counts = (src.shape[0], src.shape[0] if both is None else both.size)

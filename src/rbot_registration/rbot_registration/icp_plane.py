@@ -4,11 +4,12 @@ Plain point-to-plane against a point cloud (no robust kernel, trimming, noise mo
 of each match only its target index and squared distance; :mod:`.matching`'s general path also builds (9, n) work
 rows, the (3, n) matched points and the residuals at every iteration, ~130 bytes per source point on top of the
 neighbour tracker's (and that, at a million points, was most of our process's peak). Here the matcher keeps four
-arrays of the source's length, made once and rewritten each iteration: ``j`` (nearest target point), ``d2`` (its
-squared distance), ``lower`` (the certificate's bound) and ``redo`` (rows to search again); the compiled loops of
-:mod:`._plane_kernels` read the matches from them and make the normal equations and the quality figures'
-sums directly. No copy of the previous positions is kept either: the source moves rigidly, so each point's
-motion is ``|(T - T_prev) s|``.
+arrays of the source's length, made once and rewritten each iteration, 20 bytes a point: ``j`` (int32, nearest
+target point), ``d2`` (its squared distance), ``lower`` (float32, the certificate's bound, rounded down) and
+``redo`` (int32, rows to search again); the compiled loops of :mod:`._plane_kernels` read the matches from them and
+make the normal equations and the quality figures' sums directly. No moved copy of the source is stored, nor the
+previous positions: each loop moves a point where it reads it, and as the source moves rigidly each point's motion
+is ``|(T - T_prev) s|``.
 
 The nearest neighbours are exactly :class:`~rbot_registration.kdtree.TrackedNearest`'s (the same certificate and
 the same rule for switching it on and off), and the matches, steps and figures are those of the general path
@@ -34,7 +35,8 @@ __all__ = ["PlaneMatches", "PlaneMatcher", "applies"]
 
 if _kernels.numba is not None:  # pragma: no cover - which branch runs depends on the environment
     from . import _kdtree_numba
-_ALL = np.empty(0, dtype=np.int64)  # "every row" for the compiled searches
+_ALL = np.empty(0, dtype=np.int32)  # "every row" for the compiled searches
+_INT32_MAX = 2**31 - 1  # target indices (and the miss marker n) are int32
 
 
 def applies(settings: IcpSettings, tgt: Target) -> bool:
@@ -42,7 +44,7 @@ def applies(settings: IcpSettings, tgt: Target) -> bool:
     return (settings.method == "point_to_plane" and tgt.kind == "points" and tgt.normals is not None
             and settings.kernel == "none" and settings.trim_fraction >= 1.0 and settings.noise_model == "none"
             and not settings.bidirectional and _plane_kernels.plane_system is not None
-            and tgt.tree is not None and tgt.tree.leaf_order is not None)
+            and tgt.tree is not None and tgt.tree.leaf_order is not None and tgt.tree.n < _INT32_MAX)
 
 
 class PlaneMatches(NamedTuple):
@@ -72,24 +74,24 @@ class PlaneMatcher:
         self._bound = self.gate * 1.25 if math.isfinite(self.gate) else np.inf
         self._sample, self._min_pass = sample, min_pass
         size = src.shape[0]
-        self.j, self.d2 = np.empty(size, dtype=np.int64), np.empty(size)
-        self.lower, self.redo = np.empty(size), np.empty(size, dtype=np.int64)
+        self.j, self.d2 = np.empty(size, dtype=np.int32), np.empty(size)
+        self.lower, self.redo = np.empty(size, dtype=np.float32), np.empty(size, dtype=np.int32)
         self._tree = tgt.tree._compiled
         self._T_prev: np.ndarray | None = None
         self._tracking = False
 
     # ------------------------------------------------------------------------------------------ neighbours
-    def _search(self, P: np.ndarray, rows: np.ndarray, k: int) -> None:
+    def _search(self, T: np.ndarray, rows: np.ndarray, k: int) -> None:
         bound = self._bound if k == 2 else self.gate
         max_d2 = bound * bound if math.isfinite(bound) else np.inf
-        _kdtree_numba.query_rows(*self._tree, P, rows, k, max_d2, self.j, self.lower, self.d2)
+        _kdtree_numba.query_rows(*self._tree, self.src, T, rows, k, max_d2, self.j, self.lower, self.d2)
 
-    def _worth_tracking(self, P: np.ndarray, T: np.ndarray) -> bool:
+    def _worth_tracking(self, T: np.ndarray) -> bool:
         """TrackedNearest's test: on a sample of runs of rows, would the certificate have passed for most of them
         over the last step (their two neighbours at the previous positions, the certificate at these)?"""
         if self._T_prev is None:
             return False
-        n_pts = P.shape[0]
+        n_pts = self.src.shape[0]
         size = min(self._sample, max(200, n_pts // 50), n_pts)
         run = max(1, min(50, size // 20))
         starts = np.linspace(0, n_pts - run, max(1, size // run)).astype(np.int64)
@@ -100,48 +102,50 @@ class PlaneMatcher:
         n = self.tgt.tree.n
         j = idx[:, 0]
         lower = np.where((idx[:, 1] < n) & (j < n), dist[:, 1], self._bound)
-        now = P[take]
+        now = self.src[take] @ T[:3, :3].T + T[:3, 3]
         lower = lower - np.linalg.norm(now - prev, axis=1)
         hit = j < n
         d2 = np.where(hit, np.sum((now - self.tgt.tree.points[np.where(hit, j, 0)]) ** 2, axis=1), np.inf)
         passed = np.where(hit, (lower > 0) & (d2 < lower * lower), lower > self.gate)
         return float(np.mean(passed)) > self._min_pass + 0.1
 
-    def _nearest(self, P: np.ndarray, T: np.ndarray, final: bool) -> None:
-        """``j`` and ``d2`` of every row of ``P`` = ``T src``: exact nearest neighbours (``TrackedNearest.query``)."""
-        n_pts = P.shape[0]
+    def _nearest(self, T: np.ndarray, final: bool) -> None:
+        """``j`` and ``d2`` of every moved point ``T src``: exact nearest neighbours (``TrackedNearest.query``)."""
+        n_pts = self.src.shape[0]
         if self._tracking and self._T_prev is not None:
             D = np.ascontiguousarray((T - self._T_prev)[:3])
-            k = _plane_kernels.certify_moved(self.src, D, P, self.j, self.lower, self.d2, self.tgt.tree.points,
+            k = _plane_kernels.certify_moved(self.src, T, D, self.j, self.lower, self.d2, self.tgt.tree.points,
                                              self.tgt.tree.n, self.gate, self.redo)
             if k:
-                self._search(P, self.redo[:k], 1 if final else 2)
+                self._search(T, self.redo[:k], 1 if final else 2)
             if k > (1.0 - self._min_pass) * n_pts:
                 self._tracking = False  # mostly failing: plain searches until the motion settles
-        elif not final and self._worth_tracking(P, T):
-            self._search(P, _ALL, 2)
+        elif not final and self._worth_tracking(T):
+            self._search(T, _ALL, 2)
             self._tracking = True
         else:
-            self._search(P, _ALL, 1)
+            self._search(T, _ALL, 1)
             self._tracking = False
         self._T_prev = None if final else np.array(T, dtype=np.float64)
 
     # ------------------------------------------------------------------------------------------ ICP steps
-    def match(self, P: np.ndarray, T: np.ndarray, final: bool = False) -> PlaneMatches:
-        """The matches of the moved source ``P`` (N, 3) = ``T src``, as their normal equations.
+    def match(self, T: np.ndarray, final: bool = False) -> PlaneMatches:
+        """The matches of the source moved by ``T`` (4, 4), as their normal equations.
 
         Raises:
             ConvergenceError: fewer than 6 matches (as :func:`rbot_registration.matching.match`)."""
-        self._nearest(P, T, final)
+        T = np.ascontiguousarray(T, dtype=np.float64)
+        self._nearest(T, final)
         t = self.tgt
-        c, H, g, stats = _plane_kernels.plane_system(P, self.j, self.d2, t.tree.n, self._gate2, t.normals, t.points)
+        c, H, g, stats = _plane_kernels.plane_system(self.src, T, self.j, self.d2, t.tree.n, self._gate2, t.normals,
+                                                     t.points)
         count = int(stats[0])
         if count < 6:
             raise ConvergenceError(
-                f"ICP found {count} correspondences (need >= 6) among {P.shape[0]} source points within "
+                f"ICP found {count} correspondences (need >= 6) among {self.src.shape[0]} source points within "
                 f"max_correspondence_distance={self.gate} m: the initial guess is too far off or the distance too "
                 "small")
-        return PlaneMatches(c, H, g, count, float(stats[1]) / count, count / P.shape[0], float(stats[2]))
+        return PlaneMatches(c, H, g, count, float(stats[1]) / count, count / self.src.shape[0], float(stats[2]))
 
     @staticmethod
     def step(m: PlaneMatches) -> np.ndarray:
@@ -153,10 +157,12 @@ class PlaneMatcher:
         U[:3, 3] = m.centroid - R @ m.centroid + xi[3:]
         return U
 
-    def quality(self, P: np.ndarray, settings: IcpSettings) -> _quality.Quality:
-        """The quality figures of the last matches (:func:`rbot_registration.quality.quality`'s, from sums)."""
+    def quality(self, T: np.ndarray, settings: IcpSettings) -> _quality.Quality:
+        """The quality figures of the last matches, made at ``T`` (:func:`rbot_registration.quality.quality`'s,
+        from sums)."""
         t = self.tgt
-        args = (P, self.j, self.d2, t.tree.n, self._gate2, t.normals, t.points)
+        T = np.ascontiguousarray(T, dtype=np.float64)
+        args = (self.src, T, self.j, self.d2, t.tree.n, self._gate2, t.normals, t.points)
         H, B, sums = _plane_kernels.plane_quality_sums(*args)
         scores = None
         if math.isfinite(self.gate):
