@@ -24,7 +24,8 @@ lint: setup-test
 	@$(VENV)/bin/ruff check .
 
 # The default run (CI's, README's): every test but the long scenario runs marked `full` (several hosts in network
-# namespaces, kill -9 and respawn, 100 late joiners, the live fuzz run, the bag fault drills; docs/testing.md).
+# namespaces, kill -9 and respawn, 100 late joiners, the live fuzz run, the bag fault drills, the launch_testing
+# files' replays; docs/testing.md).
 # The unit tests run on every core (pytest-xdist, a file per worker at a time: module fixtures are computed once);
 # the live DDS tests run one after another (timing-sensitive). Both halves run; either failing fails the target.
 TEST_SELECT := not full

@@ -7,7 +7,7 @@ import pathlib
 import pytest
 from _ros_tools import requires_ros_tools, run_launch_test
 
-pytestmark = [pytest.mark.live, requires_ros_tools]
+pytestmark = [pytest.mark.live, pytest.mark.full, requires_ros_tools]  # whole replays: make test-all
 
 HERE = pathlib.Path(__file__).resolve().parent
 
