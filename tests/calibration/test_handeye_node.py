@@ -67,6 +67,8 @@ def test_replayed_calibration_recovers_the_truth(tmp_path, weighting):
     assert station == list(range(len(truth["stations"]))), (station, message, log[-3000:])
     # no good station set aside (the bad ones are 3-4 σ of the noise: test_handeye_cli says why they may stay)
     assert {station[b["index"]] for b in doc["bad_samples"]} <= set(truth["bad_stations"]), doc["bad_samples"]
+    if weighting == "reported":  # 8-10 σ of their readings' own noise (test_reading_covariance)
+        assert sorted(station[b["index"]] for b in doc["bad_samples"]) == truth["bad_stations"], doc["bad_samples"]
     X = np.array(doc["T_flange_marker"]["matrix"])
     Y = np.array(doc["T_base_tracker"]["matrix"])
     e = np.concatenate([se3.log(se3.inverse(X) @ np.array(truth["T_flange_marker"])),

@@ -143,3 +143,27 @@ def test_new_stations_with_their_covariance_hold_as_often_as_promised_and_a_knoc
     assert held >= 19, f"{held} of 20 good cells held"
     assert 0.8 < np.median(d2) / chi2.ppf(0.5, 6) < 1.25, np.median(d2)
     assert knocked == 20, f"{knocked} of 20 knocked cells were caught"
+
+
+def test_the_calibration_bag_with_the_trackers_noise_recovers_the_truth_within_its_bounds():
+    """The recorded scenario (rbot-sim-calibration: joint states through FK, fiducials through the paired core,
+    0.25 mm per axis) read with the tracker's noise: every reading carries its covariance, and the result weighted
+    by them holds the simulator's truth within 3 σ and sets aside the stations it spoiled."""
+    import json
+    import pathlib
+
+    from rbot_calibration.bag_samples import samples_from_bag
+
+    fixtures = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags"
+    truth = json.loads((fixtures / "calibration.truth.json").read_text())
+    A, B, C = samples_from_bag(fixtures / "calibration", "/joint_states", "/tracker/marker_fiducials",
+                               model="ur5e", fiducial_sigma=truth["fle_m"], with_covariance=True)
+    assert C is not None and C.shape == (len(A), 6, 6) and len(A) == len(truth["stations"])
+    res = calibrate(A, B, covariance=C, leave_one_out=False)
+    assert res.weighting == "reported"
+    e = np.concatenate([se3.log(se3.inverse(res.X) @ np.array(truth["T_flange_marker"])),
+                        se3.log(se3.inverse(res.Y) @ np.array(truth["T_base_tracker"]))])
+    assert np.all(np.abs(e) <= 3.0 * res.std), (e / res.std).round(2)
+    # its two spoiled stations (0.5° / 1 mm) are 8-10 σ of their own readings' noise: both set aside, no other
+    # (with weights estimated from the residuals neither is: test_handeye_cli)
+    assert sorted(b.index for b in res.bad_samples) == truth["bad_stations"], res.bad_samples
