@@ -69,51 +69,49 @@ def _usable(normals, jj):
 
 
 def plane_system_loop(src, T, j, d2, n, gate2, normals, points):
-    """The point-to-plane normal equations of the matches (the array path's
-    :func:`rbot_registration._kernels.plane_normal_equations_loop` over :func:`~._kernels.plane_rows_loop`'s rows):
-    the centroid ``c`` of the matched points, ``H = Σ J Jᵀ`` and ``g = Σ J r`` with ``J = [(p - c) × n; n]`` and
-    ``r = n · (p - q)``; and ``stats = [matches, Σ r², Σ d2]``."""
-    count = 0
-    c0 = c1 = c2 = 0.0
-    for i in range(src.shape[0]):
-        jj = j[i]
-        if jj < n and d2[i] <= gate2 and _usable(normals, jj):
-            p0, p1, p2 = _moved(src, T, i)
-            c0 += p0
-            c1 += p1
-            c2 += p2
-            count += 1
+    """The point-to-plane normal equations of the matches in one pass, about the first matched point ``ref``:
+    ``H' = Σ J' J'ᵀ`` and ``g' = Σ J' r`` with ``J' = [(p - ref) × n; n]`` and ``r = n · (p - q)``. Returns
+    ``(ref, sx, H', g', stats)``: ``sx = Σ (p - ref)`` and ``stats = [matches, Σ r², Σ d2]``.
+    :func:`rbot_registration.icp_plane.about_centroid` moves them to the centroid, where the array path
+    (:func:`rbot_registration._kernels.plane_normal_equations_loop`) makes them in two passes: the same sums, each
+    target point and normal read once instead of twice."""
     H = np.zeros((6, 6))
     g = np.zeros(6)
     stats = np.zeros(3)
-    c = np.zeros(3)
-    if count == 0:
-        return c, H, g, stats
-    c0, c1, c2 = c0 / count, c1 / count, c2 / count
+    ref = np.zeros(3)
+    sx = np.zeros(3)
     J = np.empty(6)
+    count = 0
     r2 = dd2 = 0.0
+    f0 = f1 = f2 = 0.0
     for i in range(src.shape[0]):
         jj = j[i]
         if not (jj < n and d2[i] <= gate2 and _usable(normals, jj)):
             continue
         n0, n1, n2 = normals[jj, 0], normals[jj, 1], normals[jj, 2]
         p0, p1, p2 = _moved(src, T, i)
+        if count == 0:
+            f0, f1, f2 = p0, p1, p2
         ri = (p0 - points[jj, 0]) * n0 + (p1 - points[jj, 1]) * n1 + (p2 - points[jj, 2]) * n2
-        x0, x1, x2 = p0 - c0, p1 - c1, p2 - c2
+        x0, x1, x2 = p0 - f0, p1 - f1, p2 - f2
         J[0], J[1], J[2] = x1 * n2 - x2 * n1, x2 * n0 - x0 * n2, x0 * n1 - x1 * n0
         J[3], J[4], J[5] = n0, n1, n2
         for a in range(6):
             g[a] += J[a] * ri
             for b in range(a, 6):
                 H[a, b] += J[a] * J[b]
+        sx[0] += x0
+        sx[1] += x1
+        sx[2] += x2
         r2 += ri * ri
         dd2 += d2[i]
+        count += 1
     for a in range(6):
         for b in range(a):
             H[a, b] = H[b, a]
-    c[0], c[1], c[2] = c0, c1, c2
+    ref[0], ref[1], ref[2] = f0, f1, f2
     stats[0], stats[1], stats[2] = count, r2, dd2
-    return c, H, g, stats
+    return ref, sx, H, g, stats
 
 
 def plane_quality_sums_loop(src, T, j, d2, n, gate2, normals, points):

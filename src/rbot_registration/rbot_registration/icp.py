@@ -23,7 +23,9 @@ which points count, so the error need not fall monotonically), or when the updat
 
 With numba installed, the per-point loops (gathers, point-to-plane rows, normal equations, cross-covariance,
 moving the source) run compiled (:mod:`._kernels`); without it, their numpy twins give the same answer up to
-rounding.
+rounding. Plain point-to-plane against a point cloud (no kernel, trimming, noise model or matching both ways)
+then takes :mod:`.icp_plane`: the same matches, steps and figures, from buffers made once (20 bytes a source
+point, where the general path makes ~130 bytes of arrays a point at each iteration).
 
 Quality figures at the solution: ``fitness`` = matched (non-zero-weight) source points / source points
 used; ``inlier_rmse`` = RMS point-to-point distance of those matches (Open3D's definition, whatever the

@@ -31,7 +31,7 @@ from .settings import IcpSettings
 from .solvers import solve_psd
 from .target import Target
 
-__all__ = ["PlaneMatches", "PlaneMatcher", "applies"]
+__all__ = ["PlaneMatches", "PlaneMatcher", "applies", "about_centroid"]
 
 if _kernels.numba is not None:  # pragma: no cover - which branch runs depends on the environment
     from . import _kdtree_numba
@@ -45,6 +45,16 @@ def applies(settings: IcpSettings, tgt: Target) -> bool:
             and settings.kernel == "none" and settings.trim_fraction >= 1.0 and settings.noise_model == "none"
             and not settings.bidirectional and _plane_kernels.plane_system is not None
             and tgt.tree is not None and tgt.tree.leaf_order is not None and tgt.tree.n < _INT32_MAX)
+
+
+def about_centroid(ref: np.ndarray, sx: np.ndarray, H: np.ndarray, g: np.ndarray, count: int):
+    """``(c, H, g)`` of :func:`._plane_kernels.plane_system_loop`'s sums about the matches' centroid ``c = ref + d``,
+    ``d = sx / count``: ``J = [(p - c) × n; n] = A J'`` with ``A = [[I, -[d]×], [0, I]]``, so ``H = A H' Aᵀ`` and
+    ``g = A g'``."""
+    d = sx / count
+    A = np.eye(6)
+    A[:3, 3:] = -so3.hat(d)
+    return ref + d, A @ H @ A.T, A @ g
 
 
 class PlaneMatches(NamedTuple):
@@ -137,14 +147,15 @@ class PlaneMatcher:
         T = np.ascontiguousarray(T, dtype=np.float64)
         self._nearest(T, final)
         t = self.tgt
-        c, H, g, stats = _plane_kernels.plane_system(self.src, T, self.j, self.d2, t.tree.n, self._gate2, t.normals,
-                                                     t.points)
+        ref, sx, H, g, stats = _plane_kernels.plane_system(self.src, T, self.j, self.d2, t.tree.n, self._gate2,
+                                                           t.normals, t.points)
         count = int(stats[0])
         if count < 6:
             raise ConvergenceError(
                 f"ICP found {count} correspondences (need >= 6) among {self.src.shape[0]} source points within "
                 f"max_correspondence_distance={self.gate} m: the initial guess is too far off or the distance too "
                 "small")
+        c, H, g = about_centroid(ref, sx, H, g, count)
         return PlaneMatches(c, H, g, count, float(stats[1]) / count, count / self.src.shape[0], float(stats[2]))
 
     @staticmethod
