@@ -154,3 +154,22 @@ def test_cli_solves_the_calibration_bag_within_its_bounds(tmp_path):
     # The bag's bad stations are 0.5° / 1 mm off, 3-4 σ of its stations' noise: below the bound that keeps clean
     # sets' false rejections at FALSE_REJECTION (test_handeye_seeds), so they may stay; no good one is set aside.
     assert r.stdout.count("set aside: sample") <= len(truth["bad_stations"])
+
+
+def test_cli_with_the_trackers_noise_weights_by_each_reading_and_sets_the_bad_stations_aside(tmp_path):
+    """``--fiducial-sigma`` (the bag's truth: its fiducials' noise): each reading carries its covariance, the
+    report says so, the result is inside 3σ of the truth, and exactly the bag's bad stations are set aside."""
+    import pathlib
+
+    fixtures = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "bags"
+    truth = json.loads((fixtures / "calibration.truth.json").read_text())
+    r = _cli(fixtures / "calibration", "--fiducial-sigma", str(truth["fle_m"]), "--out", tmp_path / "cal.yaml")
+    assert r.returncode == 0, r.stderr
+    assert "weights the readings' covariances" in r.stdout, r.stdout
+    doc = io.load_result(tmp_path / "cal.yaml")
+    e = np.concatenate([se3.log(se3.inverse(doc["T_flange_marker"]) @ np.array(truth["T_flange_marker"])),
+                        se3.log(se3.inverse(doc["T_base_tracker"]) @ np.array(truth["T_base_tracker"]))])
+    assert np.all(np.abs(e) <= 3.0 * np.sqrt(np.diag(doc["covariance"]))), e
+    assert r.stdout.count("set aside: sample") == len(truth["bad_stations"]), r.stdout
+    bad = _cli(fixtures / "calibration", "--fiducial-sigma", "-1")
+    assert bad.returncode == 1 and "--fiducial-sigma must be >= 0" in bad.stderr, bad.stderr

@@ -43,6 +43,10 @@ def _parser() -> argparse.ArgumentParser:
                      help="PoseStamped T_sensor_target, or fiducial PoseArray (registered to --model-topic)")
     bag.add_argument("--model-topic", default="/tracker/marker_model", help="marker fiducials in the marker frame")
     bag.add_argument("--max-fre", type=float, default=0.001, help="leave out fiducial readings above this FRE, m")
+    bag.add_argument("--fiducial-sigma", type=float, default=0.0, metavar="M",
+                     help="the tracker's noise per fiducial and axis, m: each reading then carries its covariance and "
+                          "the refinement weights by it (YAML samples with covariance: entries always do); 0: one "
+                          "covariance estimated from the residuals")
     bag.add_argument("--still-time", type=float, default=0.5, help="s the robot must be still before a sample")
     bag.add_argument("--min-motion-deg", type=float, default=5.0, help="rotation since the last sample, degrees")
     return ap
@@ -50,7 +54,9 @@ def _parser() -> argparse.ArgumentParser:
 
 def _report(res) -> str:
     lines = [f"setup {res.setup}, method {res.method} + refinement, {int(res.used.sum())} of {len(res.used)} "
-             f"samples used, noise σ {math.degrees(res.sigma_rot):.4f}° / {1e3 * res.sigma_trans:.3f} mm"]
+             f"samples used, noise σ {math.degrees(res.sigma_rot):.4f}° / {1e3 * res.sigma_trans:.3f} mm, weights "
+             + (f"the readings' covariances x {res.noise_scale:.3g}" if res.weighting == "reported"
+                else "estimated from the residuals")]
     std = res.std
     for k, (name, T) in enumerate(res.as_dict().items()):
         s = std[6 * k: 6 * k + 6]
@@ -87,26 +93,30 @@ def _plot(path: pathlib.Path, res) -> None:
 
 
 def _load(args):
-    from .io import read_samples
+    """(T_base_flange, T_sensor_target, the file's setup or None, the readings' covariances or None)."""
+    from .io import read_covariances, read_samples
 
     if args.samples.is_dir() or args.samples.suffix in (".mcap", ".db3"):
         from .bag_samples import samples_from_bag
 
-        A, B = samples_from_bag(args.samples, args.robot_topic, args.sensor_topic, model=args.model,
-                                model_topic=args.model_topic, max_fre=args.max_fre, still_time=args.still_time,
-                                min_motion_deg=args.min_motion_deg)
-        return A, B, None
-    return read_samples(args.samples)
+        if args.fiducial_sigma < 0:
+            raise ValueError(f"--fiducial-sigma must be >= 0 m, got {args.fiducial_sigma}")
+        A, B, C = samples_from_bag(args.samples, args.robot_topic, args.sensor_topic, model=args.model,
+                                   model_topic=args.model_topic, max_fre=args.max_fre, still_time=args.still_time,
+                                   min_motion_deg=args.min_motion_deg, fiducial_sigma=args.fiducial_sigma,
+                                   with_covariance=True)
+        return A, B, None, C
+    return (*read_samples(args.samples), read_covariances(args.samples))
 
 
 def _validate(args) -> int:
     from .calibrate import CalibrationError
-    from .io import load_result, read_samples
+    from .io import load_result, read_covariances, read_samples
     from .validate import validate
 
     try:
         A, B, _setup = read_samples(args.validate)
-        v = validate(load_result(args.samples), A, B)
+        v = validate(load_result(args.samples), A, B, covariance=read_covariances(args.validate))
     except (CalibrationError, ValueError, OSError, KeyError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -128,8 +138,8 @@ def main(argv=None) -> int:
     from .io import save_result
 
     try:
-        A, B, file_setup = _load(args)
-        res = calibrate(A, B, setup=args.setup or file_setup or "eye_to_hand", method=args.method,
+        A, B, file_setup, C = _load(args)
+        res = calibrate(A, B, setup=args.setup or file_setup or "eye_to_hand", method=args.method, covariance=C,
                         reject_outliers=not args.no_reject)
     except (CalibrationError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -139,7 +149,8 @@ def main(argv=None) -> int:
     if args.plot:
         _plot(args.plot, res)
     if args.json:
-        print(json.dumps({"setup": res.setup, "method": res.method,
+        print(json.dumps({"setup": res.setup, "method": res.method, "weighting": res.weighting,
+                          "noise_scale": res.noise_scale,
                           **{k: v.tolist() for k, v in res.as_dict().items()}, "std": res.std.tolist(),
                           "bad_samples": [b.index for b in res.bad_samples], "loo_rot_deg": res.loo_rot_deg,
                           "loo_trans_mm": res.loo_trans_mm}))
