@@ -55,11 +55,13 @@ def generate_test_description():
 
 class TestBagsThroughTheBringup(unittest.TestCase):
     def test_tracker_depth_and_arm_bags_match_their_truth(self):
-        got = play_and_collect(FIXTURES / "tracker", {PAIRED: TransformStamped}, wait_for_publishers=60.0,
+        # Half and a tenth of real time: the three nodes share one process, and under make stress's load (the
+        # machine 4x over its cores, or more) the newest input wins often at full rate (rate is a benchmark).
+        got = play_and_collect(FIXTURES / "tracker", {PAIRED: TransformStamped}, rate=0.5, wait_for_publishers=60.0,
                                timeout=120, settle=1.0)
         check_tracker(got, PAIRED)
         got = play_and_collect(FIXTURES / "depth", {ICP: TransformStamped, ICP_POSE: PoseWithCovarianceStamped},
-                               rate=0.2, wait_for_publishers=60.0, timeout=180, settle=3.0)
+                               rate=0.1, wait_for_publishers=60.0, timeout=240, settle=3.0)
         check_depth(got, ICP, ICP_POSE)
         got = play_and_collect(FIXTURES / "arm", {EE: PoseStamped}, topics=["/joint_states"],
                                wait_for_publishers=30.0, timeout=120, settle=1.0)

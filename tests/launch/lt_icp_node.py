@@ -39,9 +39,10 @@ def generate_test_description():
 
 class TestDepthBag(unittest.TestCase):
     def test_frames_of_the_model_scan_match_the_truth(self):
-        # A fifth of real time, so that every scan is registered on a loaded 2-core machine (rate is a benchmark).
+        # A tenth of real time, so that every scan is registered on a 2-core machine loaded 4x over its cores or
+        # more (make stress; rate is a benchmark).
         got = play_and_collect(FIXTURES / "depth", {TF: TransformStamped, POSE: PoseWithCovarianceStamped},
-                               rate=0.2, wait_for_publishers=60.0, timeout=180, settle=3.0)
+                               rate=0.1, wait_for_publishers=60.0, timeout=240, settle=3.0)
         check_depth(got, TF, POSE)
 
 
