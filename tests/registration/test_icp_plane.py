@@ -141,3 +141,16 @@ def test_without_the_compiled_tree_the_general_path_runs(monkeypatch):
     monkeypatch.setattr(kdtree, "BACKEND", "pykdtree" if kdtree._PyKDTree is not None else "scipy.cKDTree")
     target = prepare_target(_sheet(500, 9), settings=IcpSettings(method="point_to_plane"))
     assert not icp_plane.applies(IcpSettings(method="point_to_plane"), target)
+
+
+def test_a_read_only_source_is_registered_as_a_writable_one():
+    """A zero-copy view of a message's buffer is read-only; the lean path reads the source itself, unchanged."""
+    target = _sheet(4000, 10)
+    source = _sheet(2000, 11) @ _transform([0.01, 0.02, -0.01], [0.003, 0.0, -0.002])[:3, :3].T
+    frozen = source.copy()
+    frozen.setflags(write=False)
+    settings = IcpSettings(method="point_to_plane", max_correspondence_distance=0.03)
+    tgt = prepare_target(target, settings=settings)
+    a, b = icp(frozen, tgt, settings), icp(source, tgt, settings)
+    np.testing.assert_array_equal(a.T_target_source, b.T_target_source)
+    assert a.iterations == b.iterations and not frozen.flags.writeable

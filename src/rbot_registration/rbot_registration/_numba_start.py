@@ -1,4 +1,4 @@
-"""numba's import for the registration kernels, without the scipy.linalg import numba's start makes for nothing here.
+"""numba's import for the registration kernels, without the scipy.linalg and coverage imports it makes for nothing here.
 
 The first compiled call of a process (even one loaded from numba's cache) builds numba's typing and lowering
 registries, and one of their modules, ``numba.np.arraymath``, asks at import whether a BLAS is there for
@@ -8,6 +8,12 @@ scipy's array-API layer, ``numpy.f2py``), about 140 modules, 15 MB and a few ten
 :func:`import_numba` imports that module with the check answered by whether scipy.linalg is installed
 (``importlib.util.find_spec``, which does not import it), then puts numba's own check back, so that code which
 does compile a BLAS call still imports scipy.linalg through it, as numba would.
+
+``import numba`` also imports ``coverage`` where it is installed (a test environment: pytest-cov needs it), ~65
+modules and ~50 ms of CPU, only to tell a running coverage measurement which lines of compiled code ran. A
+measurement that is running has imported coverage already (``coverage run`` and pytest-cov do, before the program
+starts); so when coverage is not imported yet, numba is imported without it, and coverage imports as usual
+afterwards. (A measurement started by hand later in the same process then misses numba's compiled lines.)
 """
 from __future__ import annotations
 
@@ -20,10 +26,16 @@ __all__ = ["import_numba"]
 
 def import_numba() -> types.ModuleType | None:
     """``numba``, or None when it is not installed (module docstring)."""
+    unmeasured = "coverage" not in sys.modules
+    if unmeasured:
+        sys.modules["coverage"] = None  # numba's `import coverage` raises ImportError: no measurement to tell
     try:
         import numba
     except ImportError:
         return None
+    finally:
+        if unmeasured and "coverage" in sys.modules and sys.modules["coverage"] is None:
+            del sys.modules["coverage"]
     _arraymath_without_scipy_linalg()
     return numba
 

@@ -80,6 +80,12 @@ def warm_up() -> dict[str, int]:
             settings = IcpSettings(method=method, max_correspondence_distance=0.05, max_iterations=30,
                                    voxel_size=voxel)
             icp(source, prepare_target(target, settings=settings), settings)
+    # a read-only source (a zero-copy view of a message's buffer) is another type to numba: the lean path's loops
+    # read the source itself, so compile that too
+    frozen = source.copy()
+    frozen.setflags(write=False)
+    settings = IcpSettings(method="point_to_plane", max_correspondence_distance=0.05)
+    icp(frozen, prepare_target(target, settings=settings), settings)
     # point-to-plane's general path (icp_plane takes the plain one above): trimmed, and both ways
     for extra in ({"trim_fraction": 0.9}, {"bidirectional": True}):
         settings = IcpSettings(method="point_to_plane", max_correspondence_distance=0.05, **extra)
