@@ -26,17 +26,18 @@ lint: setup-test
 # The default run (CI's, README's): every test but the long scenario runs marked `full` (several hosts in network
 # namespaces, kill -9 and respawn, 100 late joiners, the live fuzz run, the bag fault drills, the launch_testing
 # files' replays; docs/testing.md).
-# The unit tests first, then the live DDS tests (one after another: timing-sensitive). Both halves run; either
-# failing fails the target. XDIST="-n auto --dist loadfile" runs the unit tests on every core (pytest-xdist, a file
-# per worker: module fixtures computed once); off by default: on this 2-core machine under load it gained nothing
-# (505 s against 476 s serially for ~675 unit tests at load 13-15; docs/testing.md).
+# One pytest session, `-m "not full"`. With XDIST="-n auto --dist loadfile" the unit tests run first on every core
+# (pytest-xdist, a file per worker: module fixtures computed once), then the live DDS tests one after another
+# (timing-sensitive); both halves run, either failing fails the target. XDIST is off by default: on this 2-core
+# machine under load it gained nothing (505 s against 476 s serially for ~675 unit tests at load 13-15).
 TEST_SELECT := not full
 XDIST ?=
 define run_tests
-	@$(RUN) a=0; b=0; \
+	@$(RUN) $(if $(strip $(XDIST)),a=0; b=0; \
 	$(PY) -m pytest tests -m "not live and ($(TEST_SELECT))" $(XDIST) $(PYTEST_ARGS) || a=$$?; \
 	$(PY) -m pytest tests -m "live and ($(TEST_SELECT))" $(PYTEST_ARGS) || b=$$?; \
-	for rc in $$a $$b; do [ $$rc = 0 ] || [ $$rc = 5 ] || exit $$rc; done
+	for rc in $$a $$b; do [ $$rc = 0 ] || [ $$rc = 5 ] || exit $$rc; done, \
+	$(PY) -m pytest tests -m "$(TEST_SELECT)" $(PYTEST_ARGS))
 endef
 
 test: lint
