@@ -87,35 +87,41 @@ def _start(T: np.ndarray) -> np.ndarray:
     return S
 
 
-def _bag_frames() -> tuple[list[tuple[np.ndarray, np.ndarray]], dict]:
-    """[(finite scan points, T_scene_camera)] of the fixture bag, and its truth's camera section."""
+def _bag_frames() -> tuple[list[tuple[np.ndarray, np.ndarray]], dict, list[np.ndarray]]:
+    """[(finite scan points, T_scene_camera)] of the fixture bag, its truth's camera section, and each frame as the
+    organized (H, W, 3) image it was sent as (the projective path's input)."""
     from rclpy.serialization import deserialize_message
     from rosbags.highlevel import AnyReader
     from sensor_msgs.msg import PointCloud2
 
-    from rbot_msgs_py.pointcloud2 import cloud_to_xyz
+    from rbot_msgs_py.pointcloud2 import cloud_to_array, cloud_to_xyz
 
     cam = json.loads((FIXTURES / "depth_sim.truth.json").read_text())["camera"]
     truth = {f["stamp_ns"]: np.array(f["T_scene_camera"]) for f in cam["frames"]}
-    out = []
+    out, organized = [], []
     with AnyReader([FIXTURES / "depth_sim"]) as reader:
         for _, _, raw in reader.messages():
             msg = deserialize_message(bytes(raw), PointCloud2)
             out.append((cloud_to_xyz(msg)[0], truth[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec]))
-    return out, cam
+            arr = cloud_to_array(msg)
+            organized.append(np.stack([arr["x"], arr["y"], arr["z"]], axis=-1))
+    return out, cam, organized
 
 
-def _rendered_frames(count: int) -> list[tuple[np.ndarray, np.ndarray]]:
+def _rendered_frames(count: int) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[np.ndarray]]:
+    """[(finite points, T_scene_camera)] of ``count`` rendered viewpoints, and each as its organized image."""
     from rbot_sim.depth_camera import frame_rng
     from rbot_sim.sim_depth import SimulatedDepth
 
     sim = SimulatedDepth(seed=21, decimation=4)
-    out = []
+    out, organized = [], []
     for k in range(count):
         T = sim.path.at(0.66 * k)
-        xyz = sim.camera.render(T, frame_rng(sim.seed, k)).points.reshape(-1, 3).astype(np.float64)
+        image = sim.camera.render(T, frame_rng(sim.seed, k)).points
+        xyz = image.reshape(-1, 3).astype(np.float64)
         out.append((xyz[np.isfinite(xyz).all(axis=1)], T))
-    return out
+        organized.append(image)
+    return out, organized
 
 
 class _Peers:
@@ -183,8 +189,14 @@ def coverage_line(d2, probability: float = 0.99) -> str:
             f"mean {np.mean(d2):.2f} (χ²(6): 5.35, 6)")
 
 
-def truth_errors(frames, points, normals, label: str) -> dict:
-    """Per method, the frames' errors against truth; prints p50/p95, verdicts and ours' covariance coverage."""
+#: icp_node's depth-camera path (association: projective), plain and weighed as the kd-tree rows above
+PROJECTIVE = {"ours projective": "ours point-to-plane", "ours projective kinect_v1 huber":
+              "ours point-to-plane kinect_v1 huber"}
+
+
+def truth_errors(frames, points, normals, label: str, organized=None) -> dict:
+    """Per method, the frames' errors against truth; prints p50/p95, verdicts and ours' covariance coverage.
+    With ``organized`` (each frame's image), also the projective path that icp_node takes for a depth camera."""
     settings = {name: IcpSettings(method="point_to_plane", max_correspondence_distance=None,
                                   max_iterations=ITERATIONS, **kw) for name, kw in OURS.items()}
     target = prepare_target(points, normals, settings["ours point-to-plane"])
@@ -194,13 +206,22 @@ def truth_errors(frames, points, normals, label: str) -> dict:
                "Open3D GICP": lambda s, i: peers.open3d(s, i, gicp=True),
                "small_gicp PLANE_ICP": lambda s, i: peers.small_gicp(s, i, "PLANE_ICP"),
                "small_gicp GICP": lambda s, i: peers.small_gicp(s, i, "GICP")}
+    ours = tuple(OURS) + (tuple(PROJECTIVE) if organized is not None else ())
+    trackers = {}
+    if organized is not None:
+        from rbot_registration.projective import ProjectiveTracker
+
+        trackers = {name: ProjectiveTracker(target, replace(settings[kd], max_correspondence_distance=gate))
+                    for name, kd in PROJECTIVE.items()}
+        methods = {**{name: None for name in PROJECTIVE}, **methods}
     errors = {name: [] for name in methods}
-    d2 = {name: [] for name in OURS}
-    for source, T_true in frames:
+    d2 = {name: [] for name in ours}
+    for k, (source, T_true) in enumerate(frames):
         init = _start(T_true)
         for name, run in methods.items():
             if run is None:
-                r = icp(source, target, settings[name], init)
+                r = trackers[name].register(organized[k], init) if name in trackers else icp(
+                    source, target, settings[name], init)
                 T = r.T_target_source
                 d2[name].append(mahalanobis2(pose_error(T, T_true), r.covariance))
             else:
@@ -210,7 +231,7 @@ def truth_errors(frames, points, normals, label: str) -> dict:
     for name, e in errors.items():
         print(f"  {name:<30} {_percentiles(e)}")
     figures = {name: np.percentile(np.asarray(e), [50, 95], axis=0) for name, e in errors.items()}
-    _verdicts(figures, tuple(OURS), ("p50 deg", "p50 mm", "p95 deg", "p95 mm"))
+    _verdicts(figures, ours, ("p50 deg", "p50 mm", "p95 deg", "p95 mm"))
     for name, d in d2.items():
         print(f"  {name} covariance: {coverage_line(d)}")
     return figures
@@ -309,15 +330,15 @@ def cycle_errors() -> dict:
 
 def accuracy_section(frames: int = 40) -> dict:
     """Both tables (module docstring); returns their figures."""
-    bag, cam = _bag_frames()
+    bag, cam, bag_images = _bag_frames()
     mesh = trimesh.load(FIXTURES / cam["mesh_file"])
     from rbot_sim.scene import sample_model
 
     points, normals = sample_model(mesh, cam["model_sampling"]["spacing_m"], cam["model_sampling"]["seed"])
-    out = {"bag": truth_errors(bag, points, normals, "fixture bag depth_sim")}
+    out = {"bag": truth_errors(bag, points, normals, "fixture bag depth_sim", bag_images)}
     if frames:
-        rendered = _rendered_frames(frames)
-        out["rendered"] = truth_errors(rendered, points, normals, "rendered viewpoints (seed 21)")
+        rendered, images = _rendered_frames(frames)
+        out["rendered"] = truth_errors(rendered, points, normals, "rendered viewpoints (seed 21)", images)
         out["scan pairs"] = scan_pair_errors(rendered[:41])
     out["cycle"] = cycle_errors()
     return out

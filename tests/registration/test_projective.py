@@ -157,3 +157,27 @@ def replace_gate(settings: IcpSettings, result) -> IcpSettings:
     from dataclasses import replace
 
     return replace(settings, max_correspondence_distance=result.max_correspondence_distance)
+
+
+@pytest.mark.slow
+def test_the_noise_model_and_huber_weigh_the_projective_matches_as_icp_weighs_its_own(frames):
+    """With ``noise_model=kinect_v1`` and ``kernel=huber`` (matching._weigh, as kd-tree ICP weighs its matches) the
+    rendered frames' errors against truth are below the unweighted tracker's at p50 (rotation and translation),
+    and the covariance (weighted sandwich) still holds the frames: median d² inside χ²(6)'s quartiles and at least
+    binomial(48, 0.99)'s 1 % quantile inside the 99 % ellipsoid."""
+    target, rendered = frames
+    plain = ProjectiveTracker(target, IcpSettings(method="point_to_plane", max_correspondence_distance=None))
+    weighted = ProjectiveTracker(target, IcpSettings(method="point_to_plane", max_correspondence_distance=None,
+                                                     noise_model="kinect_v1", kernel="huber"))
+    errs, d2 = {"plain": [], "weighted": []}, []
+    for xyz, T, start in rendered:
+        errs["plain"].append(angle_mm(plain.register(xyz, start).T_target_source @ np.linalg.inv(T)))
+        r = weighted.register(xyz, start)
+        assert r.converged, r.history
+        errs["weighted"].append(angle_mm(r.T_target_source @ np.linalg.inv(T)))
+        d2.append(mahalanobis2(pose_error(r.T_target_source, T), r.covariance))
+    p50 = {k: np.percentile(v, 50, axis=0) for k, v in errs.items()}
+    assert np.all(p50["weighted"] < p50["plain"]), p50
+    d2 = np.array(d2)
+    assert np.sum(d2 <= chi2_bound(0.99)) >= binom.ppf(0.01, N_FRAMES, 0.99), np.sort(d2)
+    assert chi2.ppf(0.25, 6) < np.median(d2) < chi2.ppf(0.75, 6), np.median(d2)

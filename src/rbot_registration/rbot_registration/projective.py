@@ -45,16 +45,18 @@ from . import _kernels
 from . import _projective_kernels as _pk
 from .errors import ConvergenceError, EmptyInputError, RegistrationError
 from .icp import IcpIteration, IcpResult, _check_init, _update_norm
-from .matching import Matches
+from .matching import Matches, _weigh
 from .quality import quality
 from .settings import IcpSettings
-from .solvers import solve_psd
+from .solvers import gauss_newton_step, solve_psd
 from .spacing import derived_max_correspondence_distance
 from .target import Target, readonly
 
-__all__ = ["Pinhole", "NotPinholeError", "pinhole_from_organized", "organized_points", "ProjectiveTracker", "LEVELS"]
+__all__ = ["Pinhole", "NotPinholeError", "pinhole_from_organized", "organized_points", "ProjectiveTracker", "LEVELS",
+           "WEIGHTED_LEVELS"]
 
 LEVELS = ((8, 3), (4, 4))  # (pixel stride in a 640-wide frame, iterations), coarse to fine
+WEIGHTED_LEVELS = ((8, 3), (4, 10))  # with a noise model or kernel: IRLS re-weighs each step, and settles slower
 LEVEL_DONE = 1e-5  # rad, m: a level stops when its update is below this (or transform_epsilon if larger)
 PARALLEL_FROM = 50_000  # points; below, one thread beats a parallel region's start-up and barrier
 _CHUNKS = 16
@@ -117,9 +119,13 @@ class ProjectiveTracker:
         target: a point-cloud :class:`Target` with normals (``prepare_target(points, settings=IcpSettings(
             method="point_to_plane"))``).
         settings: ``max_correspondence_distance`` (None: derived once, from the first frame, as icp derives it),
-            ``transform_epsilon`` (a level's early stop) and ``degeneracy_threshold``; the method is point-to-plane.
+            ``transform_epsilon`` (a level's early stop), ``degeneracy_threshold``, and ``noise_model`` and
+            ``kernel`` (with either, each step's matches are weighed as :func:`~rbot_registration.icp.icp` weighs
+            them, :func:`.matching._weigh`, and solved by its weighted Gauss–Newton step); the method is
+            point-to-plane.
         levels: ``(pixel stride in a 640-wide frame, iterations)`` pairs, coarse to fine; the last one's matches
-            give the quality figures.
+            give the quality figures. None: :data:`LEVELS`, or :data:`WEIGHTED_LEVELS` with a noise model or
+            kernel.
         window: candidates within this many pixels of the frame of a point's projection.
         settle: ``converged`` when the last update's twist norm is below this (rad, m).
         render_width: the model is rendered at least this wide (an integer multiple of the frame's resolution),
@@ -130,20 +136,22 @@ class ProjectiveTracker:
     """
 
     def __init__(self, target: Target, settings: IcpSettings = IcpSettings(method="point_to_plane"),
-                 levels=LEVELS, window: int = 1, settle: float = 1e-4, render_width: int = 640,
+                 levels=None, window: int = 1, settle: float = 1e-4, render_width: int = 640,
                  quality_stride: int = 4) -> None:
         if target.kind != "points" or target.normals is None:
             raise RegistrationError("projective tracking needs a point cloud model with normals (prepare_target("
                                     f"points, settings=IcpSettings(method='point_to_plane'))), got a {target.kind} "
                                     f"target{'' if target.normals is not None else ' without normals'}")
-        levels = tuple((int(s), int(k)) for s, k in levels)
+        weighted = settings.noise_model != "none" or settings.kernel != "none"
+        levels = tuple((int(s), int(k)) for s, k in (levels or (WEIGHTED_LEVELS if weighted else LEVELS)))
         if not levels or any(s < 1 or k < 1 for s, k in levels):
             raise RegistrationError(f"levels must be (stride >= 1, iterations >= 1) pairs, got {levels}")
         if int(window) != window or window < 0:
             raise RegistrationError(f"window must be an integer >= 0 pixels, got {window!r}")
         self.target, self.levels, self.window, self.settle = target, levels, int(window), float(settle)
         self.render_width, self.quality_stride = int(render_width), int(quality_stride)
-        self.settings = replace(settings, method="point_to_plane", noise_model="none", bidirectional=False)
+        self.settings = replace(settings, method="point_to_plane", bidirectional=False, trim_fraction=1.0)
+        self._weighted = weighted
         self.camera: Pinhole | None = None
 
     def register(self, xyz: np.ndarray, init=np.eye(4)) -> IcpResult:
@@ -198,6 +206,9 @@ class ProjectiveTracker:
                       _CHUNKS if parallel else 1, feature)
 
     def _step(self, src, T, T_render_model, cam, index):
+        if self._weighted:  # the matches as icp's, weighed by its noise model and kernel, and its weighted step
+            m = self._matches(src, T, T_render_model, cam, index)
+            return gauss_newton_step(m), m.mse, m.fitness
         c, (H, g, tot) = self._associate(src, T, T_render_model, cam, index)
         count = int(tot[0])
         if count < 6:
@@ -211,13 +222,16 @@ class ProjectiveTracker:
         U[:3, 3] = c - R @ c + xi[3:]
         return U, float(tot[1]) / count, count / src.shape[0]
 
-    def _result(self, src, T, T_render_model, cam, index, history) -> IcpResult:
+    def _matches(self, src, T, T_render_model, cam, index) -> Matches:
+        """The matches of ``src`` moved by ``T`` as :class:`.matching.Matches` (rows, residuals; weighed when the
+        settings have a noise model or a kernel)."""
         feature = np.empty(src.shape[0], dtype=np.int64)
         self._associate(src, T, T_render_model, cam, index, feature)
         M = self.target.points.shape[0]
         sel = np.flatnonzero(feature < M)
         if sel.size < 6:
-            raise ConvergenceError(f"projective association found {sel.size} matches (need >= 6) at the solution")
+            raise ConvergenceError(f"projective association found {sel.size} matches (need >= 6) among "
+                                   f"{src.shape[0]} points within {self.settings.max_correspondence_distance} m")
         P = src @ T[:3, :3].T + T[:3, 3]
         feat = feature[sel]
         if _kernels.plane_rows is not None:
@@ -229,14 +243,20 @@ class ProjectiveTracker:
             rows[:3] = pT - rows[6:]
             r = np.einsum("ij,ij->j", rows[:3], rows[3:6])
         d2 = np.einsum("ij,ij->j", rows[:3], rows[:3])
-        m = Matches(sel, feat, d2, q=rows[6:].T, rows=rows, pT=pT, r=r, mse=float(r @ r) / r.size,
-                    fitness=r.size / src.shape[0])
+        m = Matches(sel, feat, d2, q=rows[6:].T, rows=rows, pT=pT, r=r)
+        m = _weigh(m, self.settings, T) if self._weighted else m
+        return m._replace(mse=float(m.r @ m.r) / m.r.size, fitness=m.r.size / src.shape[0])
+
+    def _result(self, src, T, T_render_model, cam, index, history) -> IcpResult:
+        m = self._matches(src, T, T_render_model, cam, index)
+        P = src @ T[:3, :3].T + T[:3, 3]
+        d2 = m.d2
         q = quality(P, m, self.target, self.settings)
         converged = bool(history) and history[-1].delta < self.settle
         return IcpResult(
             T_target_source=readonly(T), converged=converged, iterations=len(history),
             stop_reason="transform_epsilon" if converged else "max_iterations", fitness=m.fitness,
-            inlier_rmse=math.sqrt(float(d2.mean())), num_inliers=int(sel.size), num_source_points=int(src.shape[0]),
+            inlier_rmse=math.sqrt(float(d2.mean())), num_inliers=int(m.r.size), num_source_points=int(src.shape[0]),
             history=tuple(history), hessian=readonly(q.hessian), covariance=readonly(q.covariance),
             degeneracy=q.report, sigma2=q.sigma2,
             max_correspondence_distance=float(self.settings.max_correspondence_distance))

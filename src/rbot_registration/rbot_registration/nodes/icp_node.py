@@ -362,10 +362,11 @@ def _warm_up(target: Target, settings: IcpSettings) -> None:
 
 
 def _projective_applies(settings: IcpSettings, target: Target) -> bool:
-    """Projective association is plain point-to-plane against a point cloud with normals: with another method,
-    a noise model or a kernel the scan takes kd-tree ICP (``association`` on /diagnostics says which ran)."""
+    """Projective association is point-to-plane (a noise model and a kernel included) against a point cloud with
+    normals: with another method, trimming or matching both ways the scan takes kd-tree ICP (``association`` on
+    /diagnostics says which ran)."""
     return (target.kind == "points" and target.normals is not None and settings.method == "point_to_plane"
-            and settings.noise_model == "none" and settings.kernel == "none")
+            and settings.trim_fraction >= 1.0 and not settings.bidirectional)
 
 
 def _values(r: IcpResult, latency_ms: float, skipped: dict, processed: int, used: str) -> list[tuple[str, object]]:
