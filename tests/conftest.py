@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import signal
 import sys
 
 import pytest
@@ -25,6 +26,11 @@ def _pick_domain_id() -> int:
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    # A run started with SIGINT ignored (nohup, a script's `&` job) would pass SIG_IGN on to every process the
+    # tests start: launch would never see a Ctrl-C, a player sent SIGINT would play to its end, and a script's
+    # KeyboardInterrupt would never come. Tests send SIGINT as a terminal would, so it is at its default here.
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     os.environ.setdefault("ROS_DOMAIN_ID", str(_pick_domain_id()))
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")

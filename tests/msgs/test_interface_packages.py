@@ -111,6 +111,7 @@ def test_play_services_have_their_jazzy_fields():
 
 _ECHO = """
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from tf2_msgs.msg import TFMessage
 rclpy.init()
 node = rclpy.create_node("rbot_tf_echo")
@@ -119,7 +120,7 @@ node.create_subscription(TFMessage, "/rbot_test/tf_in", out.publish, 10)
 print("ready", flush=True)
 try:
     rclpy.spin(node)
-except KeyboardInterrupt:
+except (KeyboardInterrupt, ExternalShutdownException):  # the test's SIGINT: rclpy's handler may win the race
     pass
 """
 

@@ -140,16 +140,19 @@ def udp_only():
     2.14's shared-memory transport, a reader killed with SIGKILL can leave the writer of a large sample unable to
     reach any new reader (eProsima/Fast-DDS#5469): in 2 of 4 full runs the bare floor process, which runs no rbot
     code, got no latched ICP model in 60 s, twice in a row. That failure is DDS's, not the node's restart, and UDPv4
-    avoids the shared-memory path that issue describes. (Under the session's LOCALHOST range rmw_fastrtps puts shared
-    memory back whatever this asks, docs/dds.md; test_launch_respawn.py restarts the nodes over UDPv4 alone, with
-    the shipped profile.)"""
-    old = os.environ.get("FASTDDS_BUILTIN_TRANSPORTS")
+    avoids the shared-memory path that issue describes. The session's LOCALHOST discovery range is cleared here too
+    (the session's own domain id stays): under it rmw_fastrtps puts shared memory back whatever this asks
+    (docs/dds.md), and so it did in a make stress run, the floor again without its model in 60 s.
+    test_launch_respawn.py restarts the nodes under their launch files, with the shipped profile."""
+    saved = {k: os.environ.get(k) for k in ("FASTDDS_BUILTIN_TRANSPORTS", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
     os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
+    os.environ.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
     yield
-    if old is None:
-        del os.environ["FASTDDS_BUILTIN_TRANSPORTS"]
-    else:
-        os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = old
+    for key, old in saved.items():
+        if old is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = old
 
 
 @pytest.mark.parametrize("node", ["fk_node", "paired_registration_node", "icp_node"])
