@@ -116,17 +116,6 @@ def test_level_and_wording_say_how_late() -> None:
 
 
 # ------------------------------------------------------------------------------------------------- the node side
-@pytest.fixture()
-def context():
-    import rclpy
-    from rclpy.context import Context
-
-    ctx = Context()
-    rclpy.init(context=ctx, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def _node(context, **overrides):
     import rclpy
     from rclpy.parameter import Parameter

@@ -8,7 +8,6 @@ import time
 
 import pytest
 import rclpy
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Int32
@@ -18,14 +17,6 @@ from rbot_msgs_py.own_thread import OwnThreadSubscription
 pytestmark = pytest.mark.live
 
 N = 200
-
-
-@pytest.fixture()
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def _wait(pred, timeout: float, what: str) -> None:

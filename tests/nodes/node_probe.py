@@ -111,13 +111,15 @@ class Probe:
             time.sleep(0.02)
         raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
-    def publish_until(self, pub: Any, msg: Any, predicate: Callable[[], Any], timeout: float, what: str) -> Any:
-        """Publish ``msg`` every 0.25 s until ``predicate()`` holds (covers the first moments of discovery)."""
+    def publish_until(self, pub: Any, msg: Any, predicate: Callable[[], Any], timeout: float, what: str,
+                      period: float = 0.25) -> Any:
+        """Publish ``msg`` (or ``msg()``, a new one each time, when it is callable) every ``period`` s until
+        ``predicate()`` holds (covers the first moments of discovery)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            pub.publish(msg)
+            pub.publish(msg() if callable(msg) else msg)
             try:
-                return self.wait_for(predicate, min(0.25, max(0.01, deadline - time.monotonic())), what)
+                return self.wait_for(predicate, min(period, max(0.01, deadline - time.monotonic())), what)
             except AssertionError:
                 continue
         raise AssertionError(f"timed out after {timeout} s waiting for {what}")

@@ -69,15 +69,7 @@ def _timing(diags, node: str, start: int) -> list:
 
 def _feed_until(probe, pub, make, predicate, what: str, age_ns: int = 0, timeout: float = 60.0):
     """Publish an input every 50 ms, stamped now - age_ns, until ``predicate()`` returns something."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        pub.publish(make(time.time_ns() - age_ns))
-        with probe.lock:
-            got = predicate()
-        if got:
-            return got
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+    return probe.publish_until(pub, lambda: make(time.time_ns() - age_ns), predicate, timeout, what, period=0.05)
 
 
 @pytest.fixture(scope="module", params=list(NODES))

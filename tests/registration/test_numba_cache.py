@@ -22,15 +22,34 @@ def _dispatchers():
     return out
 
 
+needs_numba = pytest.mark.skipif(_kernels.numba is None, reason="numba is not installed: the loops run as plain "
+                                 "Python (test_numba_is_there_where_requirements_pin_it says whether it should be)")
+
+
+def test_numba_is_there_where_requirements_pin_it():
+    """requirements.txt pins numba, so in an environment set up from it (CI's, a user's) the compiled loops must
+    be there: a missing or broken numba would not fail anything else, only make every loop plain Python."""
+    import importlib.metadata
+    import pathlib
+
+    pins = [line.split("==")[1].strip() for line in (pathlib.Path(__file__).resolve().parents[2] /
+            "requirements.txt").read_text().splitlines() if line.startswith("numba==")]
+    assert pins, "requirements.txt no longer pins numba: drop this test and the skips it guards"
+    try:
+        installed = importlib.metadata.version("numba")
+    except importlib.metadata.PackageNotFoundError:
+        pytest.skip("numba is not installed here: an environment not set up from requirements.txt")
+    assert _kernels.numba is not None, f"numba {installed} is installed but rbot_registration could not import it"
+    assert installed == pins[0], (installed, pins[0])
+
+
+@needs_numba
 def test_the_kernel_modules_have_cached_dispatchers():
-    if _kernels.numba is None:
-        pytest.skip("numba is not installed: the loops run as plain Python")
     assert len(_dispatchers()) >= 20
 
 
+@needs_numba
 def test_every_compiled_loop_has_a_cache_file_of_its_own():
-    if _kernels.numba is None:
-        pytest.skip("numba is not installed: the loops run as plain Python")
     names: dict[tuple, list[str]] = {}
     for where, fn in _dispatchers().items():
         key = (fn.py_func.__module__, fn.py_func.__qualname__, fn.py_func.__code__.co_firstlineno)
@@ -39,10 +58,8 @@ def test_every_compiled_loop_has_a_cache_file_of_its_own():
     assert not shared, f"these dispatchers would share numba cache files: {shared}"
 
 
+@needs_numba
 def test_a_variant_gets_its_own_name_and_computes_the_same():
-    if _kernels.numba is None:
-        pytest.skip("numba is not installed: the loops run as plain Python")
-
     def loop(x):
         return x + 1.0
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import importlib.util
 import sys
 import types
+import warnings
 
 __all__ = ["import_numba"]
 
@@ -31,7 +32,10 @@ def import_numba() -> types.ModuleType | None:
         sys.modules["coverage"] = None  # numba's `import coverage` raises ImportError: no measurement to tell
     try:
         import numba
-    except ImportError:
+    except ImportError as exc:
+        if importlib.util.find_spec("numba") is not None:  # installed, but broken (e.g. a numpy it does not know)
+            warnings.warn(f"numba is installed but does not import ({exc}): the registration loops run as plain "
+                          "Python, many times slower", RuntimeWarning, stacklevel=2)
         return None
     finally:
         if unmeasured and "coverage" in sys.modules and sys.modules["coverage"] is None:

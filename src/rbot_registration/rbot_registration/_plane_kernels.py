@@ -68,6 +68,18 @@ def _usable(normals, jj):
     return math.isfinite(a) and math.isfinite(b) and math.isfinite(c) and abs(a) + abs(b) + abs(c) > 0.0
 
 
+def _matched(src, T, j, d2, n, gate2, normals, points, i):
+    """``(kept, p, n, r)`` of source row ``i``: kept by the module docstring's rule; then ``p = T src[i]``, its
+    target normal and the point-to-plane residual ``r = n · (p - q)`` (float64; zeros when not kept)."""
+    jj = j[i]
+    if not (jj < n and d2[i] <= gate2 and _usable(normals, jj)):
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    n0, n1, n2 = float(normals[jj, 0]), float(normals[jj, 1]), float(normals[jj, 2])
+    p0, p1, p2 = _moved(src, T, i)
+    ri = (p0 - points[jj, 0]) * n0 + (p1 - points[jj, 1]) * n1 + (p2 - points[jj, 2]) * n2
+    return True, p0, p1, p2, n0, n1, n2, float(ri)
+
+
 def plane_system_loop(src, T, j, d2, n, gate2, normals, points):
     """The point-to-plane normal equations of the matches in one pass, about the first matched point ``ref``:
     ``H' = Σ J' J'ᵀ`` and ``g' = Σ J' r`` with ``J' = [(p - ref) × n; n]`` and ``r = n · (p - q)``. Returns
@@ -85,14 +97,11 @@ def plane_system_loop(src, T, j, d2, n, gate2, normals, points):
     r2 = dd2 = 0.0
     f0 = f1 = f2 = 0.0
     for i in range(src.shape[0]):
-        jj = j[i]
-        if not (jj < n and d2[i] <= gate2 and _usable(normals, jj)):
+        kept, p0, p1, p2, n0, n1, n2, ri = _matched(src, T, j, d2, n, gate2, normals, points, i)
+        if not kept:
             continue
-        n0, n1, n2 = normals[jj, 0], normals[jj, 1], normals[jj, 2]
-        p0, p1, p2 = _moved(src, T, i)
         if count == 0:
             f0, f1, f2 = p0, p1, p2
-        ri = (p0 - points[jj, 0]) * n0 + (p1 - points[jj, 1]) * n1 + (p2 - points[jj, 2]) * n2
         x0, x1, x2 = p0 - f0, p1 - f1, p2 - f2
         J[0], J[1], J[2] = x1 * n2 - x2 * n1, x2 * n0 - x0 * n2, x0 * n1 - x1 * n0
         J[3], J[4], J[5] = n0, n1, n2
@@ -125,14 +134,11 @@ def plane_quality_sums_loop(src, T, j, d2, n, gate2, normals, points):
     first = True
     f0 = f1 = f2 = 0.0
     for i in range(src.shape[0]):
-        jj = j[i]
-        if not (jj < n and d2[i] <= gate2 and _usable(normals, jj)):
+        kept, p0, p1, p2, n0, n1, n2, ri = _matched(src, T, j, d2, n, gate2, normals, points, i)
+        if not kept:
             continue
-        n0, n1, n2 = normals[jj, 0], normals[jj, 1], normals[jj, 2]
-        p0, p1, p2 = _moved(src, T, i)
         if first:
             f0, f1, f2, first = p0, p1, p2, False
-        ri = (p0 - points[jj, 0]) * n0 + (p1 - points[jj, 1]) * n1 + (p2 - points[jj, 2]) * n2
         J[0], J[1], J[2] = p1 * n2 - p2 * n1, p2 * n0 - p0 * n2, p0 * n1 - p1 * n0
         J[3], J[4], J[5] = n0, n1, n2
         for a in range(6):
@@ -216,6 +222,7 @@ def plane_cell_scores_loop(src, T, j, d2, n, gate2, normals, points, cell):
 
 _moved = compiled(_moved) or _moved  # called from the loops below: compiled first
 _usable = compiled(_usable) or _usable
+_matched = compiled(_matched) or _matched
 _cell_slot = compiled(_cell_slot) or _cell_slot
 certify_moved = compiled(certify_moved_loop)
 plane_system = compiled(plane_system_loop)
