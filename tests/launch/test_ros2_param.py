@@ -14,6 +14,7 @@ import contextlib
 import os
 import re
 import signal
+import subprocess
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -84,8 +85,21 @@ def _run(tmp_path, name: str, *ros_args: str) -> Launch:
                   command="ros2 run").start()
 
 
+def _param(*args: str) -> subprocess.CompletedProcess:
+    """``ros2 param ARGS`` against a running node, given up on after 40 s and tried again, 3 times at most. The CLI
+    waits for the service (``--timeout``), but not for its reply: a request or reply that DDS loses (seen once in a
+    stress run, 9 nodes starting at load 12) leaves it waiting forever (ros2/ros2cli#1159), and a user would
+    Ctrl-C and run it again. A node that never answers still fails, after the third try."""
+    for attempt in range(3):
+        try:
+            return ros2("param", *args, timeout=40)
+        except subprocess.TimeoutExpired:
+            if attempt == 2:
+                raise
+
+
 def _dump(name: str) -> dict:
-    return yaml.safe_load(ros2("param", "dump", *WAIT, f"/{name}", timeout=90).stdout)
+    return yaml.safe_load(_param("dump", *WAIT, f"/{name}").stdout)
 
 
 def _describe_problems(text: str) -> list[str]:
@@ -114,10 +128,10 @@ def _check_first_run(name: str, values: dict[str, str]) -> dict:
     first = _dump(name)
     params = first[f"/{name}"]["ros__parameters"]
     assert {k: str(params[k]).lower() for k in values} == {k: v.lower() for k, v in values.items()}, params
-    described = ros2("param", "describe", *WAIT, f"/{name}", *sorted(params), timeout=90).stdout
+    described = _param("describe", *WAIT, f"/{name}", *sorted(params)).stdout
     assert _describe_problems(described) == [], described
     ro, new = NODES[name][3]
-    done = ros2("param", "set", *WAIT, f"/{name}", ro, new, timeout=90)
+    done = _param("set", *WAIT, f"/{name}", ro, new)
     refused = done.stdout + done.stderr  # the CLI says a refusal on stderr
     assert "Setting parameter failed" in refused and ro in refused, refused
     return first
@@ -186,7 +200,7 @@ def test_dump_describe_and_read_only(name, round_trips):
 
 
 def _set(name: str, param: str, value: str) -> None:
-    out = ros2("param", "set", *WAIT, f"/{name}", param, value, timeout=90).stdout
+    out = _param("set", *WAIT, f"/{name}", param, value).stdout
     assert "Set parameter successful" in out, out
 
 
