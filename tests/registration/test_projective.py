@@ -181,3 +181,26 @@ def test_the_noise_model_and_huber_weigh_the_projective_matches_as_icp_weighs_it
     d2 = np.array(d2)
     assert np.sum(d2 <= chi2_bound(0.99)) >= binom.ppf(0.01, N_FRAMES, 0.99), np.sort(d2)
     assert chi2.ppf(0.25, 6) < np.median(d2) < chi2.ppf(0.75, 6), np.median(d2)
+
+
+def test_the_quality_figures_from_compiled_sums_are_those_of_the_matches_arrays(frames, monkeypatch):
+    """Unweighted, the tracker makes its quality figures from the matches' sums (the lean path's compiled passes);
+    they equal :func:`rbot_registration.quality.quality` of the same matches as arrays, which the tracker uses
+    when those passes are missing (and always when weighted): same pose, fitness, RMSE, Hessian, covariance."""
+    from rbot_registration import _plane_kernels
+
+    if _plane_kernels.plane_quality_sums is None:
+        pytest.skip("numba is not installed: the tracker has only the array path")
+    target, rendered = frames
+    settings = IcpSettings(method="point_to_plane", max_correspondence_distance=None)
+    sums = [ProjectiveTracker(target, settings).register(xyz, start) for xyz, _, start in rendered[:6]]
+    monkeypatch.setattr(_plane_kernels, "plane_quality_sums", None)
+    arrays = [ProjectiveTracker(target, settings).register(xyz, start) for xyz, _, start in rendered[:6]]
+    for a, b in zip(sums, arrays):
+        assert np.array_equal(a.T_target_source, b.T_target_source)
+        assert (a.num_inliers, a.num_source_points, a.degeneracy.classification) == (
+            b.num_inliers, b.num_source_points, b.degeneracy.classification)
+        np.testing.assert_allclose([a.fitness, a.inlier_rmse, a.sigma2], [b.fitness, b.inlier_rmse, b.sigma2],
+                                   rtol=1e-9)
+        np.testing.assert_allclose(a.hessian, b.hessian, rtol=1e-9, atol=1e-9 * np.abs(b.hessian).max())
+        np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-7, atol=1e-9 * np.abs(b.covariance).max())

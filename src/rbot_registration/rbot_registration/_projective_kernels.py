@@ -46,7 +46,7 @@ def fill_loop(points, index, image):
 
 
 def associate_loop(src, T, Tr, fx, fy, cx, cy, width, height, index, image, normals, gate2, radius, c, chunks,
-                   feature):
+                   feature, dist2):
     """Projective association and the point-to-plane normal equations in one pass.
 
     For each scan point ``p`` (``src`` (n, 3), scan frame): ``p_m = T p`` (model frame), ``p_r = Tr p`` (the
@@ -54,12 +54,12 @@ def associate_loop(src, T, Tr, fx, fy, cx, cy, width, height, index, image, norm
     ``radius`` of ``p_r``'s projection; the match is the nearest of them to ``p_m`` within ``√gate2`` with a finite
     normal. Sums over the matches ``H = Σ J Jᵀ``, ``g = Σ J r`` with ``J = [(p_m − c) × n; n]``,
     ``r = n · (p_m − q)`` (twist ``[ω; v]``), and the count, ``Σ r²`` and ``Σ |p_m − q|²``. ``image`` holds the
-    rendered model points by pixel (:func:`fill_loop`), ``normals`` (M, 3) the model's. When ``feature`` is
-    (n,), it gets each match (M for none).
+    rendered model points by pixel (:func:`fill_loop`), ``normals`` (M, 3) the model's. When ``feature`` and
+    ``dist2`` are (n,), they get each match (M for none) and its squared distance ``|p_m − q|²`` (0 for none).
     Parallel over ``chunks`` parts."""
     n = src.shape[0]
     M = normals.shape[0]
-    keep = feature.shape[0] == n
+    keep = feature.shape[0] == n and dist2.shape[0] == n
     Hs = np.zeros((chunks, 6, 6))
     gs = np.zeros((chunks, 6))
     sums = np.zeros((chunks, 3))
@@ -94,12 +94,13 @@ def associate_loop(src, T, Tr, fx, fy, cx, cy, width, height, index, image, norm
                 best = index[best]
                 if not np.isfinite(normals[best, 0]):
                     best = -1
+            e0, e1, e2 = m0 - q0, m1 - q1, m2 - q2
             if keep:
                 feature[i] = best if best >= 0 else M
+                dist2[i] = e0 * e0 + e1 * e1 + e2 * e2 if best >= 0 else 0.0
             if best < 0:
                 continue
             n0, n1, n2 = normals[best, 0], normals[best, 1], normals[best, 2]
-            e0, e1, e2 = m0 - q0, m1 - q1, m2 - q2
             r = n0 * e0 + n1 * e1 + n2 * e2
             x0, x1, x2 = m0 - c[0], m1 - c[1], m2 - c[2]
             J[0], J[1], J[2] = x1 * n2 - x2 * n1, x2 * n0 - x0 * n2, x0 * n1 - x1 * n0

@@ -41,12 +41,12 @@ import numpy as np
 
 from rbot_geometry import se3, so3
 
-from . import _kernels
+from . import _kernels, _plane_kernels
 from . import _projective_kernels as _pk
 from .errors import ConvergenceError, EmptyInputError, RegistrationError
 from .icp import IcpIteration, IcpResult, _check_init, _update_norm
 from .matching import Matches, _weigh
-from .quality import quality
+from .quality import plane_quality_from_sums, quality
 from .settings import IcpSettings
 from .solvers import gauss_newton_step, solve_psd
 from .spacing import derived_max_correspondence_distance
@@ -61,6 +61,7 @@ LEVEL_DONE = 1e-5  # rad, m: a level stops when its update is below this (or tra
 PARALLEL_FROM = 50_000  # points; below, one thread beats a parallel region's start-up and barrier
 _CHUNKS = 16
 _NO_FEATURE = np.empty(0, dtype=np.int64)
+_NO_DIST = np.empty(0)
 
 
 class NotPinholeError(RegistrationError):
@@ -195,7 +196,7 @@ class ProjectiveTracker:
         (_pk.fill if _pk.fill is not None else _pk.fill_loop)(self.target.points, index, image)
         return index, image
 
-    def _associate(self, src, T, T_render_model, cam, index, feature=_NO_FEATURE):
+    def _associate(self, src, T, T_render_model, cam, index, feature=_NO_FEATURE, dist2=_NO_DIST):
         c = T[:3, :3] @ (np.ones(src.shape[0]) @ src / src.shape[0]) + T[:3, 3]
         parallel = src.shape[0] >= PARALLEL_FROM
         run = _pk.associate if parallel else _pk.associate_serial
@@ -203,7 +204,7 @@ class ProjectiveTracker:
         gate = self.settings.max_correspondence_distance
         return c, run(src, T, T_render_model @ T, cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, *index,
                       self.target.normals, gate * gate if math.isfinite(gate) else np.inf, self.window * cam.scale, c,
-                      _CHUNKS if parallel else 1, feature)
+                      _CHUNKS if parallel else 1, feature, dist2)
 
     def _step(self, src, T, T_render_model, cam, index):
         if self._weighted:  # the matches as icp's, weighed by its noise model and kernel, and its weighted step
@@ -225,8 +226,7 @@ class ProjectiveTracker:
     def _matches(self, src, T, T_render_model, cam, index) -> Matches:
         """The matches of ``src`` moved by ``T`` as :class:`.matching.Matches` (rows, residuals; weighed when the
         settings have a noise model or a kernel)."""
-        feature = np.empty(src.shape[0], dtype=np.int64)
-        self._associate(src, T, T_render_model, cam, index, feature)
+        feature, d2 = self._features(src, T, T_render_model, cam, index)
         M = self.target.points.shape[0]
         sel = np.flatnonzero(feature < M)
         if sel.size < 6:
@@ -242,21 +242,42 @@ class ProjectiveTracker:
             pT = np.ascontiguousarray(P[sel].T)
             rows[:3] = pT - rows[6:]
             r = np.einsum("ij,ij->j", rows[:3], rows[3:6])
-        d2 = np.einsum("ij,ij->j", rows[:3], rows[:3])
-        m = Matches(sel, feat, d2, q=rows[6:].T, rows=rows, pT=pT, r=r)
+        m = Matches(sel, feat, d2[sel], q=rows[6:].T, rows=rows, pT=pT, r=r)
         m = _weigh(m, self.settings, T) if self._weighted else m
         return m._replace(mse=float(m.r @ m.r) / m.r.size, fitness=m.r.size / src.shape[0])
 
+    def _features(self, src, T, T_render_model, cam, index):
+        """(each point's match, M for none; its squared distance) at ``T``."""
+        feature, d2 = np.empty(src.shape[0], dtype=np.int64), np.empty(src.shape[0])
+        self._associate(src, T, T_render_model, cam, index, feature, d2)
+        return feature, d2
+
+    def _quality(self, src, T, T_render_model, cam, index):
+        """(quality figures, matches, Σ d2) of the matches at ``T``. Unweighted: from their sums, in the compiled
+        passes of the lean point-to-plane path (:mod:`.icp_plane`), with no arrays of rows; weighted: from the
+        weighed matches (:func:`.quality.quality`)."""
+        s = self.settings
+        if self._weighted or _plane_kernels.plane_quality_sums is None:
+            m = self._matches(src, T, T_render_model, cam, index)
+            return quality(src @ T[:3, :3].T + T[:3, 3], m, self.target, s), m.r.size, float(m.d2.sum())
+        feature, d2 = self._features(src, T, T_render_model, cam, index)
+        t = self.target
+        args = (src, np.ascontiguousarray(T), feature, d2, t.points.shape[0], np.inf, t.normals, t.points)
+        H, B, sums = _plane_kernels.plane_quality_sums(*args)
+        if sums[0] < 6:
+            raise ConvergenceError(f"projective association found {int(sums[0])} matches (need >= 6) among "
+                                   f"{src.shape[0]} points within {s.max_correspondence_distance} m")
+        gate = s.max_correspondence_distance
+        scores = _plane_kernels.plane_cell_scores(*args, gate) if math.isfinite(gate) else None
+        return plane_quality_from_sums(H, B, sums, scores, s), int(sums[0]), float(sums[2])
+
     def _result(self, src, T, T_render_model, cam, index, history) -> IcpResult:
-        m = self._matches(src, T, T_render_model, cam, index)
-        P = src @ T[:3, :3].T + T[:3, 3]
-        d2 = m.d2
-        q = quality(P, m, self.target, self.settings)
+        q, matched, d2_sum = self._quality(src, T, T_render_model, cam, index)
         converged = bool(history) and history[-1].delta < self.settle
         return IcpResult(
             T_target_source=readonly(T), converged=converged, iterations=len(history),
-            stop_reason="transform_epsilon" if converged else "max_iterations", fitness=m.fitness,
-            inlier_rmse=math.sqrt(float(d2.mean())), num_inliers=int(m.r.size), num_source_points=int(src.shape[0]),
+            stop_reason="transform_epsilon" if converged else "max_iterations", fitness=matched / src.shape[0],
+            inlier_rmse=math.sqrt(d2_sum / matched), num_inliers=matched, num_source_points=int(src.shape[0]),
             history=tuple(history), hessian=readonly(q.hessian), covariance=readonly(q.covariance),
             degeneracy=q.report, sigma2=q.sigma2,
             max_correspondence_distance=float(self.settings.max_correspondence_distance))

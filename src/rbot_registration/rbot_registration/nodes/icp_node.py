@@ -18,11 +18,13 @@ The story: declare parameters (defaults from :class:`~rbot_registration.icp.IcpS
   that is not good is flagged here (WARN) and not published on ~/transform.
 
 No backlog: the scan subscription keeps one message (sensor QoS, depth 1) and its callback only stores the newest
-scan; a worker thread registers the newest one when it is free, so a slow frame makes the node skip scans, never
-queue them. ``/diagnostics`` counts every scan not answered and why: ``skipped_superseded`` (a newer scan arrived
-before the worker was free: the newest wins), ``skipped_no_model``, ``skipped_rejected`` (bad input or a result not
-vouched for); ``dropped_scans`` is their sum. With ``tracking`` each frame starts from the last good result, and
-with ``constant_velocity`` from it moved on by the last good frame-to-frame motion.
+scan, taken raw (its serialized bytes, :mod:`rbot_msgs_py.pointcloud2_cdr`: a VGA frame is 3.7 MB, and deserializing
+every frame on the executor's thread, overtaken ones included, cost as much CPU as the registration); a worker
+thread registers the newest one when it is free, so a slow frame makes the node skip scans, never queue them.
+``/diagnostics`` counts every scan not answered and why: ``skipped_superseded`` (a newer scan arrived before the
+worker was free: the newest wins), ``skipped_no_model``, ``skipped_rejected`` (bad input or a result not vouched
+for); ``dropped_scans`` is their sum. With ``tracking`` each frame starts from the last good result, and with
+``constant_velocity`` from it moved on by the last good frame-to-frame motion.
 
 ``association: projective`` is the depth-camera path (:mod:`rbot_registration.projective`): an organized scan
 (height > 1, a pinhole depth image) is matched by projecting it into the model rendered at the start pose,
@@ -55,7 +57,8 @@ from rbot_msgs_py.node_utils import (
     run_node,
     sensor_qos,
 )
-from rbot_msgs_py.pointcloud2 import cloud_to_array, cloud_to_xyz, create_cloud_xyz
+from rbot_msgs_py.pointcloud2 import PointCloudError, cloud_to_array, cloud_to_xyz, create_cloud_xyz
+from rbot_msgs_py.pointcloud2_cdr import CloudView, cloud_from_cdr
 from rbot_msgs_py.registration_output import pose_with_covariance_stamped
 from rbot_msgs_py.time import time_to_ns
 from rbot_registration.icp import IcpResult, IcpSettings, Target, icp, prepare_target
@@ -87,7 +90,7 @@ class IcpNode(Node):
         except ValueError as exc:
             raise NodeConfigError(f"icp_node settings: {exc}") from None
         self._lock = threading.Condition()
-        self._latest: tuple[PointCloud2, int] | None = None  # (scan, receive time ns)
+        self._latest: tuple[CloudView | PointCloud2, int] | None = None  # (scan, receive time ns)
         self._model_points: np.ndarray | None = None  # a ~/model cloud, kept to re-prepare it
         self._model_frame = "model"
         self._target: Target | None = None
@@ -117,7 +120,7 @@ class IcpNode(Node):
         self._late = Lateness(self, p, default_ms=33.0, bounds="from a scan's receipt to its outputs published "
                               "(latency_ms; 33 ms is one frame at 30 Hz).")
         self.create_subscription(PointCloud2, "~/model", self._on_model, LATCHED_QOS)
-        self.create_subscription(PointCloud2, "~/scan", self._on_scan, _SCAN_QOS)
+        self.create_subscription(PointCloud2, "~/scan", self._on_scan, _SCAN_QOS, raw=True)
         self._worker = threading.Thread(target=self._run, name="icp_node-worker", daemon=True)
         self._worker.start()
         p.ready()
@@ -171,8 +174,15 @@ class IcpNode(Node):
             self._target_dirty, self._last_good, self._motion = True, None, None
             self._lock.notify()
 
-    def _on_scan(self, msg: PointCloud2) -> None:
-        """Only keep the newest scan; the worker takes it when it is free."""
+    def _on_scan(self, serialized: bytes) -> None:
+        """Only keep the newest scan (its bytes read in place, not deserialized); the worker takes it when free."""
+        try:
+            msg = cloud_from_cdr(serialized)
+        except PointCloudError as exc:
+            with self._lock:
+                self._skipped["rejected"] += 1
+            self._diag.reject("scan", exc)
+            return
         self._late.received(msg.header.stamp)
         with self._lock:
             if self._latest is not None:
@@ -227,7 +237,7 @@ class IcpNode(Node):
         self.get_logger().info(f"model prepared: {target.kind}, {target.points.shape[0]} points"
                                f"{', normals' if target.has_normals else ''} in {time.monotonic() - t0:.2f} s")
 
-    def _process(self, msg: PointCloud2, received_ns: int, settings: IcpSettings, target: Target | None,
+    def _process(self, msg: CloudView | PointCloud2, received_ns: int, settings: IcpSettings, target: Target | None,
                  init: np.ndarray) -> None:
         if target is None:
             self._skipped["no_model"] += 1
@@ -276,7 +286,7 @@ class IcpNode(Node):
                            _values(result, latency_ms, self._skipped, self._processed, self._used)
                            + self._recovery.values(), msg.header.stamp)
 
-    def _register(self, msg: PointCloud2, settings: IcpSettings, target: Target, init: np.ndarray):
+    def _register(self, msg: CloudView | PointCloud2, settings: IcpSettings, target: Target, init: np.ndarray):
         """(finite points the output rule checks, their problems, the IcpResult or None when they have some)."""
         if self._params.value("association") == "projective" and msg.height > 1 and _projective_applies(
                 settings, target):
