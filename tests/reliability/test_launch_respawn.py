@@ -29,6 +29,7 @@ from _ros_tools import Launch, missing_tools
 from geometry_msgs.msg import PoseArray, PoseStamped, TransformStamped
 from harness import make_scene
 from node_probe import Probe, pose_matrix, stamp_ns, tf_matrix
+from restart_bounds import answer_bound
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
@@ -41,15 +42,6 @@ from rbot_msgs_py.pointcloud2 import create_cloud_xyz
 pytestmark = [pytest.mark.live, pytest.mark.full,
               pytest.mark.skipif(missing_tools() is not None, reason=missing_tools() or "")]
 
-ANSWER_WITHIN_S = 2.0  # beyond the bare process's time to take the latched sample and answer (the floor)
-#: The bound a user gets on a machine loaded beyond 2x its cores (make stress loads 4x): a respawned node, with its
-#: ~20 endpoints to discover against the bare process's 2 and 1/5 of a core, answered 2.6-3.1 s past the floor at
-#: load 8-14 (2026-12-24), every time; 2 s past it is what holds below that load.
-ANSWER_UNDER_LOAD_S = 4.0
-
-
-def _bound() -> float:
-    return ANSWER_UNDER_LOAD_S if os.getloadavg()[0] > 2 * (os.cpu_count() or 1) else ANSWER_WITHIN_S
 HERE = pathlib.Path(__file__).resolve().parent
 #: node -> (package, launch file, launch arguments, latched topic, its type, model-received log pattern)
 LAUNCHED = {
@@ -62,6 +54,8 @@ LAUNCHED = {
     "icp_node": ("rbot_registration", "icp_node.launch.py", ["model_topic:=/icp_node/model"], "/icp_node/model",
                  "sensor_msgs.msg/PointCloud2", r"model prepared"),
 }
+
+
 @pytest.fixture(scope="module")
 def scene(data_dir):
     return make_scene(data_dir)
@@ -193,6 +187,6 @@ def test_kill_9_under_the_launch_file_respawns_and_answers(user_probe, scene, tm
     assert np.linalg.norm(E[:3, 3]) < 2e-3 and math.degrees(Rotation.from_matrix(E[:3, :3]).magnitude()) < 0.2
     print(f"{node} (launch file, shipped DDS profile): respawned after kill -9, answered {answered_in:.2f} s after "
           f"printing ready; a bare process answered on taking the same latched sample {floor:.2f} s after its ready")
-    bound = _bound()
+    bound = answer_bound()
     assert answered_in <= bound + floor, f"{node}: {answered_in:.2f} s after ready, floor {floor:.2f} s, " \
                                          f"bound {bound:.0f} s past it at load {os.getloadavg()[0]:.1f}"

@@ -11,13 +11,15 @@ import numpy as np
 
 from ._kernels import compiled, prange
 
-__all__ = ["splat", "fill", "associate", "associate_serial"]
+__all__ = ["splat", "associate", "associate_serial"]
 
 
-def splat_loop(points, T, fx, fy, cx, cy, width, height, depth, index):
+def splat_loop(points, T, fx, fy, cx, cy, width, height, depth, index, image):
     """Render the model ``points`` (M, 3) into the camera ``T`` (4, 4, camera ← model): for each pixel the nearest
     model point in front of the camera (a z-buffer: ``depth`` (H·W,) and ``index`` (H·W,), set here to inf and
-    -1 first). Serial: two points may fall in one pixel."""
+    -1 first), and in ``image`` (H·W, 3) that point itself where ``index >= 0`` (the rendered model points in pixel
+    order: the association then reads neighbouring pixels from neighbouring memory; written as each point is
+    read, rather than gathered afterwards). Serial: two points may fall in one pixel."""
     depth[:] = np.inf
     index[:] = -1
     for j in range(points.shape[0]):
@@ -34,15 +36,7 @@ def splat_loop(points, T, fx, fy, cx, cy, width, height, depth, index):
             if z < depth[k]:
                 depth[k] = z
                 index[k] = j
-
-
-def fill_loop(points, index, image):
-    """``image[k] = points[index[k]]`` where ``index[k] >= 0`` (the rendered model points, in pixel order: the
-    association then reads neighbouring pixels from neighbouring memory)."""
-    for k in range(index.shape[0]):
-        j = index[k]
-        if j >= 0:
-            image[k, 0], image[k, 1], image[k, 2] = points[j, 0], points[j, 1], points[j, 2]
+                image[k, 0], image[k, 1], image[k, 2] = p0, p1, p2
 
 
 def associate_loop(src, T, Tr, fx, fy, cx, cy, width, height, index, image, normals, gate2, radius, c, chunks,
@@ -54,7 +48,7 @@ def associate_loop(src, T, Tr, fx, fy, cx, cy, width, height, index, image, norm
     ``radius`` of ``p_r``'s projection; the match is the nearest of them to ``p_m`` within ``√gate2`` with a finite
     normal. Sums over the matches ``H = Σ J Jᵀ``, ``g = Σ J r`` with ``J = [(p_m − c) × n; n]``,
     ``r = n · (p_m − q)`` (twist ``[ω; v]``), and the count, ``Σ r²`` and ``Σ |p_m − q|²``. ``image`` holds the
-    rendered model points by pixel (:func:`fill_loop`), ``normals`` (M, 3) the model's. When ``feature`` and
+    rendered model points by pixel (:func:`splat_loop`), ``normals`` (M, 3) the model's. When ``feature`` and
     ``dist2`` are (n,), they get each match (M for none) and its squared distance ``|p_m − q|²`` (0 for none).
     Parallel over ``chunks`` parts."""
     n = src.shape[0]
@@ -126,6 +120,5 @@ def associate_loop(src, T, Tr, fx, fy, cx, cy, width, height, index, image, norm
 
 
 splat = compiled(splat_loop)
-fill = compiled(fill_loop)
 associate = compiled(associate_loop, parallel=True)
 associate_serial = compiled(associate_loop, variant="serial")

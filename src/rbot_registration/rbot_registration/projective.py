@@ -114,7 +114,8 @@ def pinhole_from_organized(xyz: np.ndarray, sample: int = 4000, max_pixel_error:
 
 
 class ProjectiveTracker:
-    """Registers organized depth frames onto one model by projective association (module docstring).
+    """Registers organized depth frames onto one model by projective association (module docstring). It keeps
+    state from frame to frame (the camera, the render's buffers): one tracker per thread.
 
     Args:
         target: a point-cloud :class:`Target` with normals (``prepare_target(points, settings=IcpSettings(
@@ -154,6 +155,7 @@ class ProjectiveTracker:
         self.settings = replace(settings, method="point_to_plane", bidirectional=False, trim_fraction=1.0)
         self._weighted = weighted
         self.camera: Pinhole | None = None
+        self._buffers = None  # the render's (depth, index, image), reused (_render)
 
     def register(self, xyz: np.ndarray, init=np.eye(4)) -> IcpResult:
         """``T_target_source`` of the organized frame ``xyz`` (H, W, 3), any float dtype, NaN = no depth,
@@ -183,17 +185,21 @@ class ProjectiveTracker:
                 history.append(IcpIteration(mse, fitness, delta))
                 if delta < max(self.settings.transform_epsilon, LEVEL_DONE):
                     break
-        quality_points = organized_points(a, max(1, round(self.quality_stride * a.shape[1] / 640)))
+        q_stride = max(1, round(self.quality_stride * a.shape[1] / 640))
+        last_stride = max(1, round(self.levels[-1][0] * a.shape[1] / 640))
+        quality_points = levels[-1] if q_stride == last_stride else organized_points(a, q_stride)
         return self._result(quality_points, T, T_render_model, cam, index, history)
 
     def _render(self, cam: Pinhole, T: np.ndarray) -> np.ndarray:
-        depth = np.empty(cam.width * cam.height)  # the splat initialises both
-        index = np.empty(cam.width * cam.height, dtype=np.int64)
+        """(index, image) of the model rendered at ``T``, in buffers kept from frame to frame (a VGA render is
+        12 MB, which the kernel would otherwise map and zero for every frame)."""
+        size = cam.width * cam.height
+        if self._buffers is None or self._buffers[0].size != size:
+            self._buffers = np.empty(size), np.empty(size, dtype=np.int64), np.empty((size, 3))
+        depth, index, image = self._buffers  # the splat initialises depth and index, and image where index >= 0
         splat = _pk.splat if _pk.splat is not None else _pk.splat_loop
         splat(self.target.points, se3.inverse(T), cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, depth,
-              index)
-        image = np.empty((index.size, 3))
-        (_pk.fill if _pk.fill is not None else _pk.fill_loop)(self.target.points, index, image)
+              index, image)
         return index, image
 
     def _associate(self, src, T, T_render_model, cam, index, feature=_NO_FEATURE, dist2=_NO_DIST):

@@ -17,13 +17,15 @@ The story: declare parameters (defaults from :class:`~rbot_registration.icp.IcpS
 - ``/diagnostics`` fitness, inlier_rmse, iterations, stop reason, degeneracy, latency, dropped scans; a result
   that is not good is flagged here (WARN) and not published on ~/transform.
 
-No backlog: the scan subscription keeps one message (sensor QoS, depth 1) and its callback only stores the newest
-scan, taken raw (its serialized bytes, :mod:`rbot_msgs_py.pointcloud2_cdr`: a VGA frame is 3.7 MB, and deserializing
-every frame on the executor's thread, overtaken ones included, cost as much CPU as the registration); a worker
-thread registers the newest one when it is free, so a slow frame makes the node skip scans, never queue them.
-``/diagnostics`` counts every scan not answered and why: ``skipped_superseded`` (a newer scan arrived before the
-worker was free: the newest wins), ``skipped_no_model``, ``skipped_rejected`` (bad input or a result not vouched
-for); ``dropped_scans`` is their sum. With ``tracking`` each frame starts from the last good result, and with
+No backlog: the scans have a thread of their own (:class:`rbot_msgs_py.own_thread.OwnThreadSubscription`, sensor
+QoS, depth 1), which takes a scan only when it has answered the last one, so a newer scan overwrites an older one in
+DDS's queue of one and the newest wins, never deserialized when overtaken. A scan is taken raw and read in place
+(:mod:`rbot_msgs_py.pointcloud2_cdr`): a VGA frame is 3.7 MB, and rclpy's deserializing of every frame on the
+executor's thread cost as much CPU as the registration. ``/diagnostics`` counts every scan not answered and why:
+``skipped_superseded`` (overtaken in the queue, or lost on the way: the gaps in the publisher's sequence numbers),
+``skipped_no_model``, ``skipped_rejected`` (bad input or a result not vouched for); ``dropped_scans`` is their sum.
+Latency is counted from DDS's receipt of the scan. A worker thread prepares the model, and a scan that arrives
+meanwhile waits for it. With ``tracking`` each frame starts from the last good result, and with
 ``constant_velocity`` from it moved on by the last good frame-to-frame motion.
 
 ``association: projective`` is the depth-camera path (:mod:`rbot_registration.projective`): an organized scan
@@ -57,6 +59,7 @@ from rbot_msgs_py.node_utils import (
     run_node,
     sensor_qos,
 )
+from rbot_msgs_py.own_thread import OwnThreadSubscription
 from rbot_msgs_py.pointcloud2 import PointCloudError, cloud_to_array, cloud_to_xyz, create_cloud_xyz
 from rbot_msgs_py.pointcloud2_cdr import CloudView, cloud_from_cdr
 from rbot_msgs_py.registration_output import pose_with_covariance_stamped
@@ -90,7 +93,8 @@ class IcpNode(Node):
         except ValueError as exc:
             raise NodeConfigError(f"icp_node settings: {exc}") from None
         self._lock = threading.Condition()
-        self._latest: tuple[CloudView | PointCloud2, int] | None = None  # (scan, receive time ns)
+        self._last_seq: int | None = None  # the last scan's publication sequence number (overtaken = the gaps)
+        self._preparing = False  # the worker is preparing a model
         self._model_points: np.ndarray | None = None  # a ~/model cloud, kept to re-prepare it
         self._model_frame = "model"
         self._target: Target | None = None
@@ -120,7 +124,8 @@ class IcpNode(Node):
         self._late = Lateness(self, p, default_ms=33.0, bounds="from a scan's receipt to its outputs published "
                               "(latency_ms; 33 ms is one frame at 30 Hz).")
         self.create_subscription(PointCloud2, "~/model", self._on_model, LATCHED_QOS)
-        self.create_subscription(PointCloud2, "~/scan", self._on_scan, _SCAN_QOS, raw=True)
+        self._scan_sub = OwnThreadSubscription(self, PointCloud2, "~/scan", self._on_scan, _SCAN_QOS,
+                                               name="icp_node-scan", raw=True, message_info=True)
         self._worker = threading.Thread(target=self._run, name="icp_node-worker", daemon=True)
         self._worker.start()
         p.ready()
@@ -158,7 +163,7 @@ class IcpNode(Node):
             if "initial_guess" in names or "model_path" in names:
                 self._last_good = self._motion = None
             self._tracker = None  # made again with the new settings
-            self._lock.notify()
+            self._lock.notify_all()
 
     # ------------------------------------------------------------------------------------------- callbacks
     def _on_model(self, msg: PointCloud2) -> None:
@@ -172,10 +177,12 @@ class IcpNode(Node):
         with self._lock:
             self._model_points, self._model_frame = xyz, msg.header.frame_id or "model"
             self._target_dirty, self._last_good, self._motion = True, None, None
-            self._lock.notify()
+            self._lock.notify_all()
 
-    def _on_scan(self, serialized: bytes) -> None:
-        """Only keep the newest scan (its bytes read in place, not deserialized); the worker takes it when free."""
+    def _on_scan(self, serialized: bytes, info: dict) -> None:
+        """Register one scan, on the scan thread (module docstring): its bytes are read in place, not
+        deserialized, and the next scan is only taken once this one is answered, so the newest waits in DDS."""
+        received_ns = info.get("received_timestamp") or time.time_ns()
         try:
             msg = cloud_from_cdr(serialized)
         except PointCloudError as exc:
@@ -184,38 +191,47 @@ class IcpNode(Node):
             self._diag.reject("scan", exc)
             return
         self._late.received(msg.header.stamp)
+        self._count_overtaken(info.get("publication_sequence_number"))
         with self._lock:
-            if self._latest is not None:
-                self._skipped["superseded"] += 1
-                self._late.overtaken()
-            self._latest = (msg, time.monotonic_ns())
-            self._lock.notify()
+            while (self._target_dirty or self._preparing) and not self._stop:
+                self._lock.wait(0.1)  # a model is being prepared: this scan is registered against it
+            if self._stop:
+                return
+            settings, target, init = self._settings, self._target, self._start()
+        try:
+            self._process(msg, received_ns, settings, target, init)
+        except Exception as exc:  # last line of defence: the node must survive any bad scan
+            if self.context.ok():  # else shutting down mid-scan: the publishers went with the context
+                self._diag.reject("scan", exc, msg.header.stamp)
+
+    def _count_overtaken(self, seq: int | None) -> None:
+        """Scans the publisher sent since the last one taken were overtaken in the queue of one (or lost on the
+        way): the gap in its publication sequence numbers. A number that goes back is a new publisher."""
+        with self._lock:
+            gap = seq - self._last_seq - 1 if seq is not None and self._last_seq is not None else 0
+            self._last_seq = seq
+            if gap > 0:
+                self._skipped["superseded"] += gap
+        for _ in range(max(gap, 0)):
+            self._late.overtaken()
 
     # ------------------------------------------------------------------------------------------- worker
     def _run(self) -> None:
+        """Prepares the model (from model_path or ~/model) whenever it or a setting it depends on changes."""
         while True:
             with self._lock:
-                while not self._stop and self._latest is None and not self._target_dirty:
+                while not self._stop and not self._target_dirty:
                     self._lock.wait()
                 if self._stop:
                     return
-                rebuild, settings = self._target_dirty, self._settings
-                self._target_dirty = False
-                points = self._model_points
-            if rebuild:
+                settings, points = self._settings, self._model_points
+                self._target_dirty, self._preparing = False, True
+            try:
                 self._prepare(settings, points)
-                continue
-            with self._lock:
-                item, self._latest = self._latest, None
-                settings, target = self._settings, self._target
-                init = self._start()
-            if item is not None:
-                try:
-                    self._process(item[0], item[1], settings, target, init)
-                except Exception as exc:  # last line of defence: the worker must survive any bad scan
-                    if not self.context.ok():  # shutting down mid-scan: the publishers went with the context
-                        return
-                    self._diag.reject("scan", exc, item[0].header.stamp)
+            finally:
+                with self._lock:
+                    self._preparing = False
+                    self._lock.notify_all()
 
     def _prepare(self, settings: IcpSettings, points: np.ndarray | None) -> None:
         path = self._params.value("model_path")
@@ -277,7 +293,7 @@ class IcpNode(Node):
             if self._params.value("publish_aligned"):
                 self._pub_aligned.publish(create_cloud_xyz(xyz @ T[:3, :3].T + T[:3, 3], frame, stamp_ns))
         self._processed += 1
-        latency_ms = (time.monotonic_ns() - received_ns) / 1e6
+        latency_ms = (time.time_ns() - received_ns) / 1e6  # from DDS's receipt (system clock, as its stamp)
         self._late.answered_ms(latency_ms)
         level, message = (OK, "ok") if good else (WARN, (
             f"not converged ({result.stop_reason})" if not result.converged else "lost: " + "; ".join(lost)) +
@@ -300,10 +316,11 @@ class IcpNode(Node):
             bad_input = points_problems(xyz, MIN_SCAN_POINTS)
             if bad_input:
                 return xyz, bad_input, None
-            if self._tracker is None or self._tracker.target is not target:
-                self._tracker = ProjectiveTracker(target, settings)
+            tracker = self._tracker  # read once: a parameter change may drop it meanwhile
+            if tracker is None or tracker.target is not target:
+                tracker = self._tracker = ProjectiveTracker(target, settings)
             try:
-                result = self._tracker.register(org, init)
+                result = tracker.register(org, init)
                 self._used = "projective"
                 return xyz, bad_input, result
             except NotPinholeError:  # e.g. a moved copy of a scan: its pixels are not a camera's; match by kd-tree
@@ -355,7 +372,8 @@ class IcpNode(Node):
     def destroy_node(self) -> None:
         with self._lock:
             self._stop = True
-            self._lock.notify()
+            self._lock.notify_all()
+        self._scan_sub.close(timeout_s=5.0)
         self._worker.join(timeout=5.0)
         super().destroy_node()
 
