@@ -30,9 +30,10 @@ meanwhile waits for it. With ``tracking`` each frame starts from the last good r
 
 ``association: projective`` is the depth-camera path (:mod:`rbot_registration.projective`): an organized scan
 (height > 1, a pinhole depth image) is matched by projecting it into the model rendered at the start pose,
-coarse to fine, point-to-plane, no kd-tree search. It is plain point-to-plane: with another method, a noise
-model or a kernel, and for unorganized scans or organized ones whose points are not on a pinhole camera's
-pixels, the scan takes :func:`~rbot_registration.icp.icp` (``association`` on /diagnostics names the one used).
+coarse to fine, point-to-plane (a noise model and a kernel included), no kd-tree search. With another method,
+trimming or matching both ways, and for unorganized scans or organized ones whose points are not on a pinhole
+camera's pixels, the scan takes :func:`~rbot_registration.icp.icp` (``association`` on /diagnostics names the one
+used).
 """
 from __future__ import annotations
 
