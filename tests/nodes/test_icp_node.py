@@ -268,3 +268,50 @@ def test_tf_both_ways_round_and_the_pose_with_covariance(icp_proc, probe, scan0)
             NODE, {"publish_tf": False, "invert_tf": False, "base_frame": ""}))
 
 
+
+
+def test_every_scan_of_a_burst_is_answered_or_counted_as_overtaken(probe, data_dir) -> None:
+    """40 scans sent back to back, far faster than ICP of 34k points against 271k: the node answers some, and the others
+    (overtaken in its queue of one, or lost on the way) are each counted in ``skipped_superseded``, from the
+    publisher's sequence numbers. Answered + counted is exactly the number sent between two answered scans, by
+    the counters on their /diagnostics statuses (the scan after the burst is resent until answered, so that no
+    scan of the burst is left unseen)."""
+    model = data_dir / "kinect_seq_0.pcd"
+    xyz = structured_to_xyz(read_pcd(model))[0][::8]
+    topic = "/burst_test/scan"
+    diags = probe.collect(DiagnosticArray, "/diagnostics")
+    tfs = probe.collect(TransformStamped, "/burst_icp/transform")
+    argv = node_argv("rbot_registration.nodes.icp_node", "-r", "__node:=burst_icp", "-r", f"~/scan:={topic}",
+                     "-p", f"model_path:={model}", "-p", "tracking:=false")
+    sent = [0]  # scans sent; scan k is stamped k ms after second 1000 x its phase (1 before, 2 the burst, 3 after)
+
+    def scan(phase: int):
+        def make() -> PointCloud2:
+            sent[0] += 1
+            return create_cloud_xyz(xyz + [0.002, 0.0, 0.0], "cam", (phase * 1000_000 + sent[0]) * 10**6)
+        return make
+
+    def answered(phase: int) -> list[int]:
+        return sorted(stamp_ns(m) for _, m in tfs if stamp_ns(m) // 10**12 == phase)
+
+    def counters(stamp: int) -> dict[str, int]:
+        values = [diag_values(st) for st in diag_status(diags, "burst_icp", stamp) if "processed_scans" in
+                  diag_values(st)]
+        return values and {k: int(values[-1][k]) for k in ("processed_scans", "skipped_superseded",
+                                                           "skipped_rejected")}
+
+    with node_running(argv) as proc:
+        proc.wait_for_output(r"model prepared", 60)
+        pub = probe.publisher(PointCloud2, topic, 10)
+        probe.wait_matched(pub, 30)
+        first = probe.publish_until(pub, scan(1), lambda: answered(1), 60, "a first answer")[-1]
+        before = probe.wait_for(lambda: counters(first), 10, "the first answer's /diagnostics")
+        for _ in range(40):
+            pub.publish(scan(2)())
+        last = probe.publish_until(pub, scan(3), lambda: answered(3), 60, "an answer after the burst")[-1]
+        after = probe.wait_for(lambda: counters(last), 10, "the last answer's /diagnostics")
+    n = (last - first) // 10**6 % 1000_000  # scans sent after the first answered one, up to the last
+    done = {k: after[k] - before[k] for k in after}
+    assert done["skipped_rejected"] == 0, done
+    assert done["processed_scans"] + done["skipped_superseded"] == n, (done, n)
+    assert done["skipped_superseded"] > 0, done  # the burst did overtake scans: the counting was exercised
