@@ -20,7 +20,7 @@ icp_node:
     tracking: true
     constant_velocity: true   # start from the last good pose moved on at the last frame-to-frame motion
     association: projective   # organized pinhole depth frames (a camera driver's): rbot_registration.projective;
-                              # other scans and settings (noise_model, kernel, point_to_point) take nearest
+                              # other scans and settings (point_to_point, gicp, trimming) take nearest
     min_fitness: 0.3
     publish_aligned: false
     publish_tf: false         # broadcast the result on /tf
