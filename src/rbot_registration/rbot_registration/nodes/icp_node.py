@@ -44,6 +44,7 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
+from numpy.lib.recfunctions import structured_to_unstructured
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
@@ -310,9 +311,9 @@ class IcpNode(Node):
             arr = cloud_to_array(msg)
             if arr.dtype.names is None or not {"x", "y", "z"} <= set(arr.dtype.names):
                 raise ValueError(f"scan has no x, y, z fields: {arr.dtype.names}")
-            org = np.empty(arr.shape + (3,), dtype=np.float32)
-            for i, name in enumerate("xyz"):
-                org[..., i] = arr[name]
+            org = structured_to_unstructured(arr[["x", "y", "z"]], copy=False)  # a view of the scan's bytes
+            if org.shape != arr.shape + (3,):
+                raise ValueError(f"scan's x, y, z fields must be one number each, got {org.shape[-1]} numbers")
             xyz = organized_points(org, 4)  # the rule's checks are fractions and bounds: 1 pixel in 16 will do
             bad_input = points_problems(xyz, MIN_SCAN_POINTS)
             if bad_input:
