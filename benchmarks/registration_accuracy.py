@@ -189,7 +189,9 @@ def coverage_line(d2, probability: float = 0.99) -> str:
             f"mean {np.mean(d2):.2f} (χ²(6): 5.35, 6)")
 
 
-#: icp_node's depth-camera path (association: projective), plain and weighed as the kd-tree rows above
+#: icp_node's depth-camera path (association: projective), plain and weighed as the kd-tree rows above, with the
+#: node's rule: a frame projective association does not lock on to is registered again by the kd-tree
+#: (ProjectiveTracker.register_or_nearest); how many did is printed
 PROJECTIVE = {"ours projective": "ours point-to-plane", "ours projective kinect_v1 huber":
               "ours point-to-plane kinect_v1 huber"}
 
@@ -216,12 +218,16 @@ def truth_errors(frames, points, normals, label: str, organized=None) -> dict:
         methods = {**{name: None for name in PROJECTIVE}, **methods}
     errors = {name: [] for name in methods}
     d2 = {name: [] for name in ours}
+    fell_back = {name: 0 for name in trackers}
     for k, (source, T_true) in enumerate(frames):
         init = _start(T_true)
         for name, run in methods.items():
             if run is None:
-                r = trackers[name].register(organized[k], init) if name in trackers else icp(
-                    source, target, settings[name], init)
+                if name in trackers:
+                    r, how = trackers[name].register_or_nearest(organized[k], init)
+                    fell_back[name] += how != "projective"
+                else:
+                    r = icp(source, target, settings[name], init)
                 T = r.T_target_source
                 d2[name].append(mahalanobis2(pose_error(T, T_true), r.covariance))
             else:
@@ -234,6 +240,8 @@ def truth_errors(frames, points, normals, label: str, organized=None) -> dict:
     _verdicts(figures, ours, ("p50 deg", "p50 mm", "p95 deg", "p95 mm"))
     for name, d in d2.items():
         print(f"  {name} covariance: {coverage_line(d)}")
+    for name, n in fell_back.items():
+        print(f"  {name}: {n} of {len(frames)} frames registered again by the kd-tree (not locked on by projection)")
     return figures
 
 

@@ -204,3 +204,32 @@ def test_the_quality_figures_from_compiled_sums_are_those_of_the_matches_arrays(
                                    rtol=1e-9)
         np.testing.assert_allclose(a.hessian, b.hessian, rtol=1e-9, atol=1e-9 * np.abs(b.hessian).max())
         np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-7, atol=1e-9 * np.abs(b.covariance).max())
+
+
+def test_a_frame_projection_does_not_lock_on_to_is_registered_again_by_the_kd_tree(frames):
+    """From 3° and 3 cm off (a first frame, a jump: beyond projective association's few-pixel basin), icp_node's
+    rule (register_or_nearest) locks on to every rendered frame: where projection alone did not converge or lock on
+    (some frames, or the test is void), the result is kd-tree ICP's from the same start on the same sampling, and
+    every frame ends within 0.05° and 0.5 mm of the truth (whether kd-tree ICP met its own stopping test is its
+    affair, held elsewhere)."""
+    target, rendered = frames
+    # the gate benchmarks/registration_accuracy.py derives from the depth_sim bag's first frame (23 mm); the
+    # larger one derived from these frames lets projection lock on from these starts too
+    settings = IcpSettings(method="point_to_plane", max_correspondence_distance=0.023)
+    tracker = ProjectiveTracker(target, settings)
+    fell_back = 0
+    for xyz, T, _ in rendered[24:40]:  # frames 28 on: farther views, where projection alone stops short
+        start = np.eye(4)
+        start[:3, :3] = Rotation.from_rotvec(np.radians(3.0) * np.array([1, -2, 2]) / 3).as_matrix() @ T[:3, :3]
+        start[:3, 3] = T[:3, 3] + np.array([2.0, -2.0, 1.0]) / 100
+        r, how = tracker.register_or_nearest(xyz, start)
+        if how != "projective":
+            fell_back += 1
+            flat = xyz.reshape(-1, 3)  # 160x120: the quality sampling is every pixel
+            ref = icp(flat[np.isfinite(flat).all(axis=1)].astype(np.float64), target,
+                      replace_gate(settings, r), start)
+            np.testing.assert_allclose(r.T_target_source, ref.T_target_source, atol=1e-9)
+        assert r.fitness > 0.95, (how, r.history[-3:], r.fitness)
+        deg, mm = angle_mm(r.T_target_source @ np.linalg.inv(T))
+        assert deg < 0.05 and mm < 0.5, (how, deg, mm)
+    assert fell_back > 0, "no frame fell back: the starts did not test the rule"

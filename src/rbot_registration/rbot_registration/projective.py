@@ -44,12 +44,12 @@ from rbot_geometry import se3, so3
 from . import _kernels, _plane_kernels
 from . import _projective_kernels as _pk
 from .errors import ConvergenceError, EmptyInputError, RegistrationError
-from .icp import IcpIteration, IcpResult, _check_init, _update_norm
+from .icp import IcpIteration, IcpResult, _check_init, _update_norm, icp
 from .matching import Matches, _weigh
 from .quality import plane_quality_from_sums, quality
 from .settings import IcpSettings
 from .solvers import gauss_newton_step, solve_psd
-from .spacing import derived_max_correspondence_distance
+from .spacing import derived_max_correspondence_distance, lost_reasons
 from .target import Target, readonly
 
 __all__ = ["Pinhole", "NotPinholeError", "pinhole_from_organized", "organized_points", "ProjectiveTracker", "LEVELS",
@@ -189,6 +189,23 @@ class ProjectiveTracker:
         last_stride = max(1, round(self.levels[-1][0] * a.shape[1] / 640))
         quality_points = levels[-1] if q_stride == last_stride else organized_points(a, q_stride)
         return self._result(quality_points, T, T_render_model, cam, index, history)
+
+    def register_or_nearest(self, xyz: np.ndarray, init=np.eye(4), min_fitness: float = 0.3) -> tuple[IcpResult, str]:
+        """icp_node's depth-camera rule: :meth:`register`, and when its result is not one the node would publish
+        (not converged, or not locked on by :func:`.spacing.lost_reasons`), kd-tree ICP
+        (:func:`~rbot_registration.icp.icp`, the same settings and gate) of the quality sampling from the same
+        start. Projective association only sees the model points rendered near each pixel, so its basin is a few
+        pixels wide: from a start centimetres or degrees off (a first frame, a jump) it can stop short where
+        nearest points do not (half of the 3°/3 cm starts of benchmarks/registration_accuracy.py's rendered
+        viewpoints). Returns ``(result, association)``, ``association`` "projective" or "nearest (projective not
+        locked on)"."""
+        r = self.register(xyz, init)
+        if r.converged and not lost_reasons(r.fitness, r.inlier_rmse, r.max_correspondence_distance, min_fitness):
+            return r, "projective"
+        a = np.asarray(xyz)
+        points = organized_points(a, max(1, round(self.quality_stride * a.shape[1] / 640)))
+        settings = replace(self.settings, max_correspondence_distance=r.max_correspondence_distance)
+        return icp(points, self.target, settings, init), "nearest (projective not locked on)"
 
     def _render(self, cam: Pinhole, T: np.ndarray) -> np.ndarray:
         """(index, image) of the model rendered at ``T``, in buffers kept from frame to frame (a VGA render is

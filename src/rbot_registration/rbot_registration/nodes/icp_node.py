@@ -29,11 +29,12 @@ meanwhile waits for it. With ``tracking`` each frame starts from the last good r
 ``constant_velocity`` from it moved on by the last good frame-to-frame motion.
 
 ``association: projective`` is the depth-camera path (:mod:`rbot_registration.projective`): an organized scan
-(height > 1, a pinhole depth image) is matched by projecting it into the model rendered at the start pose,
-coarse to fine, point-to-plane (a noise model and a kernel included), no kd-tree search. With another method,
-trimming or matching both ways, and for unorganized scans or organized ones whose points are not on a pinhole
-camera's pixels, the scan takes :func:`~rbot_registration.icp.icp` (``association`` on /diagnostics names the one
-used).
+(height > 1, a pinhole depth image) is matched by projecting it into the model rendered at the start pose, coarse to
+fine, point-to-plane (a noise model and a kernel included), no kd-tree search; a frame it does not lock on to (from
+a start too far off) is registered again by the kd-tree (``ProjectiveTracker.register_or_nearest``). With another
+method, trimming or matching both ways, and for unorganized scans or organized ones whose points are not on a
+pinhole camera's pixels, the scan takes :func:`~rbot_registration.icp.icp` (``association`` on /diagnostics names
+the one used).
 """
 from __future__ import annotations
 
@@ -322,8 +323,7 @@ class IcpNode(Node):
             if tracker is None or tracker.target is not target:
                 tracker = self._tracker = ProjectiveTracker(target, settings)
             try:
-                result = tracker.register(org, init)
-                self._used = "projective"
+                result, self._used = tracker.register_or_nearest(org, init, self._params.value("min_fitness"))
                 return xyz, bad_input, result
             except NotPinholeError:  # e.g. a moved copy of a scan: its pixels are not a camera's; match by kd-tree
                 pass
