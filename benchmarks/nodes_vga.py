@@ -81,7 +81,7 @@ for name in ("kinect_seq_1.pcd", "kinect_seq_2.pcd"):
 rclpy.init()
 n = rclpy.create_node("vga_camera")
 pub = n.create_publisher(PointCloud2, "/bench/vga", QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
-got, diag, timing = [], {}, []
+got, diag, timing, assoc = [], {}, [], {}
 def on_tf(m):
     got.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, time.time_ns()))
 def on_diag(m):
@@ -89,6 +89,8 @@ def on_diag(m):
         v = {kv.key: kv.value for kv in st.values}
         if st.name.endswith(": timing") and recording:
             timing.append({k: float(v[k]) for k in ("input_age_p50_ms", "processing_p50_ms", "outputs")})
+        if "association" in v and "covariance" in v and recording:  # one status per answered scan
+            assoc[v["association"]] = assoc.get(v["association"], 0) + 1
         if "dropped_scans" in v:
             diag.update({k: x for k, x in v.items() if k.startswith("skipped_") or k in (
                 "dropped_scans", "processed_scans", "association")})
@@ -114,7 +116,8 @@ for k in range(sent):
     spin_until(t0 + k / 30.0)
     send(k)
 spin_until(time.monotonic() + 2.0)
-print("RESULT " + json.dumps({"sent": sent, "got": got, "diag": diag, "timing": timing}), flush=True)
+result = {"sent": sent, "got": got, "diag": diag, "timing": timing, "association": assoc}
+print("RESULT " + json.dumps(result), flush=True)
 """
 
 
@@ -146,7 +149,7 @@ def _run_e2e(bn, argv, name, answers, seconds, data_dir, ready=r"ready"):
     finally:
         proc.stop(10)
     res = json.loads(out.stdout.split("RESULT ", 1)[1])
-    return res["sent"], res["got"], res["diag"], res["timing"]
+    return res["sent"], res["got"], res["diag"], res["timing"], res["association"]
 
 
 def _per_frame_work(frames, data_dir, repeats: int = 20):
@@ -202,7 +205,7 @@ def bench_vga(bn, rx, seconds: float, data_dir) -> None:
     frames = vga_frames(data_dir)
     print(f"  frames: kinect_seq_1/_2, 640x480 organized xyz float32 ({frames[0].size * 4 / 1e6:.2f} MB each), at "
           f"30 Hz for {seconds:.0f} s, from a camera process; DDS: rbot's shipped profile  ({bn.load()})")
-    sent, got, _, _ = _run_e2e(bn, [sys.executable, "-c", RELAY], "vga_relay", "/vga_relay/transform", seconds,
+    sent, got, _, _, _ = _run_e2e(bn, [sys.executable, "-c", RELAY], "vga_relay", "/vga_relay/transform", seconds,
                             data_dir)
     floor = np.array([(r - s) / 1e6 for s, r in got])
     print(f"  bare relay floor: answered {len(got)} of {sent}, end to end p50 {bn.pct(floor, 50):.1f} ms  p99 "
@@ -210,12 +213,13 @@ def bench_vga(bn, rx, seconds: float, data_dir) -> None:
     argv = [sys.executable, "-m", "rbot_registration.nodes.icp_node", "--ros-args", "-r", "~/scan:=/bench/vga",
             "-p", f"model_path:={data_dir / 'kinect_seq_0.pcd'}", "-p", "method:=point_to_plane",
             "-p", "max_correspondence_distance:=0.05", "-p", "max_iterations:=30", "-p", "association:=projective"]
-    sent, got, diag, timing = _run_e2e(bn, argv, "icp_node", "/icp_node/transform", seconds, data_dir,
+    sent, got, diag, timing, assoc = _run_e2e(bn, argv, "icp_node", "/icp_node/transform", seconds, data_dir,
                                        r"model prepared")
     e2e = np.array([(r - s) / 1e6 for s, r in got])
     p50, p99 = bn.pct(e2e, 50), bn.pct(e2e, 99)
     print(f"  icp_node: answered {len(got)} of {sent} ({100 * len(got) / max(sent, 1):.0f} %), end to end p50 "
-          f"{p50:.1f} ms  p99 {p99:.1f} ms; its /diagnostics at the end: {diag}  ({bn.load()})")
+          f"{p50:.1f} ms  p99 {p99:.1f} ms; its /diagnostics at the end: {diag}; association per scan: {assoc}  "
+          f"({bn.load()})")
     windows = [w for w in timing if w["outputs"] > 0]
     if windows:  # the node's own "icp_node: timing" status, once a second: where the time goes
         age, work = (float(np.nanmedian([w[k] for w in windows])) for k in ("input_age_p50_ms", "processing_p50_ms"))
