@@ -117,7 +117,15 @@ class Launch:
         try:
             return self.proc.wait(timeout)
         except subprocess.TimeoutExpired:
+            self._dump_stacks()
             raise AssertionError(f"launch still running after {timeout} s\n{self.describe()}") from None
+
+    def _dump_stacks(self) -> None:
+        """SIGUSR1 to the group: rbot's nodes print every thread's stack to the output (run_node registers
+        faulthandler for it), so a node that does not exit says where it is. The group is killed after."""
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.proc.pid, signal.SIGUSR1)
+        time.sleep(1.0)
 
     def ctrl_c(self, timeout: float = 30.0) -> int:
         """A terminal's Ctrl-C (SIGINT to the whole group); the exit code of ``ros2 launch``."""

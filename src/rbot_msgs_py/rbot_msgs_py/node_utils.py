@@ -19,6 +19,7 @@ imports it.
 """
 from __future__ import annotations
 
+import faulthandler
 import math
 import signal
 import sys
@@ -321,12 +322,14 @@ def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | N
     ``factory`` returns one node or several (a composed process); a :class:`NodeConfigError` while building them
     is one line on stderr and exit code 1. Ctrl-C, SIGTERM and an external shutdown are a clean exit (0).
     ``-h``/``--help`` before any ``--ros-args`` prints the node's usage and docstring and starts nothing.
+    SIGUSR1 prints every thread's Python stack to stderr (:mod:`faulthandler`), for a node that does not exit.
     """
     if answer_help(factory, args):
         return 0
     _release_large_buffers_promptly()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, _on_first_interrupt)  # rclpy.init's handler calls it after its shutdown
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
     nodes: list[Node] = []
     executor = None
