@@ -19,6 +19,7 @@ imports it.
 """
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import math
 import signal
@@ -329,7 +330,8 @@ def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | N
     _release_large_buffers_promptly()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, _on_first_interrupt)  # rclpy.init's handler calls it after its shutdown
-        faulthandler.register(signal.SIGUSR1, all_threads=True)
+        with contextlib.suppress(OSError, ValueError, AttributeError):  # a stderr with no file descriptor
+            faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
     nodes: list[Node] = []
     executor = None
