@@ -7,6 +7,8 @@ ran the parallel build's code and stopped converging, which a fresh clone's test
 cache hid. This holds every dispatcher of the kernel modules to a distinct cache name."""
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from rbot_registration import _gicp_kernels, _kdtree_numba, _kernels, _plane_kernels, _projective_kernels
@@ -26,19 +28,30 @@ needs_numba = pytest.mark.skipif(_kernels.numba is None, reason="numba is not in
                                  "Python (test_numba_is_there_where_requirements_pin_it says whether it should be)")
 
 
+#: Set to run the suite on purpose without numba (the numpy twins and uncompiled loops, a supported fallback):
+#: then the missing numba is not a failure, and the tests of compiled loops skip.
+WITHOUT_NUMBA = "RBOT_TESTS_WITHOUT_NUMBA"
+
+
 def test_numba_is_there_where_requirements_pin_it():
-    """requirements.txt pins numba, so in an environment set up from it (CI's, a user's) the compiled loops must
-    be there: a missing or broken numba would not fail anything else, only make every loop plain Python."""
+    """requirements.txt pins numba, and the tests run in an environment set up from it (tools/setup.sh), so the
+    compiled loops must be there: a missing or broken numba would fail nothing else, only make every loop plain
+    Python and skip the tests of compiled loops. Only a run that asks for it (RBOT_TESTS_WITHOUT_NUMBA=1) may go
+    without."""
     import importlib.metadata
     import pathlib
 
     pins = [line.split("==")[1].strip() for line in (pathlib.Path(__file__).resolve().parents[2] /
             "requirements.txt").read_text().splitlines() if line.startswith("numba==")]
     assert pins, "requirements.txt no longer pins numba: drop this test and the skips it guards"
+    if os.environ.get(WITHOUT_NUMBA):
+        assert _kernels.numba is None, f"{WITHOUT_NUMBA} is set, but numba is installed and imported"
+        return
     try:
         installed = importlib.metadata.version("numba")
     except importlib.metadata.PackageNotFoundError:
-        pytest.skip("numba is not installed here: an environment not set up from requirements.txt")
+        pytest.fail(f"numba is not installed, though requirements.txt pins {pins[0]}: set-up did not install it "
+                    f"(set {WITHOUT_NUMBA}=1 to run the suite without numba on purpose)")
     assert _kernels.numba is not None, f"numba {installed} is installed but rbot_registration could not import it"
     assert installed == pins[0], (installed, pins[0])
 

@@ -184,17 +184,13 @@ def test_the_noise_model_and_huber_weigh_the_projective_matches_as_icp_weighs_it
 
 
 def test_the_quality_figures_from_compiled_sums_are_those_of_the_matches_arrays(frames, monkeypatch):
-    """Unweighted, the tracker makes its quality figures from the matches' sums (the lean path's compiled passes);
-    they equal :func:`rbot_registration.quality.quality` of the same matches as arrays, which the tracker uses
-    when those passes are missing (and always when weighted): same pose, fitness, RMSE, Hessian, covariance."""
-    from rbot_registration import _plane_kernels
-
-    if _plane_kernels.plane_quality_sums is None:
-        pytest.skip("numba is not installed: the tracker has only the array path")
+    """Unweighted, the tracker makes its quality figures from the matches' sums (the lean path's passes, compiled
+    or not); they equal :func:`rbot_registration.quality.quality` of the same matches as arrays, the weighted
+    path's way: same pose, fitness, RMSE, Hessian, covariance."""
     target, rendered = frames
     settings = IcpSettings(method="point_to_plane", max_correspondence_distance=None)
     sums = [ProjectiveTracker(target, settings).register(xyz, start) for xyz, _, start in rendered[:6]]
-    monkeypatch.setattr(_plane_kernels, "plane_quality_sums", None)
+    monkeypatch.setattr(ProjectiveTracker, "_quality_from_sums", False)
     arrays = [ProjectiveTracker(target, settings).register(xyz, start) for xyz, _, start in rendered[:6]]
     for a, b in zip(sums, arrays):
         assert np.array_equal(a.T_target_source, b.T_target_source)

@@ -157,6 +157,10 @@ class ProjectiveTracker:
         self.camera: Pinhole | None = None
         self._buffers = None  # the render's (depth, index, image), reused (_render)
 
+    #: Unweighted quality figures from the matches' sums (False: from their arrays, as the weighted path does;
+    #: the two agree, tests/registration/test_projective.py)
+    _quality_from_sums = True
+
     def register(self, xyz: np.ndarray, init=np.eye(4)) -> IcpResult:
         """``T_target_source`` of the organized frame ``xyz`` (H, W, 3), any float dtype, NaN = no depth,
         starting from ``init`` (4, 4). Raises RegistrationError (and subclasses) for bad input or too few
@@ -280,18 +284,19 @@ class ProjectiveTracker:
         passes of the lean point-to-plane path (:mod:`.icp_plane`), with no arrays of rows; weighted: from the
         weighed matches (:func:`.quality.quality`)."""
         s = self.settings
-        if self._weighted or _plane_kernels.plane_quality_sums is None:
+        if self._weighted or not self._quality_from_sums:
             m = self._matches(src, T, T_render_model, cam, index)
             return quality(src @ T[:3, :3].T + T[:3, 3], m, self.target, s), m.r.size, float(m.d2.sum())
         feature, d2 = self._features(src, T, T_render_model, cam, index)
         t = self.target
         args = (src, np.ascontiguousarray(T), feature, d2, t.points.shape[0], np.inf, t.normals, t.points)
-        H, B, sums = _plane_kernels.plane_quality_sums(*args)
+        pk = _plane_kernels  # without numba, the same loops uncompiled
+        H, B, sums = (pk.plane_quality_sums or pk.plane_quality_sums_loop)(*args)
         if sums[0] < 6:
             raise ConvergenceError(f"projective association found {int(sums[0])} matches (need >= 6) among "
                                    f"{src.shape[0]} points within {s.max_correspondence_distance} m")
         gate = s.max_correspondence_distance
-        scores = _plane_kernels.plane_cell_scores(*args, gate) if math.isfinite(gate) else None
+        scores = (pk.plane_cell_scores or pk.plane_cell_scores_loop)(*args, gate) if math.isfinite(gate) else None
         return plane_quality_from_sums(H, B, sums, scores, s), int(sums[0]), float(sums[2])
 
     def _result(self, src, T, T_render_model, cam, index, history) -> IcpResult:
