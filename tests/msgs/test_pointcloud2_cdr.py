@@ -126,7 +126,9 @@ def test_every_truncation_names_the_field_and_offset():
 
 @pytest.mark.parametrize("where, value, match", [
     ("frame length", 2**31, r"header\.frame_id needs 2147483648 bytes"),
-    ("field count", 2**32 - 1, r"(more than 1024 fields|truncated)"),
+    # past the three real fields the reader meets the bytes after them, padding included, which Fast CDR leaves
+    # unwritten (they differ from run to run): any error naming the field and byte where it stopped will do
+    ("field count", 2**32 - 1, r"(more than 1024 fields|truncated|fields\[\d+\]\.\w+ at byte \d+)"),
     ("frame NUL", None, r"not a NUL-terminated string"),
 ])
 def test_corrupt_sizes_are_named(where, value, match):

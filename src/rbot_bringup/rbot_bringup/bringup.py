@@ -131,7 +131,7 @@ def _compose(names: list[str], rcl_args: list[str], executor: str, threads: int 
 
     from rbot_kinematics.nodes.fk_node import FkNode
     from rbot_msgs_py.node_utils import run_node
-    from rbot_registration.nodes.icp_node import IcpNode
+    from rbot_registration.nodes.icp_node import SCAN_BUFFERS, IcpNode
     from rbot_registration.nodes.paired_registration_node import PairedRegistrationNode
 
     classes = {"fk_node": FkNode, "paired_registration_node": PairedRegistrationNode, "icp_node": IcpNode}
@@ -151,7 +151,7 @@ def _compose(names: list[str], rcl_args: list[str], executor: str, threads: int 
     def make_executor():
         return MultiThreadedExecutor(num_threads=threads) if executor == "multi" else SingleThreadedExecutor()
 
-    return run_node(build, rcl_args, make_executor)
+    return run_node(build, rcl_args, make_executor, reuse_buffers_up_to=SCAN_BUFFERS if "icp_node" in names else 0)
 
 
 if __name__ == "__main__":

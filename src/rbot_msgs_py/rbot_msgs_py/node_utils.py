@@ -295,39 +295,49 @@ class Diagnostics:
 
 
 # ------------------------------------------------------------------------------------------------------- main()
-_M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
 
 
-def _release_large_buffers_promptly() -> None:
-    """Serve every allocation above 128 KiB from its own mapping, so the OS gets it back when it is freed.
+def _set_large_buffer_policy(reuse_up_to: int = 0) -> None:
+    """How the C library serves large allocations (glibc's ``mallopt``; no-op elsewhere).
 
-    glibc raises that threshold after the first large free, and buffers up to the largest message seen are then
-    carved out of the heap, which keeps them after they are freed: one 5 MB cloud left a node ~10-30 MB larger
-    (issue 13's fuzz: RSS growth after the huge-array cases). A fixed threshold returns them at once. No-op
-    where the C library is not glibc.
+    ``reuse_up_to=0``: every allocation above 128 KiB from its own mapping, so the OS gets it back when it is
+    freed. glibc raises that threshold after the first large free, and buffers up to the largest message seen are
+    then carved out of the heap, which keeps them after they are freed: one 5 MB cloud left a node ~10-30 MB larger
+    (issue 13's fuzz: RSS growth after the huge-array cases). A fixed threshold returns them at once.
+
+    ``reuse_up_to > 0``, for a node whose job is a stream of large messages (icp_node's depth frames, 3.7 MB at
+    30 Hz): allocations below it come from the heap, which keeps up to twice that much freed memory, so each
+    message reuses the pages of the last instead of mapping fresh ones, which the kernel must fault in and zero
+    (a raw take copies each frame twice: benchmarks/bench_buffers.py). The node's memory then stays at its
+    high-water mark rather than dropping after each message.
     """
     import ctypes
     import ctypes.util
 
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        libc.mallopt(_M_MMAP_THRESHOLD, 128 * 1024)
+        libc.mallopt(_M_MMAP_THRESHOLD, reuse_up_to or 128 * 1024)
+        if reuse_up_to:
+            libc.mallopt(_M_TRIM_THRESHOLD, 2 * reuse_up_to)
     except (OSError, AttributeError):
         return
 
 
 def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | None = None,
-             executor_factory: Callable[[], Executor] = SingleThreadedExecutor) -> int:
+             executor_factory: Callable[[], Executor] = SingleThreadedExecutor, reuse_buffers_up_to: int = 0) -> int:
     """The standard ``main()``: init, build the node(s), spin, and always clean up. Returns the exit code.
 
     ``factory`` returns one node or several (a composed process); a :class:`NodeConfigError` while building them
     is one line on stderr and exit code 1. Ctrl-C, SIGTERM and an external shutdown are a clean exit (0).
     ``-h``/``--help`` before any ``--ros-args`` prints the node's usage and docstring and starts nothing.
     SIGUSR1 prints every thread's Python stack to stderr (:mod:`faulthandler`), for a node that does not exit.
+    ``reuse_buffers_up_to`` (bytes): large buffers are returned to the OS when freed (0), or kept for reuse below
+    this size (:func:`_set_large_buffer_policy`).
     """
     if answer_help(factory, args):
         return 0
-    _release_large_buffers_promptly()
+    _set_large_buffer_policy(reuse_buffers_up_to)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, _on_first_interrupt)  # rclpy.init's handler calls it after its shutdown
         with contextlib.suppress(OSError, ValueError, AttributeError):  # a stderr with no file descriptor

@@ -82,6 +82,9 @@ __all__ = ["IcpNode", "main"]
 _TARGET_PARAMS = {"method", "voxel_size", "downsample_target", "normal_k", "normal_radius", "model_path"}
 _SCAN_QOS = sensor_qos(1)
 MIN_SCAN_POINTS = 10  # fewer finite points than this cannot vouch for a 6-DOF pose (issue 13's quality rule)
+#: Scans up to this size reuse the last one's memory (run_node's ``reuse_buffers_up_to``): 1280x720 xyz with
+#: 16-byte points is 14.7 MB; at 30 Hz, fresh pages for each frame's copies cost more than its take.
+SCAN_BUFFERS = 16 * 2**20
 
 
 class IcpNode(Node):
@@ -416,7 +419,7 @@ def _values(r: IcpResult, latency_ms: float, skipped: dict, processed: int, used
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(IcpNode, args)
+    return run_node(IcpNode, args, reuse_buffers_up_to=SCAN_BUFFERS)
 
 
 if __name__ == "__main__":
