@@ -168,8 +168,11 @@ def test_icp_node_never_publishes_garbage_as_good_nor_tracks_from_it(nodes, prob
         scan = (model[rng.choice(model.shape[0], 2000, replace=False)] - T[:3, 3]) @ T[:3, :3]
         probe.publish_until(pub, _stamped(_xyz_cloud(scan), s_good),
                             lambda s=s_good: diag_status(diags, "icp_node", s), 60.0, f"the scan after {label}")
-        got = [m for _, m in tfs if stamp_ns(m) == s_good]
-        assert got, (label, diag_status(diags, "icp_node", s_good)[-1].message)
+        status = diag_status(diags, "icp_node", s_good)[-1]
+        assert status.level == DiagnosticStatus.OK, (label, status.message)
+        # ~/transform and /diagnostics are two DDS writers: under load the status can arrive first (a stress run)
+        got = probe.wait_for(lambda s=s_good: [m for _, m in tfs if stamp_ns(m) == s], 10.0,
+                             f"the transform of the scan after {label}")
         dt, dr = _err(tf_matrix(got[-1]), T)
         assert dt < 2e-3 and dr < 0.2, (label, dt, dr)
         T_prev = T

@@ -35,7 +35,6 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -347,24 +346,28 @@ def run_node(factory: Callable[[], "Node | Sequence[Node]"], args: list[str] | N
     executor = None
     code = 0
     try:
+        # The executor first: a Ctrl-C while the nodes are built (seconds under load) shuts the context down, and
+        # an executor built after that fails half-way, which rclpy's Executor.__del__ then reports as a traceback
+        # (seen in a stress run: calibration_publisher, interrupted between its publish and its "ready").
+        executor = executor_factory()
         built = factory()
         nodes = list(built) if isinstance(built, (list, tuple)) else [built]
-        executor = executor_factory()
         for node in nodes:
             executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (_rclpy.RCLError, RuntimeError):
-        # rclpy's signal handler shuts the context down from another thread; an executor that was building its
-        # wait set then raises RCLError instead of ExternalShutdownException, and one taking a message from a
-        # subscription of the dying context raises pybind11's RuntimeError ("Unable to convert call argument")
-        # (seen once in a fresh clone's Ctrl-C of the bringup). Only a live context makes either an error.
-        if rclpy.ok():
-            raise
     except NodeConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         code = 1
+    except Exception:
+        # rclpy's signal handler shuts the context down from another thread; an executor that was building its
+        # wait set then raises RCLError instead of ExternalShutdownException, one taking a message from a
+        # subscription of the dying context raises pybind11's RuntimeError ("Unable to convert call argument")
+        # (seen once in a fresh clone's Ctrl-C of the bringup), and a node being built when it came fails on
+        # whatever it creates next. Only a live context makes any of them an error.
+        if rclpy.ok():
+            raise
     finally:
         ignore_further_interrupts()
         if executor is not None:
