@@ -4,10 +4,11 @@ The frames: the real Kinect captures kinect_seq_1 and kinect_seq_2 at full resol
 camera saw nothing, 307,200 pixels, xyz float32 as a camera driver sends them), in turn, against the model
 kinect_seq_0 (271k points, normals k = 30), published through DDS at 30 Hz by a camera process with each
 message's stamp the send time. icp_node runs with the settings the README recommends for a depth camera
-(point-to-plane, 5 cm, ``association: projective``, tracking with ``constant_velocity``). End to end =
-~/transform's DDS receive time
-minus the scan's stamp; every frame not answered must be counted in /diagnostics (``dropped_scans`` and its
-reasons ``skipped_*``).
+(point-to-plane, 5 cm, ``association: projective``, tracking with ``constant_velocity``). End to end, as issue
+21 defines it: DDS's receipt of the scan -> transform published, which the node measures for each scan
+(``latency_ms`` on /diagnostics); beside it, the camera's send (the scan's stamp) -> ~/transform's receipt by the
+consumer, which adds both DDS transfers. Every frame not answered must be counted in /diagnostics
+(``dropped_scans`` and its reasons ``skipped_*``).
 
 Beside it, in the same run:
 - a bare relay floor: an rclpy node that takes the same PointCloud2 and sends a TransformStamped with its header
@@ -81,7 +82,7 @@ for name in ("kinect_seq_1.pcd", "kinect_seq_2.pcd"):
 rclpy.init()
 n = rclpy.create_node("vga_camera")
 pub = n.create_publisher(PointCloud2, "/bench/vga", QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
-got, diag, timing, assoc = [], {}, [], {}
+got, diag, timing, assoc, latency = [], {}, [], {}, []
 def on_tf(m):
     got.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, time.time_ns()))
 def on_diag(m):
@@ -91,6 +92,7 @@ def on_diag(m):
             timing.append({k: float(v[k]) for k in ("input_age_p50_ms", "processing_p50_ms", "outputs")})
         if "association" in v and "covariance" in v and recording:  # one status per answered scan
             assoc[v["association"]] = assoc.get(v["association"], 0) + 1
+            latency.append(float(v["latency_ms"]))  # the node's own: DDS's receipt of the scan -> published
         if "dropped_scans" in v:
             diag.update({k: x for k, x in v.items() if k.startswith("skipped_") or k in (
                 "dropped_scans", "processed_scans", "association")})
@@ -116,7 +118,7 @@ for k in range(sent):
     spin_until(t0 + k / 30.0)
     send(k)
 spin_until(time.monotonic() + 2.0)
-result = {"sent": sent, "got": got, "diag": diag, "timing": timing, "association": assoc}
+result = {"sent": sent, "got": got, "diag": diag, "timing": timing, "association": assoc, "latency": latency}
 print("RESULT " + json.dumps(result), flush=True)
 """
 
@@ -149,7 +151,7 @@ def _run_e2e(bn, argv, name, answers, seconds, data_dir, ready=r"ready"):
     finally:
         proc.stop(10)
     res = json.loads(out.stdout.split("RESULT ", 1)[1])
-    return res["sent"], res["got"], res["diag"], res["timing"], res["association"]
+    return res["sent"], res["got"], res["diag"], res["timing"], res["association"], res["latency"]
 
 
 def _per_frame_work(frames, data_dir, repeats: int = 20):
@@ -205,7 +207,7 @@ def bench_vga(bn, rx, seconds: float, data_dir) -> None:
     frames = vga_frames(data_dir)
     print(f"  frames: kinect_seq_1/_2, 640x480 organized xyz float32 ({frames[0].size * 4 / 1e6:.2f} MB each), at "
           f"30 Hz for {seconds:.0f} s, from a camera process; DDS: rbot's shipped profile  ({bn.load()})")
-    sent, got, _, _, _ = _run_e2e(bn, [sys.executable, "-c", RELAY], "vga_relay", "/vga_relay/transform", seconds,
+    sent, got, _, _, _, _ = _run_e2e(bn, [sys.executable, "-c", RELAY], "vga_relay", "/vga_relay/transform", seconds,
                             data_dir)
     floor = np.array([(r - s) / 1e6 for s, r in got])
     print(f"  bare relay floor: answered {len(got)} of {sent}, end to end p50 {bn.pct(floor, 50):.1f} ms  p99 "
@@ -213,21 +215,24 @@ def bench_vga(bn, rx, seconds: float, data_dir) -> None:
     argv = [sys.executable, "-m", "rbot_registration.nodes.icp_node", "--ros-args", "-r", "~/scan:=/bench/vga",
             "-p", f"model_path:={data_dir / 'kinect_seq_0.pcd'}", "-p", "method:=point_to_plane",
             "-p", "max_correspondence_distance:=0.05", "-p", "max_iterations:=30", "-p", "association:=projective"]
-    sent, got, diag, timing, assoc = _run_e2e(bn, argv, "icp_node", "/icp_node/transform", seconds, data_dir,
+    sent, got, diag, timing, assoc, latency = _run_e2e(bn, argv, "icp_node", "/icp_node/transform", seconds, data_dir,
                                        r"model prepared")
     e2e = np.array([(r - s) / 1e6 for s, r in got])
-    p50, p99 = bn.pct(e2e, 50), bn.pct(e2e, 99)
-    print(f"  icp_node: answered {len(got)} of {sent} ({100 * len(got) / max(sent, 1):.0f} %), end to end p50 "
-          f"{p50:.1f} ms  p99 {p99:.1f} ms; its /diagnostics at the end: {diag}; association per scan: {assoc}  "
-          f"({bn.load()})")
+    own = np.array(latency)
+    p50, p99 = bn.pct(own, 50), bn.pct(own, 99)
+    print(f"  icp_node: answered {len(got)} of {sent} ({100 * len(got) / max(sent, 1):.0f} %); its /diagnostics at the "
+          f"end: {diag}; association per scan: {assoc}  ({bn.load()})")
+    print(f"  end to end as issue 21 defines it, DDS's receipt of the scan -> transform published (each scan's "
+          f"latency_ms, {own.size} scans): p50 {p50:.1f} ms  p99 {p99:.1f} ms")
+    print(f"  targets p99 <= 33 ms: {'met' if p99 <= 33 else 'NOT met'}; p50 <= 20 ms: "
+          f"{'met' if p50 <= 20 else 'NOT met'}")
+    print(f"  camera's send -> the consumer's receipt (adds both DDS transfers): p50 {bn.pct(e2e, 50):.1f} ms  p99 "
+          f"{bn.pct(e2e, 99):.1f} ms, above the bare relay's p50 {bn.pct(e2e, 50) - bn.pct(floor, 50):.1f} ms")
     windows = [w for w in timing if w["outputs"] > 0]
     if windows:  # the node's own "icp_node: timing" status, once a second: where the time goes
-        age, work = (float(np.nanmedian([w[k] for w in windows])) for k in ("input_age_p50_ms", "processing_p50_ms"))
-        print(f"  icp_node's own timing (median over {len(windows)} windows of their p50): the scan's age at receipt "
-              f"{age:.1f} ms (DDS and the executor), receipt to outputs published {work:.1f} ms (waiting for the "
-              "worker and the work)")
-    print(f"  targets p99 <= 33 ms: {'met' if p99 <= 33 else 'NOT met'}; p50 <= 20 ms: "
-          f"{'met' if p50 <= 20 else 'NOT met'}; above the relay floor p50 {p50 - bn.pct(floor, 50):.1f} ms")
+        age = float(np.nanmedian([w["input_age_p50_ms"] for w in windows]))
+        print(f"  the scan's age at receipt (its stamp is the camera's send time; median over {len(windows)} windows "
+              f"of their p50): {age:.1f} ms, DDS's transfer of 3.7 MB")
     work = _per_frame_work(frames, data_dir)
     for label, times in work.items():
         print(f"  per-frame work, {label:<36} p50 {bn.pct(times, 50):7.1f} ms  p99 {bn.pct(times, 99):7.1f} ms")

@@ -13,9 +13,11 @@ a whole 640x480 frame is matched in about the time a kd-tree takes for a 160x120
 
 The step is point-to-plane Gauss–Newton, as :func:`rbot_registration.solvers.gauss_newton_step` (linearised
 about the matched centroid, ``T ← U T``). The levels are pixel strides of a 640-wide frame (scaled to the
-frame's width, at least 1), coarse to fine: by default 8 and 4 (80x60 and 160x120 of a VGA frame; 40x30 and the
-whole of a 160x120 frame) with 3 and 4 iterations; a level stops early when its update is below
-``transform_epsilon`` or 1e-5 (rad, m). The finest level is not the full frame. A 160x120 sampling is the
+frame's width, at least 1), coarse to fine: by default 16, 8 and 4 (40x30, 80x60 and 160x120 of a VGA frame;
+40x30, 80x60 and the whole of a 160x120 frame) with 2, 2 and 3 iterations, KinectFusion's three-level pyramid
+(8 and 4 with 3 and 4 iterations gave the same errors against truth and the same gap to a 30-iteration solution,
+at a fifth more matching); a level stops early when its update is below ``transform_epsilon`` or 1e-5 (rad, m).
+The finest level is not the full frame. A 160x120 sampling is the
 resolution whose error and covariance tests/registration holds to the truth, and on rendered VGA frames it fixes
 the pose to 0.08 mm / 0.01° (p50; 0.04 mm / 0.005° from 320x240), with an honest covariance (24 frames: median
 d² 4.2, inside χ²(6)'s quartiles), at a quarter of the matches. That keeps every level on one thread
@@ -55,7 +57,7 @@ from .target import Target, readonly
 __all__ = ["Pinhole", "NotPinholeError", "pinhole_from_organized", "organized_points", "ProjectiveTracker", "LEVELS",
            "WEIGHTED_LEVELS"]
 
-LEVELS = ((8, 3), (4, 4))  # (pixel stride in a 640-wide frame, iterations), coarse to fine
+LEVELS = ((16, 2), (8, 2), (4, 3))  # (pixel stride in a 640-wide frame, iterations), coarse to fine
 WEIGHTED_LEVELS = ((8, 3), (4, 10))  # with a noise model or kernel: IRLS re-weighs each step, and settles slower
 LEVEL_DONE = 1e-5  # rad, m: a level stops when its update is below this (or transform_epsilon if larger)
 PARALLEL_FROM = 50_000  # points; below, one thread beats a parallel region's start-up and barrier
