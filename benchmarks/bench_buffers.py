@@ -9,7 +9,10 @@ the main one (icp_node's scan thread, with its own malloc arena):
 
 - ``reuse_buffers_up_to=0`` (every node but icp_node): each buffer is a fresh mapping, faulted in and zeroed by
   the kernel, and returned when freed;
-- ``reuse_buffers_up_to=SCAN_BUFFERS`` (icp_node): the heap keeps the pages for the next frame.
+- ``reuse_buffers_up_to=SCAN_BUFFERS`` (icp_node): the heap keeps the pages for the next frame;
+- glibc's own thresholds, for comparison (no setting at all): it raises its mapping threshold by itself after
+  the first large free, which here keeps the pages too, but by a heuristic that differs between the main heap and
+  a thread's, and set by the largest buffer freed so far (up to 32 MiB).
 
 Printed per policy: CPU ms per frame (the thread's own), minor page faults per frame, and the process's private
 RSS at the end, which is what the reuse costs in memory. The floor is the same two copies into buffers made once.
@@ -26,7 +29,7 @@ import json, resource, sys, threading, time
 import numpy as np
 from rbot_msgs_py.node_utils import _set_large_buffer_policy
 policy, frames, size = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-if policy != "floor":
+if policy not in ("floor", "glibc"):
     _set_large_buffer_policy(int(policy))
 src = np.random.default_rng(0).integers(0, 255, size, dtype=np.uint8)  # the frame in DDS's history
 out = {}
@@ -69,7 +72,8 @@ def main(argv=None) -> int:
     with open("/proc/loadavg") as fh:
         load = fh.read().split()[0]
     print(f"two copies of a {size / 1e6:.2f} MB frame, {args.frames} frames, on a second thread (load {load})")
-    rows = [("floor: buffers made once", "floor"), ("reuse_buffers_up_to=0", "0"),
+    rows = [("floor: buffers made once", "floor"), ("glibc's own thresholds (no mallopt)", "glibc"),
+            ("reuse_buffers_up_to=0", "0"),
             (f"reuse_buffers_up_to={SCAN_BUFFERS} (icp_node)", str(SCAN_BUFFERS))]
     figures = {}
     for label, policy in rows:
